@@ -1,0 +1,25 @@
+# Two commands for a newcomer: `make demo` (the whole pipeline on the embedded demo data) and
+# `make test` (the test suite). Both create ./.venv and install mov3d from this checkout.
+PYTHON ?= python3
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+WORK   ?= mov3d-work
+
+.PHONY: demo test install clean
+
+$(BIN)/.mov3d-installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $@
+
+install: $(BIN)/.mov3d-installed
+
+demo: install
+	$(BIN)/mov3d ingest demo --work $(WORK)
+
+test: install
+	$(BIN)/python -m pytest -q
+
+clean:
+	rm -rf $(WORK)

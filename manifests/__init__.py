@@ -1,0 +1,1 @@
+"""Checked-in manifest schemas and ID lists, installed as the package data ``mov3d.manifests``."""

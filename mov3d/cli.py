@@ -1,0 +1,297 @@
+"""The ``mov3d`` command line. Commands parse options and call library functions; nothing else.
+
+Errors the user can fix are one line (``error: ...``, exit 2); anything unexpected is one line too,
+with ``--debug`` showing the traceback.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Annotated, Optional
+
+import functools
+
+import typer
+from rich.console import Console
+
+from mov3d import __version__
+from mov3d.errors import Mov3dError
+
+cli = typer.Typer(
+    name="mov3d",
+    help="Build 3D multiview pretraining datasets (3D-MOV) and train HyperMVP-style models on them.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+ingest_cli = typer.Typer(help="Turn real 3D sources into the cloud store and its Parquet manifests.",
+                         no_args_is_help=True)
+cli.add_typer(ingest_cli, name="ingest")
+
+console = Console(highlight=False, soft_wrap=True)
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+_STATE = {"debug": False}
+log = logging.getLogger("mov3d")
+
+
+def guarded(fn):
+    """Turn a command's exceptions into one line: ``error: ...`` (exit 2 for user errors, 1 otherwise).
+
+    ``--debug`` re-raises so the traceback shows. Ctrl-C says how to resume.
+    """
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except typer.Exit:
+            raise
+        except KeyboardInterrupt:
+            err_console.print("interrupted: rerun the same command to continue where it stopped")
+            raise typer.Exit(130) from None
+        except Mov3dError as e:
+            if _STATE["debug"]:
+                raise
+            err_console.print(f"error: {e}")
+            raise typer.Exit(2) from None
+        except Exception as e:  # noqa: BLE001 - the CLI's last line of defence
+            if _STATE["debug"]:
+                raise
+            err_console.print(f"error: {type(e).__name__}: {e} (run with --debug for the traceback)")
+            raise typer.Exit(1) from None
+
+    return wrapper
+
+# ------------------------------------------------------------------------------------------ shared options
+
+WorkOpt = Annotated[Optional[Path], typer.Option("--work", help="Work directory [default: $MOV3D_WORK, else ./mov3d-work].", show_default=False)]
+ConfigOpt = Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe name (see pipelines/) or path to a .toml [default: 3dmov].", show_default=False)]
+SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a recipe key: --set sources.objaverse.points=50000 (repeatable).", show_default=False)]
+WorkersOpt = Annotated[Optional[int], typer.Option("--workers", "-j", min=1, help="Worker processes [default: recipe's ingest.workers].", show_default=False)]
+LimitOpt = Annotated[Optional[int], typer.Option("--limit", min=0, help="Process at most this many inputs (in sorted order).", show_default=False)]
+StrictOpt = Annotated[bool, typer.Option("--strict", help="Exit non-zero if any input failed.")]
+RootOpt = Annotated[Optional[Path], typer.Option("--root", help="Dataset root [default: $MOV3D_<SOURCE>_ROOT, else the recipe's sources.<source>.root].", show_default=False)]
+
+
+@cli.callback()
+def main(
+    debug: Annotated[bool, typer.Option("--debug", help="Show tracebacks for errors.")] = False,
+    verbose: Annotated[int, typer.Option("--verbose", "-v", count=True, help="More log output (-v info, -vv debug).")] = 0,
+    version: Annotated[bool, typer.Option("--version", help="Print the version and exit.", is_eager=True)] = False,
+) -> None:
+    """mov3d: ingest -> render -> shards -> pretrain -> finetune -> eval -> stats."""
+    if version:
+        console.print(f"mov3d {__version__}")
+        raise typer.Exit()
+    _STATE["debug"] = debug
+    level = logging.DEBUG if verbose >= 2 else logging.INFO if verbose == 1 else logging.WARNING
+    _setup_logging(level)
+
+
+def _setup_logging(level: int) -> None:
+    from rich.logging import RichHandler
+
+    root = logging.getLogger("mov3d")
+    root.setLevel(logging.DEBUG)
+    for h in list(root.handlers):
+        if getattr(h, "_mov3d_console", False):
+            root.removeHandler(h)
+    h = RichHandler(console=err_console, show_path=False, show_time=False, markup=False)
+    h.setLevel(level)
+    h._mov3d_console = True
+    root.addHandler(h)
+
+
+def _log_to_work(work, stage: str) -> None:
+    """Also write an INFO log with timestamps under WORK/logs/ (times never go into manifests)."""
+    work.logs.mkdir(parents=True, exist_ok=True)
+    fh = logging.FileHandler(work.logs / f"{stage}-{time.strftime('%Y%m%d-%H%M%S')}.log")
+    fh.setLevel(logging.INFO)
+    fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+    logging.getLogger("mov3d").addHandler(fh)
+
+
+class _Bar:
+    """tqdm progress bar behind the library's Progress interface."""
+
+    def __init__(self, desc: str):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=0, desc=desc, unit="file", dynamic_ncols=True, file=sys.stderr,
+                        disable=None)  # disabled automatically when stderr is not a terminal
+
+    def set_total(self, total: int) -> None:
+        self.bar.reset(total=total)
+
+    def update(self, n: int = 1) -> None:
+        self.bar.update(n)
+
+    def set_postfix_str(self, s: str) -> None:
+        self.bar.set_postfix_str(s)
+
+    def close(self) -> None:
+        self.bar.close()
+
+
+def _recipe(config: str | None, overrides: list[str] | None, extra: dict | None = None) -> dict:
+    from mov3d.config import load_recipe, parse_override
+
+    sets = list(overrides or [])
+    recipe = load_recipe(config, sets)
+    if extra:
+        from mov3d.config import _merge
+
+        for key, value in extra.items():
+            if value is not None:
+                recipe = _merge(recipe, _nest(key, value), load_recipe_base(), "option")
+    return recipe
+
+
+def load_recipe_base() -> dict:
+    from mov3d.config import _read
+
+    return _read("base")[0]
+
+
+def _nest(dotted: str, value) -> dict:
+    out: dict = {}
+    cur = out
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        cur = cur.setdefault(p, {})
+    cur[parts[-1]] = value
+    return out
+
+
+def _report_ingest(summaries, strict: bool) -> None:
+    from mov3d.ingest import summary_lines
+
+    n_fail = 0
+    for s in summaries:
+        for line in summary_lines(s):
+            console.print(line)
+        n_fail += s.n_failures
+    if n_fail:
+        console.print(f"{n_fail} failures are listed in manifests/failures.parquet")
+    if strict and n_fail:
+        raise typer.Exit(1)
+
+
+def _run_ingest(source: str, work: Path | None, config, sets, root, workers, limit, strict, extra: dict) -> None:
+    from mov3d.ingest import ingest, resolve_root
+    from mov3d.store import WorkDir
+
+    recipe = _recipe(config, sets, extra)
+    root = resolve_root(source, root, recipe)  # a missing root fails before anything is created
+    wd = WorkDir.at(work)
+    _log_to_work(wd, f"ingest-{source}")
+    bar = _Bar(f"ingest {source}")
+    try:
+        summary = ingest(source, wd, recipe, root=root, workers=workers, limit=limit, progress=bar)
+    finally:
+        bar.close()
+    console.print(f"work directory: {wd.root}")
+    _report_ingest([summary], strict)
+
+
+# ------------------------------------------------------------------------------------------ ingest
+
+
+@ingest_cli.command("scannet")
+@guarded
+def ingest_scannet(
+    root: RootOpt = None,
+    work: WorkOpt = None,
+    partitions: Annotated[Optional[int], typer.Option("--partitions", min=1, help="Equal-count partitions per scan [default: 4].", show_default=False)] = None,
+    config: ConfigOpt = None,
+    sets: SetOpt = None,
+    workers: WorkersOpt = None,
+    limit: LimitOpt = None,
+    strict: StrictOpt = False,
+) -> None:
+    """ScanNet v2 scans (sceneSSSS_RR/ with _vh_clean_2.ply + .txt): axis-aligned, cut into partitions."""
+    _run_ingest("scannet", work, config, sets, root, workers, limit, strict,
+                {"sources.scannet.partitions": partitions})
+
+
+@ingest_cli.command("toscene")
+@guarded
+def ingest_toscene(
+    root: RootOpt = None,
+    work: WorkOpt = None,
+    variant: Annotated[Optional[str], typer.Option("--variant", help="vanilla, crowd, or auto (from the path) [default: auto].", show_default=False)] = None,
+    config: ConfigOpt = None,
+    sets: SetOpt = None,
+    workers: WorkersOpt = None,
+    limit: LimitOpt = None,
+    strict: StrictOpt = False,
+) -> None:
+    """TO-Scene tabletop scenes (.npz with coordinates, colours, optional labels)."""
+    _run_ingest("toscene", work, config, sets, root, workers, limit, strict, {"sources.toscene.variant": variant})
+
+
+@ingest_cli.command("objaverse")
+@guarded
+def ingest_objaverse(
+    root: RootOpt = None,
+    work: WorkOpt = None,
+    annotations: Annotated[Optional[Path], typer.Option("--annotations", help="Objaverse-XL annotations (.parquet or .json).", show_default=False)] = None,
+    points: Annotated[Optional[int], typer.Option("--points", min=1, help="Surface samples per object [default: 100000].", show_default=False)] = None,
+    license: Annotated[Optional[list[str]], typer.Option("--license", help="Ingest only these licences (repeatable or comma-separated).", show_default=False)] = None,
+    up_axis: Annotated[Optional[str], typer.Option("--up-axis", help="Force the up axis (x, y or z) for every file [default: per format].", show_default=False)] = None,
+    config: ConfigOpt = None,
+    sets: SetOpt = None,
+    workers: WorkersOpt = None,
+    limit: LimitOpt = None,
+    strict: StrictOpt = False,
+) -> None:
+    """A local folder of Objaverse-XL files (glb, gltf, obj+mtl, stl, ply, off) sampled into coloured clouds."""
+    licenses = [x.strip() for item in (license or []) for x in item.split(",") if x.strip()] or None
+    _run_ingest("objaverse", work, config, sets, root, workers, limit, strict, {
+        "sources.objaverse.annotations": str(annotations) if annotations else None,
+        "sources.objaverse.points": points,
+        "sources.objaverse.licenses": licenses,
+        "sources.objaverse.up_axis_override": up_axis,
+    })
+
+
+@ingest_cli.command("demo")
+@guarded
+def ingest_demo_cmd(
+    work: WorkOpt = None,
+    n: Annotated[Optional[int], typer.Option("--n", min=1, help="Objects and tabletops each; rooms = max(1, n//4) x 2 scans [default: 8].", show_default=False)] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Random seed of the procedural data [default: 0].", show_default=False)] = None,
+    config: ConfigOpt = None,
+    sets: SetOpt = None,
+    workers: WorkersOpt = None,
+    strict: StrictOpt = False,
+) -> None:
+    """The embedded demo: procedural objects, tabletops and rooms in real formats, ingested (no downloads)."""
+    from mov3d.ingest.demo import ingest_demo
+    from mov3d.store import WorkDir
+
+    recipe = _recipe(config or "demo", sets)
+    wd = WorkDir.at(work)
+    _log_to_work(wd, "ingest-demo")
+    bars: list[_Bar] = []
+
+    def factory(source: str) -> _Bar:
+        if bars:
+            bars[-1].close()
+        bars.append(_Bar(f"ingest demo/{source}"))
+        return bars[-1]
+
+    try:
+        summaries = ingest_demo(wd, recipe, n=n, seed=seed, workers=workers, progress_factory=factory)
+    finally:
+        for b in bars:
+            b.close()
+    console.print(f"work directory: {wd.root}")
+    _report_ingest(summaries, strict)
+
+
+app = cli

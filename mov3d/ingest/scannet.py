@@ -1,0 +1,171 @@
+"""ScanNet v2 scans -> axis-aligned clouds, each cut into partitions of equal point count.
+
+Input layout (docs/data-formats.md): ``ROOT[/scans]/sceneSSSS_RR/sceneSSSS_RR_vh_clean_2.ply`` (binary PLY,
+vertex x,y,z float32 + red,green,blue[,alpha] uint8, faces) and ``sceneSSSS_RR.txt`` with an
+``axisAlignment = m00 m01 ... m33`` line (row-major 4x4). The mesh vertices are the cloud.
+
+Partition rule (the paper cuts each scene into four; no official code exists):
+after alignment, with P = ``partitions`` = ``nx * ny`` (``ny`` the largest divisor of P not above sqrt(P),
+so 4 = 2x2, 2 = 2x1, 6 = 3x2), sort the points by x (ties broken by vertex index) and cut them into ``nx``
+slabs of equal count, then sort each slab by y and cut it into ``ny`` parts of equal count. Counts differ
+by at most one point; every point lands in exactly one partition. Partition ``i*ny + j`` is x-slab ``i``,
+y-part ``j``; its cut values are recorded in ``partition_bounds``. Cutting both halves at the global
+median y instead would leave diagonal rooms with empty quadrants.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from plyfile import PlyData
+
+from mov3d.errors import InputError
+from mov3d.ingest.common import (
+    Task,
+    derive_seed,
+    downsample_indices,
+    drop_nonfinite,
+    finish_cloud,
+    fingerprint,
+    sha256_file,
+)
+from mov3d.ingest.state import ItemResult
+from mov3d.store.clouds import Cloud
+
+NAME = "scannet"
+_SCENE_DIR = re.compile(r"^scene(\d{4})_(\d{2})$")
+
+
+def discover(root: Path, params: dict) -> Iterator[tuple[str, str]]:
+    """Every ``sceneSSSS_RR/`` directly under ROOT or ROOT/scans, in sorted order."""
+    bases = [root / "scans"] if (root / "scans").is_dir() else [root]
+    for base in bases:
+        for d in sorted(p for p in base.iterdir() if p.is_dir() and _SCENE_DIR.match(p.name)):
+            ply = d / f"{d.name}_vh_clean_2.ply"
+            txt = d / f"{d.name}.txt"
+            yield ply.relative_to(root).as_posix(), fingerprint(ply, txt)
+
+
+def read_alignment(txt: Path) -> np.ndarray | None:
+    """The 4x4 ``axisAlignment`` matrix from a scan's .txt, or None when the file or key is absent."""
+    if not txt.exists():
+        return None
+    for line in txt.read_text(errors="replace").splitlines():
+        key, sep, value = line.partition("=")
+        if sep and key.strip() == "axisAlignment":
+            try:
+                vals = [float(v) for v in value.split()]
+            except ValueError:
+                raise InputError("bad_alignment", f"axisAlignment in {txt.name} is not 16 numbers") from None
+            if len(vals) != 16 or not all(math.isfinite(v) for v in vals):
+                raise InputError("bad_alignment",
+                                 f"axisAlignment in {txt.name} has {len(vals)} values, expected 16 finite")
+            m = np.array(vals, dtype=np.float64).reshape(4, 4)
+            if abs(np.linalg.det(m[:3, :3])) < 1e-8:
+                raise InputError("bad_alignment", f"axisAlignment in {txt.name} is singular")
+            return m
+    return None
+
+
+def read_scannet_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    """Vertex positions (N,3) float64 and colours (N,3) uint8 of a ScanNet mesh PLY."""
+    if not path.exists():
+        raise InputError("missing_file", f"{path.name} not found in the scene folder")
+    if path.stat().st_size == 0:
+        raise InputError("parse_error", "zero-byte PLY file")
+    try:
+        ply = PlyData.read(str(path))
+        v = ply["vertex"]
+        xyz = np.stack([np.asarray(v[c], dtype=np.float64) for c in ("x", "y", "z")], axis=1)
+        names = v.data.dtype.names
+        if all(c in names for c in ("red", "green", "blue")):
+            rgb = np.stack([np.asarray(v[c]) for c in ("red", "green", "blue")], axis=1)
+            if rgb.dtype != np.uint8:  # float colours in [0, 1]
+                rgb = np.clip(np.round(rgb.astype(np.float64) * 255.0), 0, 255)
+            rgb = rgb.astype(np.uint8)
+        else:
+            rgb = np.full((len(xyz), 3), 128, np.uint8)
+    except InputError:
+        raise
+    except Exception as e:  # plyfile raises several types for truncated or inconsistent files
+        raise InputError("parse_error", f"unreadable PLY: {type(e).__name__}: {e}") from None
+    return xyz, rgb
+
+
+def grid_shape(partitions: int) -> tuple[int, int]:
+    """(nx, ny) with nx * ny = partitions and ny the largest divisor not above sqrt(partitions)."""
+    if partitions < 1:
+        raise ValueError("partitions must be >= 1")
+    ny = max(d for d in range(1, int(math.isqrt(partitions)) + 1) if partitions % d == 0)
+    return partitions // ny, ny
+
+
+def partition_indices(xyz: np.ndarray, partitions: int) -> list[tuple[np.ndarray, list[float]]]:
+    """Split point indices into equal-count x-slabs, then y-parts (see module docstring).
+
+    Returns per partition (sorted indices, [xmin, xmax, ymin, ymax] of the points it holds).
+    """
+    nx, ny = grid_shape(partitions)
+    n = len(xyz)
+    order_x = np.lexsort((np.arange(n), xyz[:, 0]))  # by x, ties by index
+    out = []
+    for slab in np.array_split(order_x, nx):
+        order_y = slab[np.lexsort((slab, xyz[slab, 1]))]
+        for part in np.array_split(order_y, ny):
+            idx = np.sort(part)
+            if len(idx):
+                p = xyz[idx]
+                bounds = [float(p[:, 0].min()), float(p[:, 0].max()), float(p[:, 1].min()), float(p[:, 1].max())]
+            else:
+                bounds = [math.nan] * 4
+            out.append((idx, bounds))
+    return out
+
+
+def process(task: Task) -> ItemResult:
+    ply = task.path
+    scene = ply.parent.name
+    space = _SCENE_DIR.match(scene).group(1)
+    warnings: list[str] = []
+    align = read_alignment(ply.parent / f"{scene}.txt")
+    xyz, rgb = read_scannet_ply(ply)
+    src_sha = sha256_file(ply)
+    if align is None:
+        warnings.append("no axisAlignment: identity used")
+        aligned = xyz
+    else:
+        aligned = xyz @ align[:3, :3].T + align[:3, 3]
+    aligned, (rgb,), n_bad = drop_nonfinite(aligned, rgb)
+    if n_bad:
+        warnings.append(f"{n_bad} non-finite points dropped")
+    if len(aligned) < task.params["partitions"]:
+        raise InputError("empty", f"{len(aligned)} valid points: too few for {task.params['partitions']} partitions")
+
+    rows = []
+    max_points = int(task.params.get("max_points", 0))
+    for p, (idx, bounds) in enumerate(partition_indices(aligned, task.params["partitions"])):
+        sample_id = f"scannet-{scene}-p{p}"
+        part = Cloud(aligned[idx], rgb[idx])
+        sub = downsample_indices(len(part), max_points, derive_seed(sample_id, task.params_hash))
+        n_src = len(part)
+        if sub is not None:
+            part = part.subset(sub)
+        rows.append(finish_cloud(task, sample_id, part, {
+            "group_id": f"scannet-scene{space}",
+            "partition": p,
+            "n_partitions": task.params["partitions"],
+            "partition_bounds": bounds,
+            "src_sha256": src_sha,
+            "file_type": "ply",
+            "n_source_points": n_src,
+            "n_dropped": n_bad if p == 0 else 0,  # counted once per scan
+            "up_axis": "z",
+            "axis_aligned": align is not None,
+            "color_source": "vertex",
+            "warnings": "; ".join(warnings),
+        }))
+    return ItemResult(NAME, task.relpath, task.fingerprint, task.params_hash, src_sha, rows=rows)

@@ -1,0 +1,1 @@
+"""TOML recipes, installed as the package data ``mov3d.pipelines`` (see mov3d/config.py)."""
