@@ -17,6 +17,7 @@ install: $(BIN)/.mov3d-installed
 
 demo: install
 	$(BIN)/mov3d ingest demo --work $(WORK)
+	$(BIN)/mov3d stats --work $(WORK)
 
 test: install
 	$(BIN)/python -m pytest -q

@@ -294,4 +294,53 @@ def ingest_demo_cmd(
     _report_ingest(summaries, strict)
 
 
+# ------------------------------------------------------------------------------------------ stats
+
+
+@cli.command("stats")
+@guarded
+def stats_cmd(
+    work: WorkOpt = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON instead of tables.")] = False,
+) -> None:
+    """What is in a build: clouds per source and variant, points per cloud, licences, failures."""
+    import json
+
+    from rich.table import Table
+
+    from mov3d.stats import summarize
+    from mov3d.store import WorkDir
+
+    wd = WorkDir.at(work)
+    if not wd.manifests.exists():
+        raise Mov3dError(f"no manifests under {wd.root}: run `mov3d ingest ...` first (or pass --work)")
+    s = summarize(wd)
+    if as_json:
+        console.print_json(json.dumps(s.to_dict()))
+        return
+    t = Table(title=f"clouds in {wd.root}")
+    for col in ("source", "variant", "clouds", "points min", "median", "max", "median extent"):
+        t.add_column(col, justify="left" if col in ("source", "variant") else "right")
+    for (src, var), n in sorted(s.clouds.items()):
+        lo, med, hi = s.points[(src, var)]
+        t.add_row(src, var or "-", str(n), str(lo), str(med), str(hi), f"{s.extent[(src, var)]:.2f}")
+    t.add_row("total", "", str(s.total_clouds), "", "", "", "")
+    console.print(t)
+    lt = Table(title="licences")
+    lt.add_column("licence")
+    lt.add_column("clouds", justify="right")
+    for lic, n in s.licenses.most_common():
+        lt.add_row(lic, str(n))
+    console.print(lt)
+    if s.failures:
+        ft = Table(title="failures")
+        for col in ("stage", "type", "count", "example"):
+            ft.add_column(col)
+        for (stage, et), n in sorted(s.failures.items()):
+            ft.add_row(stage, et, str(n), s.failure_examples[(stage, et)])
+        console.print(ft)
+    else:
+        console.print("no failures")
+
+
 app = cli

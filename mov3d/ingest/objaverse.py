@@ -186,8 +186,10 @@ def _ply_point_cloud(path: Path, n: int, seed: int) -> tuple[np.ndarray, np.ndar
     """A face-less PLY read through a memory map and down-sampled; None if the PLY has faces."""
     from plyfile import PlyData
 
+    from mov3d.ingest.scannet import _read_ply
+
     try:
-        ply = PlyData.read(str(path), mmap="r")
+        ply = _read_ply(path)
     except Exception as e:
         raise InputError("parse_error", f"unreadable PLY: {type(e).__name__}: {e}") from None
     names = [el.name for el in ply.elements]

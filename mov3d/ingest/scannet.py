@@ -78,7 +78,7 @@ def read_scannet_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
     if path.stat().st_size == 0:
         raise InputError("parse_error", "zero-byte PLY file")
     try:
-        ply = PlyData.read(str(path))
+        ply = _read_ply(path)
         v = ply["vertex"]
         xyz = np.stack([np.asarray(v[c], dtype=np.float64) for c in ("x", "y", "z")], axis=1)
         names = v.data.dtype.names
@@ -94,6 +94,14 @@ def read_scannet_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
     except Exception as e:  # plyfile raises several types for truncated or inconsistent files
         raise InputError("parse_error", f"unreadable PLY: {type(e).__name__}: {e}") from None
     return xyz, rgb
+
+
+def _read_ply(path: Path) -> PlyData:
+    """plyfile reads list properties one by one unless told their length: triangle faces read ~60x faster."""
+    try:
+        return PlyData.read(str(path), known_list_len={"face": {"vertex_indices": 3}})
+    except Exception:  # not all-triangle faces (or a damaged file): the general path decides
+        return PlyData.read(str(path))
 
 
 def grid_shape(partitions: int) -> tuple[int, int]:
