@@ -10,6 +10,8 @@ WORK   ?= mov3d-work
 $(BIN)/.mov3d-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
+	# the CPU build, from the local wheel: a bare `torch` would pull a multi-GB CUDA build
+	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[test]'
 	touch $@
 
@@ -17,6 +19,7 @@ install: $(BIN)/.mov3d-installed
 
 demo: install
 	$(BIN)/mov3d ingest demo --work $(WORK)
+	$(BIN)/mov3d render --work $(WORK) --views 5 --config demo
 	$(BIN)/mov3d stats --work $(WORK)
 
 test: install

@@ -294,6 +294,58 @@ def ingest_demo_cmd(
     _report_ingest(summaries, strict)
 
 
+# ------------------------------------------------------------------------------------------ render
+
+
+@cli.command("render")
+@guarded
+def render_cmd(
+    work: WorkOpt = None,
+    views: Annotated[Optional[int], typer.Option("--views", min=1, help="Number of views; 5 = the paper's top, front, back, left, right.", show_default=False)] = None,
+    view_set: Annotated[Optional[str], typer.Option("--view-set", help="Comma-separated view names, e.g. top,front,back,left,right,top_front_left (docs/cameras.md).", show_default=False)] = None,
+    size: Annotated[Optional[int], typer.Option("--size", min=8, max=256, help="Image side in pixels [default: 224].", show_default=False)] = None,
+    radius: Annotated[Optional[int], typer.Option("--radius", min=0, help="Splat radius in pixels [default: 1].", show_default=False)] = None,
+    val: Annotated[Optional[int], typer.Option("--val", min=0, help="Validation clouds, chosen by a hash of group_id [default: 1000, at most a tenth of the build].", show_default=False)] = None,
+    shard_size: Annotated[Optional[int], typer.Option("--shard-size", min=1, help="Samples per shard [default: 1000].", show_default=False)] = None,
+    config: ConfigOpt = None,
+    sets: SetOpt = None,
+    workers: WorkersOpt = None,
+    strict: StrictOpt = False,
+) -> None:
+    """Render every cloud into orthographic RGB + depth views and write WebDataset shards."""
+    from mov3d.render import parse_views
+    from mov3d.render.stage import RenderSpec, run_render, summary_lines
+    from mov3d.store import WorkDir
+
+    recipe = _recipe(config, sets, {"render.size": size, "render.radius": radius, "render.val": val,
+                                    "render.shard_size": shard_size})
+    r = recipe["render"]
+    try:
+        names = parse_views(view_set, views) if (view_set or views) else parse_views(r["views"])
+    except ValueError as e:
+        raise Mov3dError(str(e)) from None
+    spec = RenderSpec(views=names, size=int(r["size"]), radius=int(r["radius"]), margin=float(r["margin"]),
+                      background=tuple(int(v) for v in r["background"]), png_level=int(r["png_level"]))
+    wd = WorkDir.at(work)
+    if not wd.clouds_manifest.exists():
+        raise Mov3dError(f"no clouds manifest in {wd.root}: run `mov3d ingest ...` first (or pass --work)")
+    _log_to_work(wd, "render")
+    from mov3d.executor import make_executor
+
+    bar = _Bar("render")
+    bar.bar.unit = "cloud"
+    try:
+        s = run_render(wd, spec, n_val=int(r["val"]), shard_size=int(r["shard_size"]),
+                       executor=make_executor("local", workers or int(r["workers"])), progress=bar)
+    finally:
+        bar.close()
+    console.print(f"shards in {wd.shards}")
+    for line in summary_lines(s):
+        console.print(line)
+    if strict and s.n_failures:
+        raise typer.Exit(1)
+
+
 # ------------------------------------------------------------------------------------------ stats
 
 
@@ -302,8 +354,9 @@ def ingest_demo_cmd(
 def stats_cmd(
     work: WorkOpt = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON instead of tables.")] = False,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for pictures [default: WORK/stats].", show_default=False)] = None,
 ) -> None:
-    """What is in a build: clouds per source and variant, points per cloud, licences, failures."""
+    """What is in a build: clouds per source and variant, points per cloud, licences, failures; a contact sheet."""
     import json
 
     from rich.table import Table
@@ -332,6 +385,12 @@ def stats_cmd(
     for lic, n in s.licenses.most_common():
         lt.add_row(lic, str(n))
     console.print(lt)
+    shards = sorted(wd.shards.glob("*.tar")) if wd.shards.exists() else []
+    if shards:
+        from mov3d.stats.figures import contact_sheet
+
+        sheet = contact_sheet(shards, (out or wd.root / "stats") / "contact_sheet.png")
+        console.print(f"{len(shards)} shards; contact sheet: {sheet}")
     if s.failures:
         ft = Table(title="failures")
         for col in ("stage", "type", "count", "example"):

@@ -3,8 +3,11 @@
 A stage builds a stream of picklable tasks and a top-level function, and asks an executor for the
 results, in any order::
 
-    for result in executor.imap_unordered(fn, tasks):
+    for result in executor.imap_unordered(fn, tasks, on_progress=bar.update):
         ...  # the driver (this process) records results and writes manifests
+
+A task that covers many items (a render shard holds many clouds) calls ``report_progress(n)`` as it goes;
+the executor forwards those counts to ``on_progress`` in the driver, so progress bars move per item.
 
 The driver alone writes manifests, so an executor only has to run ``fn(task)`` somewhere and hand the
 return value back. ``LocalExecutor`` runs in-process (``workers=1``) or on a process pool with a bounded
@@ -29,13 +32,26 @@ class Executor(Protocol):
 
     workers: int
 
-    def imap_unordered(self, fn: Callable[[T], R], tasks: Iterable[T]) -> Iterator[R]: ...
+    def imap_unordered(self, fn: Callable[[T], R], tasks: Iterable[T],
+                       on_progress: Callable[[int], None] | None = None) -> Iterator[R]: ...
 
 
-def _init_worker() -> None:
+_reporter: Callable[[int], None] | None = None
+
+
+def report_progress(n: int = 1) -> None:
+    """Called by task code: ``n`` more items done (forwarded to the driver's ``on_progress``)."""
+    if _reporter is not None:
+        _reporter(n)
+
+
+def _init_worker(queue=None) -> None:
+    global _reporter
     # One process per core: keep BLAS/OpenMP pools from oversubscribing the machine.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+    if queue is not None:
+        _reporter = queue.put_nowait
 
 
 class LocalExecutor:
@@ -45,13 +61,29 @@ class LocalExecutor:
         self.workers = max(1, int(workers))
         self.in_flight = in_flight or 4 * self.workers
 
-    def imap_unordered(self, fn: Callable[[T], R], tasks: Iterable[T]) -> Iterator[R]:
+    def imap_unordered(self, fn: Callable[[T], R], tasks: Iterable[T],
+                       on_progress: Callable[[int], None] | None = None) -> Iterator[R]:
+        global _reporter
         if self.workers == 1:
-            for task in tasks:
-                yield fn(task)
+            previous, _reporter = _reporter, on_progress
+            try:
+                for task in tasks:
+                    yield fn(task)
+            finally:
+                _reporter = previous
             return
         ctx = mp.get_context("spawn")  # fork after threads (tqdm, pyarrow) is unsafe
-        with cf.ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker) as pool:
+        queue = ctx.Queue() if on_progress else None
+
+        def drain() -> None:
+            while queue is not None:
+                try:
+                    on_progress(queue.get_nowait())
+                except Exception:  # queue.Empty
+                    return
+
+        with cf.ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker,
+                                    initargs=(queue,)) as pool:
             pending: set[cf.Future[Any]] = set()
             it = iter(tasks)
             exhausted = False
@@ -62,8 +94,11 @@ class LocalExecutor:
                     except StopIteration:
                         exhausted = True
                 if not pending:
+                    drain()
                     return
-                done, pending = cf.wait(pending, return_when=cf.FIRST_COMPLETED)
+                done, pending = cf.wait(pending, timeout=0.2 if queue else None,
+                                        return_when=cf.FIRST_COMPLETED)
+                drain()
                 for fut in done:
                     yield fut.result()
 

@@ -9,7 +9,7 @@ def test_recipes_load_and_inherit_base():
     r = load_recipe("3dmov")
     assert r["targets"]["objaverse"] == 180000 and r["sources"]["scannet"]["partitions"] == 4
     d = load_recipe("demo")
-    assert d["sources"]["objaverse"]["points"] == 20000
+    assert d["sources"]["objaverse"]["points"] == 40000
     assert d["sources"]["objaverse"]["up_axis"]["stl"] == "z"  # from base
 
 

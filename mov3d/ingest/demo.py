@@ -163,7 +163,7 @@ def _room(rng: np.random.Generator) -> trimesh.Trimesh:
     def add(extents, center, color):
         b = trimesh.creation.box(extents=extents)
         b.apply_translation(center)
-        b = b.subdivide_to_size(0.12)  # enough vertices to be a scan-like cloud
+        b = b.subdivide_to_size(0.05)  # dense enough to look like a scan at 224 px
         pieces.append((b, color))
     add([L, W, 0.05], [L / 2, W / 2, -0.025], np.array([150, 120, 90], np.uint8))
     wall = np.array([220, 220, 210], np.uint8)
@@ -190,7 +190,7 @@ def _scan_bytes(room: trimesh.Trimesh, rng: np.random.Generator) -> tuple[bytes,
     t = np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), 0.0])
     scan_from_room = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
     scan_from_room[:3, 3] = t
-    v = trimesh.transform_points(room.vertices, scan_from_room) + rng.normal(0, 0.003, size=room.vertices.shape)
+    v = trimesh.transform_points(room.vertices, scan_from_room) + rng.normal(0, 0.01, size=room.vertices.shape)
     col = np.asarray(room.visual.vertex_colors)[:, :3]
     vertex = np.empty(len(v), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"),
                                      ("blue", "u1"), ("alpha", "u1")])

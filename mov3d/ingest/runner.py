@@ -25,7 +25,8 @@ from mov3d.ingest.common import Task, failure, params_hash
 from mov3d.ingest.state import IngestState, ItemResult
 from mov3d.store.atomic import clean_temporaries
 from mov3d.store.layout import WorkDir
-from mov3d.store.manifest import CLOUDS_SCHEMA, FAILURES_SCHEMA, write_manifest
+from mov3d.store.failures import merge_failures, write_stage_failures
+from mov3d.store.manifest import CLOUDS_SCHEMA, write_manifest
 
 log = logging.getLogger(__name__)
 
@@ -156,7 +157,8 @@ def write_manifests(work: WorkDir, state: IngestState) -> tuple[int, bool]:
             yield row
 
     a = write_manifest(work.clouds_manifest, rows(), CLOUDS_SCHEMA)
-    b = write_manifest(work.failures_manifest, state.iter_failure_rows(), FAILURES_SCHEMA)
+    write_stage_failures(work, "ingest", state.iter_failure_rows())
+    b = merge_failures(work)
     return count, a or b
 
 

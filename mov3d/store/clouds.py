@@ -81,9 +81,9 @@ def write_cloud(path: str | os.PathLike, cloud: Cloud) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
-def read_cloud(path: str | os.PathLike) -> Cloud:
-    """Read a cloud file (never with pickles allowed)."""
-    with np.load(Path(path), allow_pickle=False) as z:
+def read_cloud(path) -> Cloud:
+    """Read a cloud file (a path or a binary file object; never with pickles allowed)."""
+    with np.load(Path(path) if isinstance(path, (str, os.PathLike)) else path, allow_pickle=False) as z:
         labels = {k: z[k] for k in _LABEL_KEYS if k in z.files}
         return Cloud(z["xyz"], z["rgb"], labels)
 

@@ -1,0 +1,88 @@
+"""Stage 2, render: coloured clouds -> orthographic RGB + depth views (a library the policy reuses).
+
+    rendered = render_views(xyz, rgb, views=("top", "front", "back", "left", "right"), size=224)
+    rendered.rgb      # [V, S, S, 3] uint8
+    rendered.depth    # [V, S, S] uint16, 0 = empty (see cameras.py for the encoding)
+    rendered.cameras  # per view: name, 4x4 world_to_view, cube centre/half-extent, size, radius, ...
+    xyz = unproject(rendered.depth[0], rendered.cameras[0])   # pixels back to world points
+
+Camera conventions are in ``mov3d.render.cameras`` and docs/cameras.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from mov3d.render.cameras import PAPER_VIEWS, VIEW_ROTATIONS, Cube, camera_dict, normalise, parse_views, unproject
+from mov3d.render.splat import images_from_keys, zbuffer_keys
+
+DEFAULT_SIZE = 224
+DEFAULT_RADIUS = 1
+DEFAULT_MARGIN = 0.05
+DEFAULT_BACKGROUND = (0, 0, 0)
+
+
+@dataclass
+class Rendered:
+    rgb: np.ndarray  # [V, S, S, 3] uint8
+    depth: np.ndarray  # [V, S, S] uint16
+    cameras: list[dict]
+    views: tuple[str, ...]
+
+
+def render_views(
+    xyz: np.ndarray,
+    rgb: np.ndarray,
+    views: Sequence[str] = PAPER_VIEWS,
+    size: int = DEFAULT_SIZE,
+    bounds: Sequence[float] | None = None,
+    radius: int = DEFAULT_RADIUS,
+    margin: float = DEFAULT_MARGIN,
+    background: Sequence[int] = DEFAULT_BACKGROUND,
+) -> Rendered:
+    """Render a coloured cloud into orthographic views sharing one cube.
+
+    Args:
+        xyz: (N, 3) world points, z up. rgb: (N, 3) uint8.
+        views: view names (``cameras.VIEW_ROTATIONS``); default the paper's five.
+        size: image side in pixels.
+        bounds: scene mode — fixed workspace ``[xmin, ymin, zmin, xmax, ymax, zmax]``; points outside are
+            dropped and the cube is the one around the bounds (not the cloud). None: the cloud's own cube.
+        radius: splat radius in pixels (square of side 2r+1); 0 = one pixel per point.
+        margin: relative margin of the per-cloud cube.
+        background: RGB of empty pixels.
+    Returns:
+        ``Rendered`` with rgb [V,S,S,3] uint8, depth [V,S,S] uint16 (0 = empty) and per-view camera dicts.
+    """
+    views = tuple(views)
+    for v in views:
+        if v not in VIEW_ROTATIONS:
+            raise ValueError(f"unknown view {v!r}; known: {', '.join(VIEW_ROTATIONS)}")
+    xyz = np.asarray(xyz, np.float32).reshape(-1, 3)
+    rgb = np.asarray(rgb, np.uint8).reshape(-1, 3)
+    if bounds is not None:
+        b = np.asarray(bounds, np.float32).reshape(2, 3)
+        keep = ((xyz >= b[0]) & (xyz <= b[1])).all(axis=1)
+        xyz, rgb = xyz[keep], rgb[keep]
+        cube = Cube.from_bounds(bounds)
+        xt = np.ascontiguousarray(xyz.T)
+    else:
+        if len(xyz) == 0:
+            raise ValueError("cannot render an empty cloud")
+        xt = np.ascontiguousarray(xyz.T)  # [3, N]: every pass below reads contiguous rows
+        cube = Cube.around(xt, margin)
+    bg = np.asarray(background, np.uint8)
+    images = np.empty((len(views), size, size, 3), np.uint8)
+    depths = np.empty((len(views), size, size), np.uint16)
+    keys = zbuffer_keys(xyz, views, cube, size, normalise(xt, cube, transposed=True))
+    rgb_ext = np.concatenate([rgb, bg[None]])  # the last row colours empty pixels
+    for i, v in enumerate(views):
+        images[i], depths[i] = images_from_keys(keys[v], rgb_ext, radius)
+    cams = [camera_dict(v, cube, size, radius, bg) for v in views]
+    return Rendered(images, depths, cams, views)
+
+
+__all__ = ["PAPER_VIEWS", "VIEW_ROTATIONS", "Cube", "Rendered", "parse_views", "render_views", "unproject"]

@@ -1,0 +1,342 @@
+"""The render stage: every cloud in ``clouds.parquet`` -> five views -> WebDataset shards + manifests.
+
+Plan (driver, deterministic):
+
+1. Validation split by group: groups (ScanNet spaces, else the sample) ordered by sha256(group_id); whole
+   groups join ``val`` in that order until it holds at least ``min(val, max(1, clouds // 10))`` clouds
+   (so a tiny build keeps most clouds for training). Everything else is ``train``.
+2. Within a split, samples are ordered by sha256(sample_id) — sources mix across shards — and cut into
+   shards of ``shard_size``: ``{split}-{NNNNNN}.tar``.
+
+Work (executor, one task per shard): read each cloud (its sha256 checked against the manifest), render
+its views, encode PNGs, write the tar to a temporary name, rename it into place. A shard whose tar and
+record (``WORK/state/render/<shard>.json``: spec hash, content hash, size, sha256) match is skipped, so a
+killed render continues where it stopped and the result is byte-identical to an uninterrupted run.
+
+Outputs: ``WORK/shards/{split}-NNNNNN.tar``, ``WORK/shards/{split}.wids.json``,
+``WORK/manifests/shards.parquet``, ``WORK/manifests/splits.parquet``; per-sample failures (e.g. an empty
+cloud) become failures rows (stage ``render``) and the sample is left out of its shard.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from mov3d import SCHEMA_VERSION
+from mov3d.errors import Mov3dError
+from mov3d.executor import Executor, LocalExecutor, report_progress
+from mov3d.store.atomic import atomic_write_bytes, clean_temporaries
+from mov3d.store.failures import merge_failures, write_stage_failures
+from mov3d.store.layout import WorkDir
+from mov3d.store.manifest import write_manifest
+
+log = logging.getLogger(__name__)
+
+RENDER_CODE_VERSION = 1
+
+SHARDS_SCHEMA = pa.schema([
+    ("shard", pa.string()), ("split", pa.string()), ("samples", pa.int64()), ("bytes", pa.int64()),
+    ("sha256", pa.string()), ("spec_hash", pa.string()), ("schema_version", pa.int32()),
+])
+SPLITS_SCHEMA = pa.schema([
+    ("sample_id", pa.string()), ("split", pa.string()), ("shard", pa.string()), ("index", pa.int64()),
+    ("schema_version", pa.int32()),
+])
+
+
+@dataclass(frozen=True)
+class RenderSpec:
+    """Everything that determines a shard's bytes besides its clouds."""
+
+    views: tuple[str, ...] = ("top", "front", "back", "left", "right")
+    size: int = 224
+    radius: int = 1
+    margin: float = 0.05
+    background: tuple[int, int, int] = (0, 0, 0)
+    png_level: int = 1
+
+    def to_dict(self) -> dict:
+        return {"views": list(self.views), "size": self.size, "radius": self.radius, "margin": self.margin,
+                "background": list(self.background),
+                "png": {"encoder": "opencv", "compression": self.png_level, "strategy": "rle", "filter": "up"}}
+
+    @property
+    def hash(self) -> str:
+        doc = {"spec": self.to_dict(), "code": RENDER_CODE_VERSION, "schema": SCHEMA_VERSION}
+        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+
+
+@dataclass(frozen=True)
+class ShardTask:
+    name: str  # e.g. train-000000
+    split: str
+    rows: list  # manifest rows of its samples, in shard order
+    clouds_dir: str
+    shards_dir: str
+    spec: RenderSpec
+    content_hash: str
+
+
+@dataclass
+class ShardResult:
+    name: str
+    split: str
+    sample_ids: list
+    bytes: int
+    sha256: str
+    failures: list
+    spec_hash: str
+    content_hash: str
+
+    def record(self) -> dict:
+        return dict(self.__dict__)
+
+
+@dataclass
+class RenderSummary:
+    clouds: int = 0  # rendered in this run
+    shards_written: int = 0
+    shards_skipped: int = 0
+    samples: Counter = field(default_factory=Counter)  # split -> samples in shards
+    failures: Counter = field(default_factory=Counter)
+    failure_examples: dict = field(default_factory=dict)
+    seconds: float = 0.0
+
+    @property
+    def n_failures(self) -> int:
+        return sum(self.failures.values())
+
+
+def _h(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+# ---------------------------------------------------------------------------------------------- planning
+
+
+def assign_splits(sample_ids: list[str], group_ids: list[str], n_val: int) -> dict[str, str]:
+    """sample_id -> "train"|"val": whole groups, in sha256(group_id) order, until val holds enough clouds."""
+    total = len(sample_ids)
+    target = min(n_val, max(1, total // 10)) if total >= 2 and n_val > 0 else 0
+    members: dict[str, list[str]] = {}
+    for s, g in zip(sample_ids, group_ids):
+        members.setdefault(g or s, []).append(s)
+    split = {s: "train" for s in sample_ids}
+    count = 0
+    for g in sorted(members, key=_h):
+        if count >= target:
+            break
+        for s in members[g]:
+            split[s] = "val"
+        count += len(members[g])
+    return split
+
+
+def plan_shards(work: WorkDir, spec: RenderSpec, n_val: int, shard_size: int) -> list[ShardTask]:
+    if not work.clouds_manifest.exists():
+        raise Mov3dError(f"no {work.clouds_manifest}: run `mov3d ingest ...` first (or pass --work)")
+    if shard_size < 1:
+        raise Mov3dError("--shard-size must be at least 1")
+    table = pq.read_table(work.clouds_manifest)
+    rows = table.to_pylist()
+    split = assign_splits([r["sample_id"] for r in rows], [r["group_id"] for r in rows], n_val)
+    tasks = []
+    for name in ("train", "val"):
+        part = sorted((r for r in rows if split[r["sample_id"]] == name), key=lambda r: _h(r["sample_id"]))
+        for k in range(0, len(part), shard_size):
+            chunk = part[k:k + shard_size]
+            content = _h("\n".join(f"{r['sample_id']}:{r['cloud_sha256']}" for r in chunk))
+            tasks.append(ShardTask(f"{name}-{k // shard_size:06d}", name, chunk, str(work.clouds),
+                                   str(work.shards), spec, content))
+    return tasks
+
+
+# ---------------------------------------------------------------------------------------------- work
+
+
+def _png(img: np.ndarray, level: int) -> bytes:
+    import cv2
+
+    params = [cv2.IMWRITE_PNG_COMPRESSION, level, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
+              cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_UP]
+    if img.ndim == 3:
+        img = img[..., ::-1]  # RGB -> BGR for OpenCV
+    ok, buf = cv2.imencode(".png", np.ascontiguousarray(img), params)
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return buf.tobytes()
+
+
+class RenderFailure(Exception):
+    def __init__(self, error_type: str, message: str):
+        super().__init__(message)
+        self.error_type, self.message = error_type, message
+
+
+def load_checked_cloud(clouds_dir: Path, row: dict):
+    """The row's cloud, verified against the manifest (sha256, finite, non-empty)."""
+    from mov3d.store.clouds import read_cloud
+
+    path = clouds_dir / row["cloud_path"]
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        raise RenderFailure("missing_file", f"cloud file {row['cloud_path']} is missing") from None
+    if hashlib.sha256(data).hexdigest() != row["cloud_sha256"]:
+        raise RenderFailure("sha256_mismatch", f"cloud file {row['cloud_path']} does not match its manifest sha256")
+    try:
+        import io
+
+        cloud = read_cloud(io.BytesIO(data))
+    except Exception as e:
+        raise RenderFailure("parse_error", f"unreadable cloud file: {type(e).__name__}: {e}") from None
+    if len(cloud) == 0:
+        raise RenderFailure("empty", "cloud has no points")
+    if not np.isfinite(cloud.xyz).all():
+        raise RenderFailure("invalid_value", "cloud has non-finite coordinates")
+    return cloud
+
+
+def sample_members(row: dict, split: str, cloud, spec: RenderSpec) -> list[tuple[str, bytes]]:
+    """The tar members of one sample, in their fixed order."""
+    from mov3d.render import render_views
+
+    out = render_views(cloud.xyz, cloud.rgb, views=spec.views, size=spec.size, radius=spec.radius,
+                       margin=spec.margin, background=spec.background)
+    sid = row["sample_id"]
+    meta = {"schema_version": SCHEMA_VERSION, "sample_id": sid, "split": split, "manifest": row,
+            "render": {**spec.to_dict(), "spec_hash": spec.hash}, "views": out.cameras}
+    members = [(f"{sid}.json", json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())]
+    for i, v in enumerate(spec.views):
+        members.append((f"{sid}.{v}.png", _png(out.rgb[i], spec.png_level)))
+        members.append((f"{sid}.{v}.depth.png", _png(out.depth[i], spec.png_level)))
+    return members
+
+
+def render_shard(task: ShardTask) -> ShardResult:
+    """Render one shard (runs in a worker)."""
+    from mov3d.shards.writer import TarShardWriter
+
+    clouds_dir = Path(task.clouds_dir)
+    failures, ids = [], []
+    with TarShardWriter(Path(task.shards_dir) / f"{task.name}.tar") as w:
+        for row in task.rows:
+            try:
+                cloud = load_checked_cloud(clouds_dir, row)
+                members = sample_members(row, task.split, cloud, task.spec)
+            except RenderFailure as e:
+                failures.append({"path": row["source_id"], "source": row["source"], "stage": "render",
+                                 "error_type": e.error_type, "message": f"{row['sample_id']}: {e.message}"})
+            except Exception as e:  # never lose the shard for one bad sample
+                failures.append({"path": row["source_id"], "source": row["source"], "stage": "render",
+                                 "error_type": "error", "message": f"{row['sample_id']}: {type(e).__name__}: {e}"})
+            else:
+                for name, data in members:
+                    w.add(name, data)
+                ids.append(row["sample_id"])
+            report_progress(1)
+        size, sha = w.close()
+    return ShardResult(task.name, task.split, ids, size, sha, failures, task.spec.hash, task.content_hash)
+
+
+# ---------------------------------------------------------------------------------------------- driver
+
+
+def _record_path(work: WorkDir, name: str) -> Path:
+    return work.state / "render" / f"{name}.json"
+
+
+def _is_done(work: WorkDir, task: ShardTask) -> dict | None:
+    rec_path = _record_path(work, task.name)
+    tar = work.shards / f"{task.name}.tar"
+    try:
+        rec = json.loads(rec_path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+    ok = (rec.get("spec_hash") == task.spec.hash and rec.get("content_hash") == task.content_hash
+          and tar.exists() and tar.stat().st_size == rec.get("bytes"))
+    return rec if ok else None
+
+
+def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: int = 1000,
+               executor: Executor | None = None, progress=None) -> RenderSummary:
+    """Render every cloud of ``work`` into shards (resumable, deterministic)."""
+    from mov3d.shards.writer import write_wids_index
+
+    t0 = time.perf_counter()
+    executor = executor or LocalExecutor(1)
+    summary = RenderSummary()
+    tasks = plan_shards(work, spec, n_val, shard_size)
+    work.shards.mkdir(parents=True, exist_ok=True)
+    clean_temporaries(work.shards)
+    records: dict[str, dict] = {}
+    todo = []
+    for t in tasks:
+        rec = _is_done(work, t)
+        if rec is None:
+            todo.append(t)
+        else:
+            records[t.name] = rec
+            summary.shards_skipped += 1
+    if progress is not None:
+        progress.set_total(sum(len(t.rows) for t in todo))
+    log.info("render: %d shards planned, %d already done, %d clouds to render on %d worker(s)", len(tasks),
+             summary.shards_skipped, sum(len(t.rows) for t in todo), executor.workers)
+    on_progress = progress.update if progress is not None else None
+    for res in executor.imap_unordered(render_shard, todo, on_progress=on_progress):
+        rec = res.record()
+        atomic_write_bytes(_record_path(work, res.name), json.dumps(rec, sort_keys=True).encode())
+        records[res.name] = rec
+        summary.shards_written += 1
+        summary.clouds += len(res.sample_ids)
+    _remove_stale(work, {t.name for t in tasks})
+    # manifests, in plan order
+    shard_rows, split_rows, fail_rows = [], [], []
+    for t in tasks:
+        rec = records[t.name]
+        shard_rows.append({"shard": f"{t.name}.tar", "split": t.split, "samples": len(rec["sample_ids"]),
+                           "bytes": rec["bytes"], "sha256": rec["sha256"], "spec_hash": rec["spec_hash"]})
+        split_rows += [{"sample_id": s, "split": t.split, "shard": f"{t.name}.tar", "index": i}
+                       for i, s in enumerate(rec["sample_ids"])]
+        summary.samples[t.split] += len(rec["sample_ids"])
+        for f in rec["failures"]:
+            fail_rows.append(f)
+            summary.failures[f["error_type"]] += 1
+            summary.failure_examples.setdefault(f["error_type"], f"{f['path']}: {f['message']}")
+    write_manifest(work.manifests / "shards.parquet", shard_rows, SHARDS_SCHEMA)
+    write_manifest(work.manifests / "splits.parquet", sorted(split_rows, key=lambda r: r["sample_id"]), SPLITS_SCHEMA)
+    for split in ("train", "val"):
+        listed = [{"url": r["shard"], "nsamples": r["samples"], "filesize": r["bytes"], "sha256": r["sha256"]}
+                  for r in shard_rows if r["split"] == split and r["samples"] > 0]
+        write_wids_index(work.shards / f"{split}.wids.json", split, listed)
+    write_stage_failures(work, "render", fail_rows)
+    merge_failures(work)
+    summary.seconds = time.perf_counter() - t0
+    return summary
+
+
+def _remove_stale(work: WorkDir, keep: set[str]) -> None:
+    """Shards (and their records) of an earlier plan that this plan no longer has."""
+    for tar in work.shards.glob("*-*.tar"):
+        if tar.stem not in keep:
+            tar.unlink()
+            _record_path(work, tar.stem).unlink(missing_ok=True)
+
+
+def summary_lines(s: RenderSummary) -> list[str]:
+    lines = [f"render: {s.clouds} clouds rendered into {s.shards_written} shards ({s.shards_skipped} shards already "
+             f"done); train {s.samples['train']} / val {s.samples['val']} samples; {s.n_failures} failures "
+             f"({s.seconds:.1f}s)"]
+    for et, n in sorted(s.failures.items()):
+        lines.append(f"  {n} × {et}  e.g. {s.failure_examples[et]}")
+    return lines
