@@ -4,6 +4,8 @@ PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 WORK   ?= mov3d-work
+# a second `make demo` continues the finished tiny pretraining run instead of refusing to overwrite it
+RESUME  = $(if $(wildcard $(WORK)/runs/pretrain-tiny/checkpoints/last.pt),--resume,)
 
 .PHONY: demo test install clean
 
@@ -20,6 +22,7 @@ install: $(BIN)/.mov3d-installed
 demo: install
 	$(BIN)/mov3d ingest demo --work $(WORK)
 	$(BIN)/mov3d render --work $(WORK) --views 5 --config demo
+	$(BIN)/mov3d train pretrain --work $(WORK) --config pretrain_tiny --out $(WORK)/runs/pretrain-tiny $(RESUME)
 	$(BIN)/mov3d stats --work $(WORK)
 
 test: install

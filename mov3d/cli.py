@@ -31,6 +31,8 @@ cli = typer.Typer(
 ingest_cli = typer.Typer(help="Turn real 3D sources into the cloud store and its Parquet manifests.",
                          no_args_is_help=True)
 cli.add_typer(ingest_cli, name="ingest")
+train_cli = typer.Typer(help="Pretrain GeoLink on shards; finetune a policy on demonstrations.", no_args_is_help=True)
+cli.add_typer(train_cli, name="train")
 
 console = Console(highlight=False, soft_wrap=True)
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -344,6 +346,49 @@ def render_cmd(
         console.print(line)
     if strict and s.n_failures:
         raise typer.Exit(1)
+
+
+# ------------------------------------------------------------------------------------------ train
+
+
+@train_cli.command("pretrain")
+@guarded
+def train_pretrain(
+    work: WorkOpt = None,
+    config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe name or .toml path [default: pretrain_geolink; pretrain_tiny for a CPU demo].", show_default=False)] = None,
+    shards: Annotated[Optional[str], typer.Option("--shards", help="Folder written by `mov3d render`, or a shard URL pattern (pipe:/brace) [default: WORK/shards].", show_default=False)] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Run folder [default: WORK/runs/pretrain-<recipe>].", show_default=False)] = None,
+    sets: SetOpt = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint (same data order, same RNG).")] = False,
+    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps (overrides the recipe).", show_default=False)] = None,
+) -> None:
+    """Pretrain the GeoLink encoder (or an ablation) on WebDataset shards; writes checkpoints, TensorBoard logs,
+    reconstructions and RUN/encoder.safetensors."""
+    from mov3d.store import WorkDir
+    from mov3d.train.pretrain import run_pretrain
+
+    name = config or "pretrain_geolink"
+    recipe = _recipe(name, sets)
+    wd = WorkDir.at(work)
+    shard_spec = shards or str(wd.shards)
+    if not shards and not wd.shards.exists():
+        raise Mov3dError(f"no shards at {wd.shards}: run `mov3d render` first, or pass --shards")
+    run = out or wd.root / "runs" / f"pretrain-{Path(name).stem.removeprefix('pretrain_')}"
+    if run.exists() and (run / "checkpoints" / "last.pt").exists() and not resume:
+        raise Mov3dError(f"{run} already holds a run: pass --resume to continue it, or --out for a new one")
+    bar = _Bar("pretrain")
+    bar.bar.unit = "step"
+    try:
+        s = run_pretrain(shard_spec, run, recipe, resume=resume, progress=bar, max_steps=max_steps)
+    finally:
+        bar.close()
+    if s.first_loss is None:
+        console.print(f"pretrain: the run is complete ({s.steps} steps); nothing to do")
+    else:
+        console.print(f"pretrain: steps {s.start_step} -> {s.steps}; loss {s.first_loss:.4f} -> {s.last_loss:.4f}; "
+                      f"{s.samples_per_s:.1f} samples/s; {s.corrupt} corrupt samples skipped")
+    console.print(f"run folder: {run}  (TensorBoard: tensorboard --logdir {run / 'tb'})")
+    console.print(f"encoder: {s.encoder}")
 
 
 # ------------------------------------------------------------------------------------------ stats

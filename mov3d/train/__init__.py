@@ -1,0 +1,1 @@
+"""Stage 3-4 training: ``pretrain`` (GeoLink on shards) and, later, ``finetune`` (the policy)."""

@@ -1,0 +1,117 @@
+"""GeoLink: every loss term has a gradient, ablation switches change the graph, any number of views."""
+
+import pytest
+import torch
+
+from mov3d.models import GeoLinkConfig, geolink_tiny
+from mov3d.models.geolink import GeoLink, _nearest_known_view
+
+V5 = ("top", "front", "back", "left", "right")
+
+
+def _x(b=2, v=5, s=112, seed=0):
+    return torch.randn(b, v, 3, s, s, generator=torch.Generator().manual_seed(seed))
+
+
+@pytest.mark.parametrize("term", ["corr", "etl_patch", "etl_mask", "intra", "inter"])
+def test_each_loss_term_has_finite_nonzero_encoder_gradient(term):
+    torch.manual_seed(0)
+    m = geolink_tiny()
+    out = m(_x(), V5, generator=torch.Generator().manual_seed(1))
+    out[term].backward()
+    for name in ("patch_embed.proj.weight", "blocks.0.attn.q.weight"):
+        g = dict(m.named_parameters())[name].grad
+        assert g is not None and torch.isfinite(g).all() and g.abs().sum() > 0, (term, name)
+
+
+def test_loss_is_the_weighted_sum_with_paper_weights():
+    m = geolink_tiny()
+    out = m(_x(), V5, generator=torch.Generator().manual_seed(0))
+    w = {"corr": 1.0, "etl_patch": 0.5, "etl_mask": 0.1, "intra": 1.0, "inter": 0.5}
+    assert m.loss_weights() == w
+    assert torch.allclose(out["loss"], sum(w[k] * out[k] for k in w))
+
+
+def test_mae_star_has_no_hyperbolic_parameters_or_terms():
+    m = geolink_tiny(hyperbolic=False)
+    names = {n for n, _ in m.named_parameters()}
+    assert not {"log_curv", "log_alpha"} & names
+    out = m(_x(), V5, generator=torch.Generator().manual_seed(0))
+    assert not {"corr", "corr_paper", "etl_patch", "etl_mask"} & set(out)
+    assert torch.allclose(out["loss"], out["intra"] + 0.5 * out["inter"])
+
+
+@pytest.mark.parametrize("zeroed,module", [("w_corr", None), ("w_etl_patch", None), ("w_etl_mask", None),
+                                           ("w_inter", "cross_blocks"), ("w_intra", None)])
+def test_a_zero_weight_removes_its_term_from_the_graph(zeroed, module):
+    m = geolink_tiny(**{zeroed: 0.0})
+    out = m(_x(), V5, generator=torch.Generator().manual_seed(0))
+    term = zeroed[2:]
+    assert term not in out
+    out["loss"].backward()
+    if module:  # nothing of the inter decoder took part
+        assert all(p.grad is None for p in getattr(m, module).parameters())
+
+
+@pytest.mark.parametrize("v", [3, 5, 7])
+def test_forward_backward_with_any_number_of_views(v):
+    views = ("top", "front", "back", "left", "right", "top_front_left", "bottom")[:v]
+    m = geolink_tiny()
+    out = m(_x(v=v), views, generator=torch.Generator().manual_seed(0))
+    out["loss"].backward()
+    assert torch.isfinite(out["loss"])
+    enc = m.encode(_x(b=1, v=v), views)
+    assert enc["patches"].shape == (1, v, 49, 96) and enc["cls"].shape == (1, v, 96)
+
+
+def test_unseen_views_use_the_nearest_rotation_and_can_be_added():
+    assert _nearest_known_view("bottom", list(V5)) == "back"  # 90 deg about x away; top is 180 deg away
+    assert _nearest_known_view("top_front_left", list(V5)) in ("top", "front", "left")
+    m = geolink_tiny()
+    row = m.view_indices(["top_front_left"])
+    assert int(row) in (m.view_names.index("top"), m.view_names.index("front"), m.view_names.index("left"))
+    before = m.view_embed.data.clone()
+    m.add_views(["top_front_left"])
+    assert m.view_embed.shape[0] == 6 and torch.equal(m.view_embed.data[5], before[int(row)])
+    assert m.view_indices(["top_front_left"]).item() == 5
+
+
+def test_masking_is_independent_per_view_and_75_percent():
+    m = geolink_tiny()
+    x = m.embed_views(_x(), V5)
+    _, mask, _ = m.random_masking(x, torch.Generator().manual_seed(0))
+    assert mask.shape == (10, 49)
+    assert (mask.sum(1) == 37).all()  # round(49 * 0.75) masked, 12 visible
+    assert len({tuple(r.tolist()) for r in mask}) == 10  # every view its own mask
+
+
+def test_curvature_and_scale_are_clamped():
+    m = geolink_tiny(curv_init=1.0)
+    with torch.no_grad():
+        m.log_curv.fill_(10.0)
+        m.log_alpha.fill_(3.0)
+    assert float(m.curv) == pytest.approx(10.0) and float(m.alpha) == pytest.approx(1.0)
+
+
+def test_paper_size_config():
+    cfg = GeoLinkConfig()
+    assert (cfg.embed_dim, cfg.depth, cfg.num_heads, cfg.decoder_dim, cfg.decoder_depth, cfg.patch_size) == \
+        (768, 8, 8, 512, 2, 16)
+    assert GeoLink(GeoLinkConfig(depth=1)).num_patches == 196  # 14 x 14 at 224 px
+
+
+def test_no_nan_under_bf16_autocast_on_cpu_for_200_steps():
+    torch.manual_seed(0)
+    m = geolink_tiny(img_size=32, patch_size=8, embed_dim=32, depth=1, num_heads=2, decoder_dim=32,
+                     decoder_heads=2, topk=3)
+    opt = torch.optim.AdamW(m.parameters(), lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+    x = torch.randn(4, 5, 3, 32, 32, generator=g)
+    for _ in range(200):
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            out = m(x, V5, generator=g)
+        assert torch.isfinite(out["loss"]) and torch.isfinite(out["corr_paper"])
+        opt.zero_grad()
+        out["loss"].backward()
+        assert all(torch.isfinite(p.grad).all() for p in m.parameters() if p.grad is not None)
+        opt.step()
