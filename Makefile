@@ -6,6 +6,8 @@ BIN    := $(VENV)/bin
 WORK   ?= mov3d-work
 # a second `make demo` continues the finished tiny pretraining run instead of refusing to overwrite it
 RESUME  = $(if $(wildcard $(WORK)/runs/pretrain-tiny/checkpoints/last.pt),--resume,)
+FT_RESUME = $(if $(wildcard $(WORK)/runs/finetune-tiny/checkpoints/last.pt),--resume,)
+DEMO_TASKS = reach-v3,button-press-v3
 
 .PHONY: demo test install clean
 
@@ -23,6 +25,11 @@ demo: install
 	$(BIN)/mov3d ingest demo --work $(WORK)
 	$(BIN)/mov3d render --work $(WORK) --views 5 --config demo
 	$(BIN)/mov3d train pretrain --work $(WORK) --config pretrain_tiny --out $(WORK)/runs/pretrain-tiny $(RESUME)
+	$(BIN)/mov3d demos generate --sim metaworld --tasks $(DEMO_TASKS) --episodes 4 --out $(WORK)/demos
+	$(BIN)/mov3d train finetune --config finetune_tiny --demos $(WORK)/demos \
+	    --encoder $(WORK)/runs/pretrain-tiny/encoder.safetensors --out $(WORK)/runs/finetune-tiny $(FT_RESUME)
+	$(BIN)/mov3d eval --sim metaworld --policy $(WORK)/runs/finetune-tiny --tasks $(DEMO_TASKS) --episodes 4 \
+	    --out $(WORK)/eval
 	$(BIN)/mov3d stats --work $(WORK)
 
 test: install

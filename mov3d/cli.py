@@ -33,6 +33,12 @@ ingest_cli = typer.Typer(help="Turn real 3D sources into the cloud store and its
 cli.add_typer(ingest_cli, name="ingest")
 train_cli = typer.Typer(help="Pretrain GeoLink on shards; finetune a policy on demonstrations.", no_args_is_help=True)
 cli.add_typer(train_cli, name="train")
+demos_cli = typer.Typer(help="Demonstrations: generate them in Meta-World, or inspect a folder (mov3d's or RLBench's).",
+                        no_args_is_help=True)
+cli.add_typer(demos_cli, name="demos")
+
+TasksOpt = Annotated[str, typer.Option("--tasks", help="Comma-separated Meta-World tasks.")]
+DEFAULT_TASKS = "reach-v3,button-press-v3,drawer-open-v3,pick-place-v3"
 
 console = Console(highlight=False, soft_wrap=True)
 err_console = Console(stderr=True, highlight=False, soft_wrap=True)
@@ -389,6 +395,124 @@ def train_pretrain(
                       f"{s.samples_per_s:.1f} samples/s; {s.corrupt} corrupt samples skipped")
     console.print(f"run folder: {run}  (TensorBoard: tensorboard --logdir {run / 'tb'})")
     console.print(f"encoder: {s.encoder}")
+
+
+@train_cli.command("finetune")
+@guarded
+def train_finetune(
+    demos: Annotated[Path, typer.Option("--demos", help="Demonstrations folder (mov3d demos generate, or RLBench episodes).")],
+    encoder: Annotated[str, typer.Option("--encoder", help="RUN/encoder.safetensors, scratch (random GeoLink), or none.")] = "none",
+    work: WorkOpt = None,
+    config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe [default: finetune_metaworld; finetune_tiny on a CPU].", show_default=False)] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Run folder [default: WORK/runs/finetune-<encoder>].", show_default=False)] = None,
+    sets: SetOpt = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")] = False,
+    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps.", show_default=False)] = None,
+) -> None:
+    """Train the RVT-style multiview policy (fused with a GeoLink encoder, a random one, or none) on demos."""
+    from mov3d.store import WorkDir
+    from mov3d.train.finetune import run_finetune
+
+    recipe = _recipe(config or "finetune_metaworld", sets)
+    wd = WorkDir.at(work)
+    tag = "pretrained" if encoder not in ("none", "scratch") else encoder
+    run = out or wd.root / "runs" / f"finetune-{tag}"
+    if (run / "checkpoints" / "last.pt").exists() and not resume:
+        raise Mov3dError(f"{run} already holds a run: pass --resume to continue it, or --out for a new one")
+    bar = _Bar("finetune")
+    bar.bar.unit = "step"
+    try:
+        s = run_finetune(demos, run, recipe, encoder, resume=resume, progress=bar, max_steps=max_steps)
+    finally:
+        bar.close()
+    if s.losses:
+        console.print(f"finetune: steps {s.start_step} -> {s.steps}; loss {s.losses[0][1]:.3f} -> {s.losses[-1][1]:.3f}")
+    if s.offline:
+        console.print(f"held-out demos: translation error {100 * s.offline['translation_error_m']:.1f} cm, "
+                      f"gripper accuracy {100 * s.offline['gripper_accuracy']:.0f}% ({s.offline['samples']} keyframes)")
+    console.print(f"policy: {run / 'policy.pt'}")
+
+
+@demos_cli.command("generate")
+@guarded
+def demos_generate(
+    out: Annotated[Path, typer.Option("--out", help="Demonstrations folder to write.")],
+    sim: Annotated[str, typer.Option("--sim", help="Simulator (metaworld).")] = "metaworld",
+    tasks: TasksOpt = DEFAULT_TASKS,
+    episodes: Annotated[int, typer.Option("--episodes", min=1, help="Successful episodes per task.")] = 10,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the episode sequence.")] = 0,
+) -> None:
+    """Run Meta-World's scripted experts, keep successful episodes, store keyframes (RLBench-like layout)."""
+    if sim != "metaworld":
+        raise Mov3dError(f"--sim {sim}: only metaworld is available")
+    from mov3d.sim.generate import generate_demos
+
+    bar = _Bar("demos")
+    bar.bar.unit = "episode"
+    try:
+        s = generate_demos([t.strip() for t in tasks.split(",") if t.strip()], episodes, out, seed=seed, progress=bar)
+    finally:
+        bar.close()
+    for t, n in s.episodes.items():
+        console.print(f"{t}: {n} episodes, {s.keyframes[t]:.1f} keyframes each")
+    console.print(f"{s.skipped} already present, {s.discarded} unsuccessful expert runs discarded; demos in {out}")
+
+
+@demos_cli.command("info")
+@guarded
+def demos_info(root: Annotated[Path, typer.Argument(help="A demonstrations folder (mov3d's or RLBench's).")]) -> None:
+    """List tasks, episodes and keyframes of a demonstrations folder (reads RLBench pickles safely)."""
+    from collections import Counter
+
+    from mov3d.demos.format import episode_folders, read_episode
+
+    eps, keys = Counter(), Counter()
+    for folder in episode_folders(root):
+        ep = read_episode(folder)
+        eps[ep.task] += 1
+        keys[ep.task] += len(ep.keyframes)
+    if not eps:
+        raise Mov3dError(f"no episodes under {root}")
+    for t in sorted(eps):
+        console.print(f"{t}: {eps[t]} episodes, {keys[t] / eps[t]:.1f} keyframes each")
+
+
+@cli.command("eval")
+@guarded
+def eval_cmd(
+    policy: Annotated[str, typer.Option("--policy", help="A finetune run folder (or policy.pt), expert, or noop; repeatable with commas.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for results.csv / results.md (and videos).")],
+    sim: Annotated[str, typer.Option("--sim", help="Simulator (metaworld).")] = "metaworld",
+    tasks: TasksOpt = DEFAULT_TASKS,
+    episodes: Annotated[int, typer.Option("--episodes", min=1, help="Seeded episodes per task.")] = 25,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the evaluation episodes (same seed, same episodes).")] = 0,
+    blank: Annotated[bool, typer.Option("--blank", help="Feed the policy blank images (control: must fall to no-op).")] = False,
+    baselines: Annotated[bool, typer.Option("--baselines/--no-baselines", help="Also evaluate the expert and no-op.")] = True,
+    video: Annotated[int, typer.Option("--video", min=0, help="Write videos of the policy views for this many episodes per task.")] = 0,
+) -> None:
+    """Success rates with 95% Wilson intervals, per task and on average, beside the expert's and no-op's."""
+    if sim != "metaworld":
+        raise Mov3dError(f"--sim {sim}: only metaworld is available")
+    from mov3d.sim.evaluate import evaluate, write_tables
+
+    task_list = [t.strip() for t in tasks.split(",") if t.strip()]
+    specs = [p.strip() for p in policy.split(",") if p.strip()]
+    if baselines:
+        specs += [b for b in ("expert", "noop") if b not in specs]
+    results = {}
+    bar = _Bar("eval")
+    bar.bar.unit = "episode"
+    bar.set_total(len(specs) * len(task_list) * episodes)
+    try:
+        for spec in specs:
+            label = spec if spec in ("expert", "noop") else (Path(spec).name + (" [blank]" if blank else ""))
+            results[label] = evaluate(spec, task_list, episodes, seed, blank=blank and spec not in ("expert", "noop"),
+                                      progress=bar, video=video, video_dir=out / "videos")
+    finally:
+        bar.close()
+    csv_path, md_path = write_tables(results, out)
+    console.print(md_path.read_text())
+    console.print(f"tables: {csv_path}, {md_path}")
 
 
 # ------------------------------------------------------------------------------------------ stats

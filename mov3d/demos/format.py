@@ -1,0 +1,156 @@
+"""Write and read episodes in the RLBench-like layout (see the package docstring)."""
+
+from __future__ import annotations
+
+import io
+import json
+import pickle
+import re
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mov3d.store.atomic import atomic_write_bytes
+
+DEPTH_SCALE = 2**24 - 1  # RLBench's 24-bit depth packing
+
+
+def pack_depth(depth_m: np.ndarray, near: float, far: float) -> np.ndarray:
+    """Metric depth (H, W) -> (H, W, 3) uint8, RLBench style: d = (depth - near) / (far - near) in [0, 1],
+    v = round(d * (2^24 - 1)), R = high byte, G = middle, B = low."""
+    d = np.clip((np.asarray(depth_m, np.float64) - near) / (far - near), 0.0, 1.0)
+    v = np.floor(d * DEPTH_SCALE + 0.5).astype(np.uint32)
+    return np.stack([(v >> 16) & 255, (v >> 8) & 255, v & 255], axis=-1).astype(np.uint8)
+
+
+def unpack_depth(rgb: np.ndarray, near: float, far: float) -> np.ndarray:
+    """Inverse of ``pack_depth`` -> metric depth (H, W) float32."""
+    v = rgb[..., 0].astype(np.uint32) << 16 | rgb[..., 1].astype(np.uint32) << 8 | rgb[..., 2].astype(np.uint32)
+    return (near + v.astype(np.float64) / DEPTH_SCALE * (far - near)).astype(np.float32)
+
+
+@dataclass
+class Frame:
+    """One stored observation: per camera (rgb, depth metres, intrinsics 3x3, extrinsics cam->world 4x4)."""
+
+    cameras: dict  # name -> {"rgb", "depth", "intrinsics", "extrinsics", "near", "far"}
+    gripper_pose: np.ndarray  # [7] x y z qx qy qz qw
+    gripper_open: float
+    step: int = 0
+
+
+@dataclass
+class Episode:
+    task: str
+    frames: list[Frame]
+    keyframes: list[int]  # indices into frames that are keyframes (mov3d demos: all frames after the first)
+    description: str = ""
+    meta: dict = field(default_factory=dict)
+
+
+def _png(arr: np.ndarray) -> bytes:
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(arr).save(buf, format="PNG", compress_level=1)
+    return buf.getvalue()
+
+
+def write_episode(folder: Path, ep: Episode) -> None:
+    """Write ``ep`` under ``folder`` (= .../episodes/episode<N>)."""
+    folder = Path(folder)
+    low_dim = []
+    for i, fr in enumerate(ep.frames):
+        misc = {}
+        for cam, c in fr.cameras.items():
+            atomic_write_bytes(folder / f"{cam}_rgb" / f"{i}.png", _png(c["rgb"]))
+            atomic_write_bytes(folder / f"{cam}_depth" / f"{i}.png", _png(pack_depth(c["depth"], c["near"], c["far"])))
+            misc[f"{cam}_camera_intrinsics"] = np.asarray(c["intrinsics"]).tolist()
+            misc[f"{cam}_camera_extrinsics"] = np.asarray(c["extrinsics"]).tolist()
+            misc[f"{cam}_camera_near"] = float(c["near"])
+            misc[f"{cam}_camera_far"] = float(c["far"])
+        low_dim.append({"gripper_pose": np.asarray(fr.gripper_pose, float).tolist(),
+                        "gripper_open": float(fr.gripper_open), "step": int(fr.step), "misc": misc})
+    atomic_write_bytes(folder / "low_dim_obs.pkl", pickle.dumps(low_dim, protocol=4))
+    atomic_write_bytes(folder / "variation_descriptions.pkl", pickle.dumps([ep.description], protocol=4))
+    atomic_write_bytes(folder / "variation_number.pkl", pickle.dumps(0, protocol=4))
+    meta = {"task": ep.task, "keyframes": ep.keyframes, "cameras": sorted(ep.frames[0].cameras), **ep.meta}
+    atomic_write_bytes(folder / "meta.json", (json.dumps(meta, indent=1, sort_keys=True) + "\n").encode())
+
+
+def _read_png(path: Path) -> np.ndarray:
+    from PIL import Image
+
+    with Image.open(path) as im:
+        return np.asarray(im.convert("RGB"))
+
+
+def frame_numbers(folder: Path) -> list[int]:
+    """Frame indices present in a camera folder, sorted numerically (10.png after 9.png)."""
+    return sorted(int(m.group(1)) for p in folder.glob("*.png") if (m := re.fullmatch(r"(\d+)\.png", p.name)))
+
+
+def read_episode(folder: Path, cameras=None) -> Episode:
+    """An episode folder (mov3d's own or RLBench's) -> ``Episode`` (RLBench pickles via the safe unpickler)."""
+    from mov3d.demos.rlbench import load_pickle, observations_of
+
+    folder = Path(folder)
+    meta_path = folder / "meta.json"
+    meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+    low_dim = observations_of(load_pickle(folder / "low_dim_obs.pkl"))
+    desc = ""
+    if (folder / "variation_descriptions.pkl").exists():
+        d = load_pickle(folder / "variation_descriptions.pkl")
+        desc = d[0] if isinstance(d, list) and d else str(d)
+    cams = cameras or meta.get("cameras") or sorted(p.name[:-4] for p in folder.glob("*_rgb") if p.is_dir())
+    n = len(low_dim)
+    frames = []
+    for i in range(n):
+        obs = low_dim[i]
+        misc = obs.get("misc", {}) or {}
+        cam_data = {}
+        for cam in cams:
+            rgb_path = folder / f"{cam}_rgb" / f"{i}.png"
+            if not rgb_path.exists():
+                continue
+            near = float(misc.get(f"{cam}_camera_near", 0.0))
+            far = float(misc.get(f"{cam}_camera_far", 1.0))
+            cam_data[cam] = {"rgb": _read_png(rgb_path),
+                             "depth": unpack_depth(_read_png(folder / f"{cam}_depth" / f"{i}.png"), near, far),
+                             "intrinsics": np.asarray(misc.get(f"{cam}_camera_intrinsics", np.eye(3)), float),
+                             "extrinsics": np.asarray(misc.get(f"{cam}_camera_extrinsics", np.eye(4)), float),
+                             "near": near, "far": far}
+        frames.append(Frame(cam_data, np.asarray(obs["gripper_pose"], float), float(obs["gripper_open"]),
+                            int(obs.get("step", i))))
+    if "keyframes" in meta:
+        keys = list(range(1, n))  # mov3d stores the initial observation then one frame per keyframe
+    else:
+        from mov3d.demos.keyframes import keyframe_indices
+
+        keys = keyframe_indices(np.array([f.gripper_pose[:3] for f in frames]),
+                                np.array([f.gripper_open for f in frames]))
+    task = meta.get("task") or folder.parents[2].name
+    return Episode(task, frames, keys, desc, meta)
+
+
+def episode_folders(root: Path) -> Iterator[Path]:
+    """Every episode folder under ``root``: <task>/all_variations/episodes/episodeN and <task>/variationN/episodes/episodeN."""
+    root = Path(root)
+    found = [p for p in root.glob("*/all_variations/episodes/episode*") if p.is_dir()]
+    found += [p for p in root.glob("*/variation*/episodes/episode*") if p.is_dir()]
+
+    def key(p: Path):
+        m = re.search(r"(\d+)$", p.name)
+        return (str(p.parent), int(m.group(1)) if m else -1)
+
+    yield from sorted(found, key=key)
+
+
+def iter_episodes(root: Path, tasks=None) -> Iterator[Episode]:
+    for folder in episode_folders(root):
+        task = folder.parents[2].name if folder.parent.parent.name == "all_variations" else folder.parents[2].name
+        if tasks and task not in tasks:
+            continue
+        yield read_episode(folder)

@@ -1,0 +1,198 @@
+"""An RVT-style multiview manipulation policy with GeoLink features fused in.
+
+Per view (any number of views, named as in docs/cameras.md):
+
+1. ``stem``: RGB (normalised) + depth (v / 65535, 0 = empty) -> 16x16 patches -> tokens on a 14x14 grid at
+   224 px, + sin-cos positions + a learned embedding per view name;                        [B, V, 196, D]
+2. ``fuse``: GeoLink patch features of the same view (``encoder.encode``; frozen or finetuned, or a random
+   encoder, or none) projected to D and added. GeoLink is 14x14 at 224 px, the same raster; an encoder at
+   another resolution is resized bilinearly onto it;
+3. ``per-view blocks`` (self-attention within a view), then ``joint blocks`` over all views' tokens plus a
+   task token (a learned table: the task id is the policy's only non-image input);
+4. heads: a translation heatmap per view (each token predicts a (r x r) patch of a (14 r)^2 heatmap,
+   pixel-shuffle), gripper open/close from pooled tokens, rotation bins when ``rot_bins`` > 0 (Meta-World's
+   Sawyer keeps its orientation: 0).
+
+Translation in 3D (RVT): the workspace point whose projections score highest summed over views —
+``predict_point`` searches a coarse grid, then a finer grid around the best cell, scoring each candidate by
+its bilinearly interpolated log-probability in every view.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from mov3d.models.layers import Block, init_weights, sincos_pos_embed_2d
+from mov3d.models.preprocess import normalise
+from mov3d.render.cameras import VIEW_ROTATIONS
+
+
+@dataclass
+class PolicyConfig:
+    views: tuple = ("top", "front", "back", "left", "right")
+    img_size: int = 224
+    patch_size: int = 16
+    dim: int = 128
+    heads: int = 4
+    per_view_depth: int = 1
+    joint_depth: int = 2
+    heatmap_size: int = 56  # per view; multiple of the token grid
+    tasks: tuple = ()
+    rot_bins: int = 0
+    use_depth: bool = True
+    encoder_mode: str = "frozen"  # frozen | finetune (when an encoder is given)
+    bounds: tuple = (-0.55, 0.25, -0.05, 0.55, 1.05, 0.55)
+    extra: dict = field(default_factory=dict)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["views"], d["tasks"], d["bounds"] = list(self.views), list(self.tasks), list(self.bounds)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PolicyConfig":
+        d = dict(d)
+        for k in ("views", "tasks", "bounds"):
+            if k in d:
+                d[k] = tuple(d[k])
+        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
+
+
+class MultiviewPolicy(nn.Module):
+    def __init__(self, cfg: PolicyConfig, encoder: nn.Module | None = None):
+        super().__init__()
+        self.cfg = cfg
+        D, p = cfg.dim, cfg.patch_size
+        self.grid = cfg.img_size // p
+        assert cfg.heatmap_size % self.grid == 0
+        self.up = cfg.heatmap_size // self.grid
+        self.stem = nn.Conv2d(3 + int(cfg.use_depth), D, kernel_size=p, stride=p)
+        self.register_buffer("pos", torch.from_numpy(sincos_pos_embed_2d(D, self.grid))[None], persistent=False)
+        self.view_names = sorted(VIEW_ROTATIONS)
+        self.view_embed = nn.Embedding(len(self.view_names), D)
+        self.task_embed = nn.Embedding(max(1, len(cfg.tasks)), D)
+        self.encoder = encoder
+        if encoder is not None:
+            self.fuse = nn.Linear(encoder.cfg.embed_dim, D)
+            if cfg.encoder_mode == "frozen":
+                for prm in encoder.parameters():
+                    prm.requires_grad_(False)
+        self.per_view = nn.ModuleList([Block(D, cfg.heads) for _ in range(cfg.per_view_depth)])
+        self.joint = nn.ModuleList([Block(D, cfg.heads) for _ in range(cfg.joint_depth)])
+        self.norm = nn.LayerNorm(D)
+        self.heat = nn.Linear(D, self.up * self.up)
+        self.grip = nn.Sequential(nn.Linear(2 * D, D), nn.GELU(), nn.Linear(D, 2))
+        self.rot = nn.Linear(2 * D, 3 * cfg.rot_bins) if cfg.rot_bins else None
+        init_weights(self.stem)
+        for m in (self.per_view, self.joint, self.heat, self.grip):
+            init_weights(m)
+
+    def view_index(self, views) -> Tensor:
+        return torch.tensor([self.view_names.index(v) for v in views], device=self.view_embed.weight.device)
+
+    def encoder_features(self, rgb: Tensor, views) -> Tensor:
+        """GeoLink patch features on the policy's token grid: [B, V, G*G, D_enc]."""
+        enc = self.encoder
+        b, v = rgb.shape[:2]
+        x = rgb if rgb.shape[-1] == enc.cfg.img_size else F.interpolate(
+            rgb.flatten(0, 1), size=enc.cfg.img_size, mode="bilinear", align_corners=False).reshape(b, v, 3, enc.cfg.img_size, enc.cfg.img_size)
+        with torch.set_grad_enabled(self.cfg.encoder_mode == "finetune" and self.training):
+            f = enc.encode(x, views)["patches"]  # [B, V, g*g, De]
+        g = enc.grid
+        if g != self.grid:
+            f = F.interpolate(f.reshape(b * v, g, g, -1).permute(0, 3, 1, 2), size=self.grid, mode="bilinear",
+                              align_corners=False).permute(0, 2, 3, 1).reshape(b, v, self.grid**2, -1)
+        return f
+
+    def forward(self, rgb_u8: Tensor, depth_u16: Tensor, task: Tensor, views) -> dict[str, Tensor]:
+        """rgb [B, V, 3, S, S] uint8, depth [B, V, S, S] uint16, task [B] long ->
+        heatmap logits [B, V, H, H], gripper logits [B, 2] (, rotation logits [B, 3, bins])."""
+        b, v = rgb_u8.shape[:2]
+        rgb = normalise(rgb_u8)
+        x = rgb
+        if self.cfg.use_depth:
+            x = torch.cat([rgb, (depth_u16.float() / 65535.0).unsqueeze(2)], dim=2)
+        t = self.stem(x.flatten(0, 1)).flatten(2).transpose(1, 2) + self.pos  # [B*V, G*G, D]
+        t = t + self.view_embed(self.view_index(views)).repeat(b, 1).unsqueeze(1)
+        if self.encoder is not None:
+            t = t + self.fuse(self.encoder_features(rgb, views).flatten(0, 1))
+        for blk in self.per_view:
+            t = blk(t)
+        n = t.shape[1]
+        t = t.reshape(b, v * n, -1)
+        t = torch.cat([self.task_embed(task).unsqueeze(1), t], dim=1)  # joint attention with the task token
+        for blk in self.joint:
+            t = blk(t)
+        t = self.norm(t)
+        task_tok, tokens = t[:, 0], t[:, 1:].reshape(b, v, n, -1)
+        h = self.heat(tokens)  # [B, V, G*G, up*up]
+        h = h.reshape(b * v, self.grid, self.grid, self.up, self.up).permute(0, 1, 3, 2, 4)
+        heat = h.reshape(b, v, self.cfg.heatmap_size, self.cfg.heatmap_size)
+        pooled = torch.cat([task_tok, tokens.mean(dim=(1, 2))], dim=-1)
+        out = {"heatmap": heat, "gripper": self.grip(pooled)}
+        if self.rot is not None:
+            out["rotation"] = self.rot(pooled).reshape(b, 3, self.cfg.rot_bins)
+        return out
+
+
+# ---------------------------------------------------------------------------------------------- geometry
+
+
+def project_to_heatmap(points: Tensor, cameras: list[dict], hm: int) -> Tensor:
+    """World points [..., 3] -> continuous heatmap coordinates [..., V, 2] (x = column, y = row, in cells)."""
+    out = []
+    for cam in cameras:
+        w2v = torch.as_tensor(np.asarray(cam["world_to_view"]), dtype=points.dtype, device=points.device)
+        h = float(cam["cube_half_extent"])
+        q = (points @ w2v[:3, :3].T + w2v[:3, 3]) / h  # [..., 3] normalised view coords
+        col = (q[..., 0] + 1.0) / 2.0 * hm
+        row = (1.0 - q[..., 1]) / 2.0 * hm
+        out.append(torch.stack([col, row], dim=-1))
+    return torch.stack(out, dim=-2)
+
+
+def heatmap_targets(points: Tensor, cameras: list[dict], hm: int, sigma: float = 1.5) -> Tensor:
+    """Gaussian target distributions [B, V, hm, hm] around each target point's projections (RVT)."""
+    uv = project_to_heatmap(points, cameras, hm)  # [B, V, 2]
+    ys, xs = torch.meshgrid(torch.arange(hm, dtype=points.dtype) + 0.5, torch.arange(hm, dtype=points.dtype) + 0.5,
+                            indexing="ij")
+    d2 = (xs - uv[..., 0, None, None]) ** 2 + (ys - uv[..., 1, None, None]) ** 2
+    g = torch.exp(-d2 / (2 * sigma**2))
+    return g / g.sum(dim=(-1, -2), keepdim=True).clamp_min(1e-12)
+
+
+def heatmap_loss(logits: Tensor, target: Tensor) -> Tensor:
+    """Cross-entropy between each view's softmax heatmap and its target distribution, mean over views."""
+    logp = F.log_softmax(logits.flatten(-2), dim=-1)
+    return -(target.flatten(-2) * logp).sum(-1).mean()
+
+
+def _score(logp: Tensor, cand: Tensor, cameras: list[dict], hm: int) -> Tensor:
+    """Sum over views of bilinear log-prob at each candidate's projection: logp [V, hm, hm], cand [N, 3] -> [N]."""
+    uv = project_to_heatmap(cand, cameras, hm)  # [N, V, 2]
+    grid = (uv / hm * 2.0 - 1.0).permute(1, 0, 2).unsqueeze(1)  # [V, 1, N, 2] in [-1, 1]
+    s = F.grid_sample(logp.unsqueeze(1), grid, mode="bilinear", padding_mode="border", align_corners=False)
+    return s[:, 0, 0].sum(0)  # [N]
+
+
+@torch.no_grad()
+def predict_point(logits: Tensor, cameras: list[dict], bounds, coarse: int = 24, fine: int = 9) -> Tensor:
+    """The workspace point whose projections score highest: logits [V, hm, hm] -> point [3] (coarse-to-fine)."""
+    hm = logits.shape[-1]
+    logp = F.log_softmax(logits.float().flatten(-2), dim=-1).reshape_as(logits)
+    b = torch.as_tensor(np.asarray(bounds, np.float32).reshape(2, 3))
+    axes = [torch.linspace(float(b[0, k]), float(b[1, k]), coarse) for k in range(3)]
+    cand = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+    best = cand[_score(logp, cand, cameras, hm).argmax()]
+    step = (b[1] - b[0]) / (coarse - 1)
+    for _ in range(2):  # refine twice around the best point
+        axes = [torch.linspace(float(best[k] - step[k]), float(best[k] + step[k]), fine) for k in range(3)]
+        cand = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        best = cand[_score(logp, cand, cameras, hm).argmax()]
+        step = step * 2 / (fine - 1)
+    return best

@@ -1,0 +1,1 @@
+"""Simulators for evaluation: Meta-World (MuJoCo), installable from PyPI, runs headless on a CPU."""

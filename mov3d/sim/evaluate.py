@@ -1,0 +1,185 @@
+"""``mov3d eval``: success rates in Meta-World, with 95% Wilson intervals, for a policy, the expert and no-op.
+
+A learned policy acts keyframe by keyframe: observe the cameras -> merged cloud -> policy views -> predicted
+next target (3D point + gripper open/close) -> a proportional controller drives the end effector there
+(until within ``reach_tol`` or ``max_moves`` steps) -> observe again, until the episode's step budget ends.
+It sees rendered images and the task id only. Success is Meta-World's ``info["success"]`` at any step.
+Episodes are seeded (episode ``e`` of seed ``s`` is the same for every policy), and disjoint from the
+demonstration seeds.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mov3d.store.atomic import atomic_write_bytes
+
+EVAL_SEED_OFFSET = 1_000_000  # demos use small episode seeds; evaluation episodes never coincide with them
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95% Wilson score interval of a success rate k/n."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+@dataclass
+class TaskResult:
+    task: str
+    policy: str
+    successes: int = 0
+    episodes: int = 0
+    steps: list = field(default_factory=list)
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.episodes if self.episodes else 0.0
+
+
+def run_expert(sim, episode: int) -> bool:
+    obs = sim.reset(EVAL_SEED_OFFSET + episode)
+    pol = sim.expert()
+    for _ in range(sim.max_steps):
+        obs, ok = sim.step(np.clip(pol.get_action(obs), -1, 1))
+        if ok:
+            return True
+    return False
+
+
+def run_noop(sim, episode: int) -> bool:
+    sim.reset(EVAL_SEED_OFFSET + episode)
+    for _ in range(sim.max_steps):
+        _, ok = sim.step(np.zeros(4))
+        if ok:
+            return True
+    return False
+
+
+def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, gain: float = 10.0,
+               reach_tol: float = 0.01, max_moves: int = 60, frames_out: list | None = None) -> bool:
+    import torch
+
+    from mov3d.policy.rvt import predict_point
+    from mov3d.policy.views import render_policy_views
+
+    cfg = policy.cfg
+    sim.reset(EVAL_SEED_OFFSET + episode)
+    steps = 0
+    while steps < sim.max_steps:
+        cams = {f.name: {"rgb": f.rgb, "depth": f.depth, "intrinsics": f.intrinsics, "extrinsics": f.extrinsics,
+                         "near": 0.0, "far": 5.0} for f in sim.observe()}
+        from mov3d.policy.views import frames_to_cloud
+
+        xyz, rgb = frames_to_cloud(cams, cfg.bounds)
+        views_rgb, views_depth, cameras = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size, blank=blank)
+        if frames_out is not None:
+            frames_out.append(np.concatenate(list(views_rgb), axis=1))
+        with torch.no_grad():
+            o = policy(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]),
+                       torch.from_numpy(views_depth.astype(np.int32)[None]), torch.tensor([task_index]), cfg.views)
+        target = predict_point(o["heatmap"][0], cameras, cfg.bounds).numpy().astype(np.float64)
+        close = bool(o["gripper"][0].argmax() == 0)  # class 1 = open
+        for _ in range(max_moves):
+            err = target - sim.ee_pos
+            a = np.r_[np.clip(gain * err, -1, 1), 1.0 if close else -1.0]
+            _, ok = sim.step(a)
+            steps += 1
+            if ok:
+                return True
+            if np.linalg.norm(err) < reach_tol or steps >= sim.max_steps:
+                break
+    return False
+
+
+def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank: bool = False, progress=None,
+             video: int = 0, video_dir: Path | None = None) -> list[TaskResult]:
+    """Success per task for ``policy_spec``: a policy run folder / policy.pt, ``expert`` or ``noop``."""
+    from mov3d.sim.metaworld import MetaWorldTask
+
+    policy, name = None, policy_spec
+    if policy_spec not in ("expert", "noop"):
+        from mov3d.train.finetune import load_policy
+
+        policy = load_policy(Path(policy_spec))
+        name = str(policy_spec) + (" (blank images)" if blank else "")
+    results = []
+    for task in tasks:
+        sim = MetaWorldTask(task, seed)
+        r = TaskResult(task, name)
+        for e in range(episodes):
+            if policy_spec == "expert":
+                ok = run_expert(sim, e)
+            elif policy_spec == "noop":
+                ok = run_noop(sim, e)
+            else:
+                if task not in policy.cfg.tasks:
+                    from mov3d.errors import Mov3dError
+
+                    raise Mov3dError(f"the policy was not trained on {task} (tasks: {', '.join(policy.cfg.tasks)})")
+                frames = [] if e < video else None
+                ok = run_policy(sim, e, policy, list(policy.cfg.tasks).index(task), blank=blank, frames_out=frames)
+                if frames and video_dir is not None:
+                    write_video(video_dir / f"{task}-episode{e}.mp4", frames)
+            r.successes += int(ok)
+            r.episodes += 1
+            if progress is not None:
+                progress.update(1)
+        sim.close()
+        results.append(r)
+    return results
+
+
+def write_video(path: Path, frames: list[np.ndarray], fps: int = 2) -> None:
+    import cv2
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    h, w = frames[0].shape[:2]
+    vw = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
+    for f in frames:
+        vw.write(f[:, :, ::-1])
+    vw.release()
+
+
+def write_tables(results_by_policy: dict[str, list[TaskResult]], out: Path) -> tuple[Path, Path]:
+    """results.csv and results.md (per task and average, 95% Wilson intervals)."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for pol, results in results_by_policy.items():
+        for r in results:
+            lo, hi = wilson(r.successes, r.episodes)
+            rows.append({"policy": pol, "task": r.task, "successes": r.successes, "episodes": r.episodes,
+                         "rate": round(r.rate, 4), "ci95_low": round(lo, 4), "ci95_high": round(hi, 4)})
+        k, n = sum(r.successes for r in results), sum(r.episodes for r in results)
+        lo, hi = wilson(k, n)
+        rows.append({"policy": pol, "task": "average", "successes": k, "episodes": n,
+                     "rate": round(k / n if n else 0, 4), "ci95_low": round(lo, 4), "ci95_high": round(hi, 4)})
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+    w.writeheader()
+    w.writerows(rows)
+    atomic_write_bytes(out / "results.csv", buf.getvalue().encode())
+    tasks = [r.task for r in next(iter(results_by_policy.values()))] + ["average"]
+    lines = ["| policy | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+    for pol in results_by_policy:
+        cells = []
+        for t in tasks:
+            row = next(x for x in rows if x["policy"] == pol and x["task"] == t)
+            cells.append(f"{100 * row['rate']:.0f}% [{100 * row['ci95_low']:.0f}, {100 * row['ci95_high']:.0f}]")
+        lines.append(f"| {pol} | " + " | ".join(cells) + " |")
+    n_ep = next(iter(results_by_policy.values()))[0].episodes
+    lines.append("")
+    lines.append(f"Success rate per task over {n_ep} seeded episodes, [95% Wilson interval]. "
+                 f"With {n_ep} episodes an interval spans roughly ±{100 * 1.96 * math.sqrt(0.25 / max(n_ep, 1)):.0f} points.")
+    atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
+    return out / "results.csv", out / "results.md"

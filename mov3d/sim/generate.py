@@ -1,0 +1,109 @@
+"""``mov3d demos generate``: Meta-World experts -> successful episodes -> keyframes -> RLBench-like folders.
+
+Per episode: run the task's scripted expert (``metaworld.policies``) from the seeded reset until success
+(unsuccessful episodes are discarded and another seed is tried); find keyframes on the recorded trajectory
+(gripper changes, end-effector pauses, the success step: ``mov3d.demos.keyframes``); replay the same actions
+from the same reset and render the cameras only at the initial state and at each keyframe. Stored per
+frame: every camera's RGB-D and parameters, the gripper pose (position; Meta-World's Sawyer keeps a fixed
+orientation, stored as the identity quaternion) and gripper state, and the task. An episode folder that
+already has its ``meta.json`` is complete and skipped, so the command is resumable.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mov3d.demos.format import Episode, Frame, write_episode
+from mov3d.demos.keyframes import keyframe_indices
+
+log = logging.getLogger(__name__)
+
+NEAR, FAR = 0.01, 5.0
+DESCRIPTIONS = {
+    "reach-v3": "reach the magenta goal", "button-press-v3": "press the button",
+    "drawer-open-v3": "open the drawer", "pick-place-v3": "put the puck on the magenta goal",
+}
+
+
+def episode_dir(out: Path, task: str, n: int) -> Path:
+    return Path(out) / task / "all_variations" / "episodes" / f"episode{n}"
+
+
+def frame_from(sim, step: int, gripper_open: float) -> Frame:
+    cams = {f.name: {"rgb": f.rgb, "depth": f.depth, "intrinsics": f.intrinsics, "extrinsics": f.extrinsics,
+                     "near": NEAR, "far": FAR} for f in sim.observe()}
+    pose = np.r_[sim.ee_pos, [0.0, 0.0, 0.0, 1.0]]
+    return Frame(cams, pose, gripper_open, step)
+
+
+def rollout_expert(sim, episode: int) -> tuple[list, np.ndarray, np.ndarray, int | None]:
+    """(actions, ee positions after each step, gripper open after each step, first success step or None)."""
+    obs = sim.reset(episode)
+    policy = sim.expert()
+    actions, ee, grip, success = [], [], [], None
+    for t in range(sim.max_steps):
+        a = np.clip(policy.get_action(obs), -1, 1)
+        obs, ok = sim.step(a)
+        actions.append(a)
+        ee.append(sim.ee_pos)
+        grip.append(1.0 if a[3] <= 0 else 0.0)  # Meta-World: action[3] > 0 closes the gripper
+        if ok:
+            success = t
+            break
+    return actions, np.array(ee), np.array(grip), success
+
+
+@dataclass
+class GenerateSummary:
+    episodes: dict = field(default_factory=dict)  # task -> kept
+    skipped: int = 0
+    discarded: int = 0
+    keyframes: dict = field(default_factory=dict)  # task -> mean keyframes per episode
+
+
+def generate_demos(tasks: list[str], episodes: int, out: Path, seed: int = 0, cameras=None, size: int = 224,
+                   progress=None) -> GenerateSummary:
+    from mov3d.sim.metaworld import DEFAULT_CAMERAS, MetaWorldTask
+
+    s = GenerateSummary()
+    if progress is not None:
+        progress.set_total(len(tasks) * episodes)
+    for task in tasks:
+        sim = MetaWorldTask(task, seed, cameras or DEFAULT_CAMERAS, size)
+        kept, tried, nkeys = 0, 0, []
+        while kept < episodes and tried < 4 * episodes + 10:
+            folder = episode_dir(out, task, kept)
+            if (folder / "meta.json").exists():
+                kept += 1
+                s.skipped += 1
+                if progress is not None:
+                    progress.update(1)
+                continue
+            episode_seed = tried + 1000 * kept  # deterministic: episode k uses the first successful seed after k
+            actions, ee, grip, success = rollout_expert(sim, episode_seed)
+            tried += 1
+            if success is None:
+                s.discarded += 1
+                continue
+            keys = keyframe_indices(ee, grip, extra=(success,))
+            sim.reset(episode_seed)
+            frames = [frame_from(sim, -1, 1.0)]
+            for t, a in enumerate(actions):
+                sim.step(a)
+                if t in keys:
+                    frames.append(frame_from(sim, t, grip[t]))
+            write_episode(folder, Episode(task, frames, list(range(1, len(frames))), DESCRIPTIONS.get(task, task),
+                                          {"seed": seed, "episode_seed": episode_seed, "success_step": success,
+                                           "keyframe_steps": keys, "sim": "metaworld"}))
+            nkeys.append(len(keys))
+            kept += 1
+            if progress is not None:
+                progress.update(1)
+        sim.close()
+        s.episodes[task] = kept
+        s.keyframes[task] = float(np.mean(nkeys)) if nkeys else 0.0
+    return s

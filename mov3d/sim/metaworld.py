@@ -1,0 +1,158 @@
+"""Meta-World (MuJoCo) as mov3d's runnable manipulation benchmark: seeded episodes, calibrated RGB-D cameras.
+
+- Episodes: ``MetaWorldTask(name, seed)``; episode ``i`` uses Meta-World's ``MT1`` task ``i % 50`` and
+  ``reset(seed=seed * 100003 + i)``, so two policies evaluated with the same seed face the same episodes.
+- Cameras: fixed scene cameras (default ``corner``, ``corner2``, ``topview``) rendered headless with
+  ``MUJOCO_GL=egl`` (or ``osmesa``), shadows and reflections off and ``model.vis.quality.offsamples = 0``.
+  Per camera: RGB uint8, metric z-depth (float32), intrinsics from ``cam_fovy`` and extrinsics from
+  ``cam_xpos``/``cam_xmat`` (the camera looks along its -z axis, y up). The ``corner`` image looks upside
+  down to a person; back-projection uses the true pose, so nothing needs flipping.
+- Goal visibility: every site group is shown and the task's goal site is drawn as a 2 cm magenta sphere, so
+  a goal that Meta-World keeps invisible appears in the images (the policy sees images only).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+DEFAULT_CAMERAS = ("corner", "corner2", "topview")
+GOAL_RGBA = (1.0, 0.0, 1.0, 1.0)
+GOAL_RADIUS = 0.02
+#: The table-top workspace every policy view is rendered in (x, y, z min, then max; metres).
+WORKSPACE = (-0.55, 0.25, -0.05, 0.55, 1.05, 0.55)
+
+
+def require_metaworld():
+    try:
+        import metaworld  # noqa: F401
+        import mujoco  # noqa: F401
+    except ImportError as e:  # pragma: no cover - metaworld is a dependency
+        from mov3d.errors import Mov3dError
+
+        raise Mov3dError(f"Meta-World is not installed ({e}): pip install 'metaworld>=3' packaging") from None
+
+
+@dataclass
+class CameraFrame:
+    name: str
+    rgb: np.ndarray  # [H, W, 3] uint8
+    depth: np.ndarray  # [H, W] float32, metres along the camera axis
+    intrinsics: np.ndarray  # [3, 3]
+    extrinsics: np.ndarray  # [4, 4] camera -> world (OpenGL convention: looks along -z, y up)
+
+
+def backproject(frame: CameraFrame, max_depth: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
+    """World points (N, 3) and colours (N, 3) of the pixels of one RGB-D frame with depth < ``max_depth``."""
+    h, w = frame.depth.shape
+    K = frame.intrinsics
+    v, u = np.mgrid[0:h, 0:w]
+    z = frame.depth.astype(np.float64)
+    ok = (z > 0) & (z < max_depth)
+    x = (u[ok] + 0.5 - K[0, 2]) / K[0, 0] * z[ok]
+    y = (v[ok] + 0.5 - K[1, 2]) / K[1, 1] * z[ok]
+    cam = np.stack([x, -y, -z[ok]], axis=1)  # image y down -> camera y up; camera looks along -z
+    world = cam @ frame.extrinsics[:3, :3].T + frame.extrinsics[:3, 3]
+    return world.astype(np.float32), frame.rgb[ok]
+
+
+def merge_cloud(frames: list[CameraFrame], bounds=WORKSPACE) -> tuple[np.ndarray, np.ndarray]:
+    """All cameras back-projected into one world cloud, cropped to the workspace bounds."""
+    xyz, rgb = zip(*(backproject(f) for f in frames))
+    xyz, rgb = np.concatenate(xyz), np.concatenate(rgb)
+    b = np.asarray(bounds, np.float32).reshape(2, 3)
+    keep = ((xyz >= b[0]) & (xyz <= b[1])).all(axis=1)
+    return xyz[keep], rgb[keep]
+
+
+class MetaWorldTask:
+    """One Meta-World task with seeded episodes and RGB-D cameras."""
+
+    def __init__(self, name: str, seed: int = 0, cameras=DEFAULT_CAMERAS, size: int = 224):
+        require_metaworld()
+        import metaworld
+        import mujoco
+
+        self.name, self.seed, self.cameras, self.size = name, seed, tuple(cameras), size
+        try:
+            self._ml1 = metaworld.MT1(name, seed=seed)
+        except (KeyError, ValueError) as e:
+            from mov3d.errors import Mov3dError
+
+            raise Mov3dError(f"unknown Meta-World task {name!r} ({e})") from None
+        self.env = self._ml1.train_classes[name]()
+        self.max_steps = int(self.env.unwrapped.max_path_length)
+        m = self.env.unwrapped.model
+        m.vis.quality.offsamples = 0
+        self._renderer = mujoco.Renderer(m, size, size)
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+        self._opt = mujoco.MjvOption()
+        self._opt.sitegroup[:] = 1
+        self._goal_sites = [i for i in range(m.nsite) if m.site(i).name == "goal"]
+        for i in self._goal_sites:
+            m.site_rgba[i] = GOAL_RGBA
+            m.site_size[i] = [GOAL_RADIUS] * 3
+        self._cam_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in self.cameras]
+        if min(self._cam_ids) < 0:
+            raise ValueError(f"unknown camera among {self.cameras}")
+
+    def reset(self, episode: int) -> np.ndarray:
+        """Start episode ``episode`` (deterministic); returns Meta-World's state vector (for experts only)."""
+        tasks = self._ml1.train_tasks
+        self.env.set_task(tasks[episode % len(tasks)])
+        obs, _ = self.env.reset(seed=self.seed * 100003 + episode)
+        self.last_obs = obs
+        return obs
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        obs, _, _, _, info = self.env.step(np.asarray(action, np.float32))
+        self.last_obs = obs
+        return obs, bool(info.get("success", False))
+
+    @property
+    def ee_pos(self) -> np.ndarray:
+        return np.asarray(self.env.unwrapped.tcp_center, np.float64).copy()
+
+    @property
+    def goal_pos(self) -> np.ndarray:
+        return np.asarray(self.env.unwrapped._target_pos, np.float64).copy()
+
+    def observe(self) -> list[CameraFrame]:
+        """RGB-D frames of every camera at the current state."""
+        u = self.env.unwrapped
+        m, d = u.model, u.data
+        frames = []
+        f = (self.size / 2.0)
+        for name, cid in zip(self.cameras, self._cam_ids):
+            r = self._renderer
+            r.disable_depth_rendering()
+            r.update_scene(d, camera=cid, scene_option=self._opt)
+            rgb = r.render().copy()
+            r.enable_depth_rendering()
+            r.update_scene(d, camera=cid, scene_option=self._opt)
+            depth = r.render().astype(np.float32)
+            r.disable_depth_rendering()
+            focal = f / np.tan(np.deg2rad(m.cam_fovy[cid]) / 2.0)
+            K = np.array([[focal, 0, f], [0, focal, f], [0, 0, 1]], np.float64)
+            E = np.eye(4)
+            E[:3, :3] = d.cam_xmat[cid].reshape(3, 3)
+            E[:3, 3] = d.cam_xpos[cid]
+            frames.append(CameraFrame(name, rgb, depth, K, E))
+        return frames
+
+    def expert(self):
+        from metaworld.policies import ENV_POLICY_MAP
+
+        return ENV_POLICY_MAP[self.name]()
+
+    def close(self) -> None:
+        try:
+            self._renderer.close()
+        except Exception:
+            pass
+        self.env.close()

@@ -1,0 +1,250 @@
+"""``mov3d train finetune``: the multiview policy on demonstrations (mov3d's Meta-World demos or RLBench's).
+
+Samples: for every episode frame but the last, the merged camera cloud of that frame (back-projected RGB-D,
+cropped to the workspace) and, as the target, the next keyframe's gripper position and open/close state.
+Each step draws a batch with ``numpy.random.default_rng([seed, step])`` — so resuming at step N draws exactly
+what an uninterrupted run would — augments points and targets together (translation, yaw), renders the
+policy views (scene mode) and trains heatmap cross-entropy + gripper cross-entropy with LAMB (warm-up,
+cosine). Held-out episodes (``val_episodes`` per task) give offline metrics: translation error of the
+predicted keyframe and gripper accuracy.
+
+    RUN/policy.pt               policy config + weights (encoder included), tasks, provenance
+    RUN/checkpoints/last.pt     + optimiser and step, for --resume
+    RUN/tb/, RUN/metrics.json   losses and offline metrics
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from mov3d.errors import Mov3dError
+from mov3d.policy.lamb import Lamb
+from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatmap_targets, predict_point
+from mov3d.policy.views import augment, frames_to_cloud, render_policy_views
+from mov3d.store.atomic import atomic_write_bytes
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Sample:
+    task: int
+    xyz: np.ndarray
+    rgb: np.ndarray
+    target: np.ndarray  # [3]
+    gripper_open: float
+
+
+def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int) -> tuple[list[str], list[Sample], list[Sample]]:
+    from mov3d.demos.format import episode_folders, read_episode
+
+    by_task: dict[str, list] = {}
+    for folder in episode_folders(demos):
+        ep = read_episode(folder)
+        if tasks and ep.task not in tasks:
+            continue
+        by_task.setdefault(ep.task, []).append(ep)
+    if not by_task:
+        raise Mov3dError(f"no episodes under {demos} (expected <task>/all_variations/episodes/episodeN)")
+    names = sorted(by_task)
+    train, val = [], []
+    for ti, name in enumerate(names):
+        eps = by_task[name]
+        n_val = min(val_episodes, max(0, len(eps) - 1))
+        for k, ep in enumerate(eps):
+            keys = [0] + list(ep.keyframes)
+            for a, b in zip(keys[:-1], keys[1:]):
+                xyz, rgb = frames_to_cloud(ep.frames[a].cameras, bounds)
+                s = Sample(ti, xyz, rgb, np.asarray(ep.frames[b].gripper_pose[:3], float), float(ep.frames[b].gripper_open))
+                (val if k >= len(eps) - n_val else train).append(s)
+    return names, train, val
+
+
+def lr_at(step: int, total: int, warmup: int, base: float) -> float:
+    if step < warmup:
+        return base * (step + 1) / warmup
+    return 0.5 * base * (1 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, total - warmup))))
+
+
+def make_batch(samples: list[Sample], idx, cfg: PolicyConfig, rng, aug: dict | None, blank: bool = False):
+    rgbs, deps, tgts, grips, tasks = [], [], [], [], []
+    cams = None
+    for i in idx:
+        s = samples[i]
+        xyz, tgt = (augment(s.xyz, s.target, cfg.bounds, rng, aug["translate_frac"], aug["yaw_deg"])
+                    if aug else (s.xyz, s.target))
+        rgb, dep, cams = render_policy_views(xyz, s.rgb, cfg.bounds, cfg.views, cfg.img_size, blank=blank)
+        rgbs.append(rgb.transpose(0, 3, 1, 2))
+        deps.append(dep.astype(np.int32))
+        tgts.append(tgt)
+        grips.append(s.gripper_open)
+        tasks.append(s.task)
+    return (torch.from_numpy(np.stack(rgbs)), torch.from_numpy(np.stack(deps)), torch.tensor(tasks),
+            torch.tensor(np.stack(tgts), dtype=torch.float32), torch.tensor(grips) > 0.5, cams)
+
+
+def build_encoder(spec: str | None, recipe: dict):
+    """``spec``: a path to encoder.safetensors, ``scratch`` (random init, the recipe's encoder config), or ``none``."""
+    if spec in (None, "none", ""):
+        return None, {"kind": "none"}
+    if spec == "scratch":
+        from mov3d.config import load_recipe
+        from mov3d.models.io import Encoder
+        from mov3d.train.pretrain import model_config
+
+        cfg = model_config(load_recipe(recipe["finetune"]["scratch_encoder_recipe"]))
+        torch.manual_seed(int(recipe["finetune"]["seed"]) + 17)
+        return Encoder(cfg), {"kind": "scratch", "recipe": recipe["finetune"]["scratch_encoder_recipe"]}
+    from mov3d.models.io import load_encoder
+
+    p = Path(spec)
+    if not p.exists():
+        raise Mov3dError(f"--encoder {spec}: no such file (give RUN/encoder.safetensors, scratch or none)")
+    enc = load_encoder(p)
+    return enc, {"kind": "pretrained", "path": str(p), "meta": enc.meta.get("config")}
+
+
+@dataclass
+class FinetuneSummary:
+    steps: int = 0
+    start_step: int = 0
+    losses: list = field(default_factory=list)
+    offline: dict = field(default_factory=dict)
+    run_dir: str = ""
+
+
+def policy_config(recipe: dict, tasks: list[str]) -> PolicyConfig:
+    p = recipe["policy"]
+    return PolicyConfig(views=tuple(p["views"]), img_size=p["img_size"], dim=p["dim"], heads=p["heads"],
+                        per_view_depth=p["per_view_depth"], joint_depth=p["joint_depth"], heatmap_size=p["heatmap_size"],
+                        tasks=tuple(tasks), use_depth=p["use_depth"], encoder_mode=p["encoder_mode"],
+                        bounds=tuple(p["bounds"]))
+
+
+def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resume: bool = False, progress=None,
+                 max_steps: int | None = None) -> FinetuneSummary:
+    fc = recipe["finetune"]
+    out = Path(out)
+    tasks, train, val = load_samples(Path(demos), fc["tasks"] or None, recipe["policy"]["bounds"], int(fc["val_episodes"]))
+    if not train:
+        raise Mov3dError("no training samples: every episode was held out (lower finetune.val_episodes)")
+    cfg = policy_config(recipe, tasks)
+    enc, enc_info = build_encoder(encoder, recipe)
+    torch.manual_seed(int(fc["seed"]))
+    model = MultiviewPolicy(cfg, enc)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = Lamb(params, lr=float(fc["lr"]), weight_decay=float(fc["weight_decay"]))
+    total = int(max_steps or fc["steps"])
+    warmup = int(fc["warmup_steps"])
+    step = 0
+    ckpt = out / "checkpoints" / "last.pt"
+    if resume:
+        if not ckpt.exists():
+            raise Mov3dError(f"--resume: no checkpoint at {ckpt}")
+        st = torch.load(ckpt, weights_only=False)
+        model.load_state_dict(st["model"])
+        opt.load_state_dict(st["optimizer"])
+        step = int(st["step"])
+    out.mkdir(parents=True, exist_ok=True)
+    from torch.utils.tensorboard import SummaryWriter
+
+    writer = SummaryWriter(str(out / "tb"), purge_step=step if resume else None)
+    summary = FinetuneSummary(start_step=step, run_dir=str(out))
+    aug = {"translate_frac": float(fc["aug_translate_frac"]), "yaw_deg": float(fc["aug_yaw_deg"])} if fc["augment"] else None
+    if progress is not None:
+        progress.set_total(total)
+        progress.update(step)
+    batch = int(fc["batch_size"])
+    model.train()
+    while step < total:
+        rng = np.random.default_rng([int(fc["seed"]), step])
+        idx = rng.choice(len(train), size=min(batch, len(train)), replace=len(train) < batch)
+        rgb, dep, task, tgt, grip, cams = make_batch(train, idx, cfg, rng, aug)
+        for g in opt.param_groups:
+            g["lr"] = lr_at(step, total, warmup, float(fc["lr"]))
+        o = model(rgb, dep, task, cfg.views)
+        l_t = heatmap_loss(o["heatmap"], heatmap_targets(tgt, cams, cfg.heatmap_size))
+        l_g = F.cross_entropy(o["gripper"], grip.long())
+        loss = l_t + l_g
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(params, 1.0)
+        opt.step()
+        step += 1
+        lv = float(loss.detach())
+        summary.losses.append((step, lv))
+        writer.add_scalar("train/loss", lv, step)
+        writer.add_scalar("train/translation_ce", float(l_t.detach()), step)
+        writer.add_scalar("train/gripper_ce", float(l_g.detach()), step)
+        writer.add_scalar("train/lr", opt.param_groups[0]["lr"], step)
+        if progress is not None:
+            progress.update(1)
+            progress.set_postfix_str(f"loss={lv:.3f}")
+        if step % int(fc["ckpt_every"]) == 0 or step == total:
+            buf = io.BytesIO()
+            torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step}, buf)
+            atomic_write_bytes(ckpt, buf.getvalue())
+    summary.steps = step
+    summary.offline = offline_metrics(model, val, cfg) if val else {}
+    for k, v in summary.offline.items():
+        writer.add_scalar(f"val/{k}", v, step)
+    writer.close()
+    save_policy(out / "policy.pt", model, cfg, enc_info, recipe)
+    atomic_write_bytes(out / "metrics.json", json.dumps({"steps": step, "offline": summary.offline,
+                                                         "train_samples": len(train), "val_samples": len(val),
+                                                         "tasks": tasks, "encoder": enc_info}, indent=2,
+                                                        default=str).encode())
+    return summary
+
+
+@torch.no_grad()
+def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyConfig) -> dict:
+    """Mean translation error (m) of the predicted next keyframe and gripper accuracy on held-out samples."""
+    model.eval()
+    errs, acc = [], []
+    for i in range(len(samples)):
+        rgb, dep, task, tgt, grip, cams = make_batch(samples, [i], cfg, None, None)
+        o = model(rgb, dep, task, cfg.views)
+        p = predict_point(o["heatmap"][0], cams, cfg.bounds)
+        errs.append(float(torch.linalg.norm(p - tgt[0])))
+        acc.append(float((o["gripper"][0].argmax() == grip[0].long()).item()))
+    model.train()
+    return {"translation_error_m": float(np.mean(errs)), "gripper_accuracy": float(np.mean(acc)), "samples": len(samples)}
+
+
+def save_policy(path: Path, model: MultiviewPolicy, cfg: PolicyConfig, enc_info: dict, recipe: dict) -> None:
+    buf = io.BytesIO()
+    torch.save({"config": cfg.to_dict(), "state_dict": model.state_dict(), "encoder": enc_info,
+                "encoder_config": model.encoder.cfg.to_dict() if model.encoder is not None else None,
+                "recipe": recipe}, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_policy(path: Path) -> MultiviewPolicy:
+    """A trained policy (``RUN/policy.pt`` or the run folder)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / "policy.pt"
+    if not path.exists():
+        raise Mov3dError(f"no policy at {path}: run `mov3d train finetune` first")
+    st = torch.load(path, weights_only=False)
+    enc = None
+    if st["encoder_config"] is not None:
+        from mov3d.models.geolink import GeoLinkConfig
+        from mov3d.models.io import Encoder
+
+        enc = Encoder(GeoLinkConfig.from_dict(st["encoder_config"]))
+    model = MultiviewPolicy(PolicyConfig.from_dict(st["config"]), enc)
+    model.load_state_dict(st["state_dict"])
+    model.meta = st
+    return model.eval()

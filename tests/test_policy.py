@@ -1,0 +1,217 @@
+"""Demonstrations, the RLBench reader, Meta-World cameras, the policy, LAMB, and generate -> finetune -> eval."""
+
+import io
+import pickle
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from PIL import Image
+
+from mov3d.demos.format import episode_folders, pack_depth, read_episode, unpack_depth
+from mov3d.demos.keyframes import keyframe_indices
+from mov3d.demos.rlbench import SafeUnpickler, load_pickle, observations_of
+from mov3d.policy.lamb import Lamb
+from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_targets, predict_point
+from mov3d.policy.views import augment, render_policy_views
+from mov3d.render import render_views
+
+BOUNDS = (-0.55, 0.25, -0.05, 0.55, 1.05, 0.55)
+
+
+def test_keyframes_on_a_synthetic_trajectory():
+    # move 10 steps, stop for 5 (pause), close the gripper at step 20, move on to step 35
+    pos = np.zeros((36, 3))
+    pos[:11, 0] = np.linspace(0, 0.5, 11)
+    pos[11:16, 0] = 0.5
+    pos[16:, 0] = 0.5 + np.linspace(0, 0.3, 20)
+    grip = np.r_[np.ones(20), np.zeros(16)]
+    keys = keyframe_indices(pos, grip, min_gap=5)
+    assert 11 in keys and 20 in keys and keys[-1] == 35
+    assert keyframe_indices(pos, np.ones(36), min_gap=5) == [11, 35]
+
+
+def _fake_rlbench_pickle(obs_count=3) -> bytes:
+    """An RLBench-like Demo pickled with stand-in classes that exist only while pickling."""
+    demo_mod, obs_mod = types.ModuleType("rlbench.demo"), types.ModuleType("rlbench.backend.observation")
+
+    class Demo:
+        def __init__(self, obs):
+            self._observations, self.random_seed = obs, 7
+
+    class Observation:
+        def __init__(self, **kw):
+            self.__dict__.update(kw)
+
+    Demo.__module__, Demo.__qualname__ = "rlbench.demo", "Demo"
+    Observation.__module__, Observation.__qualname__ = "rlbench.backend.observation", "Observation"
+    demo_mod.Demo, obs_mod.Observation = Demo, Observation
+    saved = {k: sys.modules.get(k) for k in ("rlbench", "rlbench.demo", "rlbench.backend", "rlbench.backend.observation")}
+    sys.modules.update({"rlbench": types.ModuleType("rlbench"), "rlbench.demo": demo_mod,
+                        "rlbench.backend": types.ModuleType("rlbench.backend"), "rlbench.backend.observation": obs_mod})
+    try:
+        misc = {"front_camera_intrinsics": np.eye(3), "front_camera_extrinsics": np.eye(4),
+                "front_camera_near": 0.1, "front_camera_far": 3.0}
+        obs = [Observation(gripper_pose=np.r_[0.1 * i, 0, 0, 0, 0, 0, 1.0], gripper_open=float(i < 2),
+                           joint_velocities=np.zeros(7), misc=misc) for i in range(obs_count)]
+        return pickle.dumps(Demo(obs), protocol=4)
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                sys.modules.pop(k, None)
+            else:
+                sys.modules[k] = v
+
+
+def test_restricted_unpickler_loads_rlbench_demo_and_refuses_code():
+    assert "rlbench" not in sys.modules
+    obj = SafeUnpickler(io.BytesIO(_fake_rlbench_pickle())).load()
+    obs = observations_of(obj)
+    assert len(obs) == 3 and np.allclose(obs[2]["gripper_pose"][:3], [0.2, 0, 0]) and obs[0]["misc"]["front_camera_far"] == 3.0
+
+    class Evil:
+        def __reduce__(self):
+            return (__import__("os").system, ("echo pwned > /tmp/mov3d-pwned",))
+
+    with pytest.raises(pickle.UnpicklingError, match="refused"):
+        SafeUnpickler(io.BytesIO(pickle.dumps(Evil()))).load()
+    assert not Path("/tmp/mov3d-pwned").exists()
+    for payload in (pickle.dumps(print), b"cbuiltins\neval\n(S'1+1'\ntR."):
+        with pytest.raises(pickle.UnpicklingError):
+            SafeUnpickler(io.BytesIO(payload)).load()
+
+
+def test_rlbench_episode_folders_both_layouts_and_numeric_frame_order(tmp_path):
+    n = 12  # frames 0..11: "10.png" must come after "9.png"
+    for layout in ("taskA/all_variations/episodes/episode0", "taskB/variation0/episodes/episode3"):
+        ep = tmp_path / layout
+        ep.mkdir(parents=True)
+        (ep / "low_dim_obs.pkl").write_bytes(_fake_rlbench_pickle(n))
+        (ep / "variation_descriptions.pkl").write_bytes(pickle.dumps(["do the thing"]))
+        for cam in ("front_rgb", "front_depth"):
+            (ep / cam).mkdir()
+        for i in range(n):
+            Image.fromarray(np.full((8, 8, 3), i, np.uint8)).save(ep / "front_rgb" / f"{i}.png")
+            d = np.full((8, 8), 0.5 + 0.1 * i)
+            Image.fromarray(pack_depth(d, 0.1, 3.0)).save(ep / "front_depth" / f"{i}.png")
+    folders = list(episode_folders(tmp_path))
+    assert [f.parents[2].name for f in folders] == ["taskA", "taskB"]
+    ep = read_episode(folders[0])
+    assert ep.task == "taskA" and ep.description == "do the thing" and len(ep.frames) == n
+    assert [int(f.cameras["front"]["rgb"][0, 0, 0]) for f in ep.frames] == list(range(n))
+    np.testing.assert_allclose(ep.frames[11].cameras["front"]["depth"], 0.5 + 1.1, atol=1e-6)
+    assert 2 in ep.keyframes  # the gripper closes at frame 2
+
+
+def test_depth_packing_round_trip():
+    d = np.random.default_rng(0).uniform(0.2, 2.9, (16, 16))
+    np.testing.assert_allclose(unpack_depth(pack_depth(d, 0.1, 3.0), 0.1, 3.0), d, atol=3.0 / 2**24 * 2)
+
+
+@pytest.mark.parametrize("v", [3, 5, 7])
+def test_policy_forward_backward_any_number_of_views(v):
+    views = ("top", "front", "back", "left", "right", "top_front_left", "top_back_right")[:v]
+    m = MultiviewPolicy(PolicyConfig(views=views, dim=32, heads=2, tasks=("a", "b")))
+    rgb = torch.randint(0, 255, (2, v, 3, 224, 224), dtype=torch.uint8)
+    dep = torch.randint(0, 65535, (2, v, 224, 224), dtype=torch.int32)
+    o = m(rgb, dep, torch.tensor([0, 1]), views)
+    assert o["heatmap"].shape == (2, v, 56, 56) and o["gripper"].shape == (2, 2)
+    (o["heatmap"].mean() + o["gripper"].mean()).backward()
+    assert m.stem.weight.grad.abs().sum() > 0
+
+
+def test_policy_with_geolink_encoder_fuses_and_freezes():
+    from mov3d.models.io import Encoder
+    from mov3d.models.geolink import GeoLinkConfig
+
+    enc = Encoder(GeoLinkConfig(img_size=112, embed_dim=32, depth=1, num_heads=2))
+    m = MultiviewPolicy(PolicyConfig(dim=32, heads=2, tasks=("a",)), enc)
+    o = m(torch.randint(0, 255, (1, 5, 3, 224, 224), dtype=torch.uint8), torch.zeros(1, 5, 224, 224, dtype=torch.int32),
+          torch.tensor([0]), ("top", "front", "back", "left", "right"))
+    o["heatmap"].sum().backward()
+    assert all(p.grad is None for p in enc.parameters()) and m.fuse.weight.grad.abs().sum() > 0
+
+
+def test_translation_head_argmax_round_trips_a_known_point():
+    cams = render_views(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), bounds=BOUNDS).cameras
+    for p in ([0.1, 0.7, 0.2], [-0.3, 0.4, 0.05], [0.4, 0.95, 0.45]):
+        pt = torch.tensor([p])
+        logits = torch.log(heatmap_targets(pt, cams, 56)[0] + 1e-12)
+        assert torch.linalg.norm(predict_point(logits, cams, BOUNDS) - pt[0]) < 0.015  # < one heatmap cell (2 cm)
+
+
+def test_augmentation_moves_points_and_target_together():
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform([-0.4, 0.4, 0.0], [0.4, 0.9, 0.3], (500, 3)).astype(np.float32)
+    target = xyz[17].astype(np.float64)
+    a, t = augment(xyz, target, BOUNDS, np.random.default_rng(1))
+    np.testing.assert_allclose(a[17], t, atol=1e-5)
+    assert np.abs(a - xyz).max() > 0.01
+    rgb, dep, _ = render_policy_views(xyz, np.zeros((500, 3), np.uint8), BOUNDS, blank=True)
+    assert (dep == 0).all() and rgb.shape == (5, 224, 224, 3)
+
+
+def test_lamb_matches_a_reference_update():
+    torch.manual_seed(0)
+    p = torch.nn.Parameter(torch.randn(5, 3))
+    ref = p.detach().clone().double()
+    opt = Lamb([p], lr=0.1, betas=(0.9, 0.99), eps=1e-6, weight_decay=0.01)
+    m = torch.zeros_like(ref)
+    v = torch.zeros_like(ref)
+    for t in range(1, 4):
+        g = torch.randn(5, 3)
+        p.grad = g.clone()
+        opt.step()
+        g = g.double()
+        m = 0.9 * m + 0.1 * g
+        v = 0.99 * v + 0.01 * g * g
+        u = (m / (1 - 0.9**t)) / ((v / (1 - 0.99**t)).sqrt() + 1e-6) + 0.01 * ref
+        ref = ref - 0.1 * (ref.norm() / u.norm()) * u
+        assert torch.allclose(p.detach().double(), ref, atol=1e-5)
+
+
+def test_metaworld_backprojection_lands_on_the_goal():
+    from mov3d.sim.metaworld import MetaWorldTask, merge_cloud
+
+    sim = MetaWorldTask("reach-v3", seed=0)
+    sim.reset(3)
+    xyz, rgb = merge_cloud(sim.observe())
+    magenta = (rgb[:, 0] > 200) & (rgb[:, 1] < 80) & (rgb[:, 2] > 200)
+    assert magenta.sum() > 20
+    assert np.linalg.norm(xyz[magenta].mean(0) - sim.goal_pos) < 0.02  # the goal sphere's visible surface
+    sim.close()
+
+
+@pytest.mark.timeout(500)
+def test_generate_finetune_eval_end_to_end(tmp_path):
+    from typer.testing import CliRunner
+
+    from mov3d.cli import cli
+
+    r = CliRunner()
+    demos = tmp_path / "demos"
+    res = r.invoke(cli, ["demos", "generate", "--sim", "metaworld", "--tasks", "reach-v3,button-press-v3",
+                         "--episodes", "2", "--out", str(demos), "--seed", "0"])
+    assert res.exit_code == 0, res.output
+    assert len(list(episode_folders(demos))) == 4
+    res = r.invoke(cli, ["demos", "info", str(demos)])
+    assert res.exit_code == 0 and "reach-v3: 2 episodes" in res.output
+    run = tmp_path / "ft"
+    res = r.invoke(cli, ["train", "finetune", "--demos", str(demos), "--encoder", "scratch", "--config", "finetune_tiny",
+                         "--out", str(run), "--max-steps", "4"])
+    assert res.exit_code == 0, res.output
+    assert (run / "policy.pt").exists() and "translation error" in res.output
+    res = r.invoke(cli, ["train", "finetune", "--demos", str(demos), "--encoder", "scratch", "--config", "finetune_tiny",
+                         "--out", str(run), "--max-steps", "6", "--resume"])
+    assert res.exit_code == 0, res.output
+    ev = tmp_path / "eval"
+    res = r.invoke(cli, ["eval", "--sim", "metaworld", "--policy", str(run), "--tasks", "reach-v3", "--episodes", "2",
+                         "--seed", "0", "--out", str(ev)])
+    assert res.exit_code == 0, res.output
+    table = (ev / "results.md").read_text()
+    assert "| expert | 100%" in table and "| noop |" in table and "| ft |" in table
+    rows = (ev / "results.csv").read_text().splitlines()
+    assert rows[0] == "policy,task,successes,episodes,rate,ci95_low,ci95_high" and len(rows) == 1 + 3 * 2
