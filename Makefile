@@ -9,7 +9,7 @@ RESUME  = $(if $(wildcard $(WORK)/runs/pretrain-tiny/checkpoints/last.pt),--resu
 FT_RESUME = $(if $(wildcard $(WORK)/runs/finetune-tiny/checkpoints/last.pt),--resume,)
 DEMO_TASKS = reach-v3,button-press-v3
 
-.PHONY: demo test install clean
+.PHONY: demo test install clean docs
 
 $(BIN)/.mov3d-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -22,8 +22,7 @@ $(BIN)/.mov3d-installed: pyproject.toml
 install: $(BIN)/.mov3d-installed
 
 demo: install
-	$(BIN)/mov3d ingest demo --work $(WORK)
-	$(BIN)/mov3d render --work $(WORK) --views 5 --config demo
+	$(BIN)/mov3d build demo --work $(WORK)
 	$(BIN)/mov3d train pretrain --work $(WORK) --config pretrain_tiny --out $(WORK)/runs/pretrain-tiny $(RESUME)
 	$(BIN)/mov3d demos generate --sim metaworld --tasks $(DEMO_TASKS) --episodes 4 --out $(WORK)/demos
 	$(BIN)/mov3d train finetune --config finetune_tiny --demos $(WORK)/demos \
@@ -34,6 +33,9 @@ demo: install
 
 test: install
 	$(BIN)/python -m pytest -q
+
+docs: install
+	$(BIN)/python -m mov3d.docs_cli > docs/cli.md
 
 clean:
 	rm -rf $(WORK)

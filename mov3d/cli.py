@@ -522,44 +522,48 @@ def eval_cmd(
 @guarded
 def stats_cmd(
     work: WorkOpt = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for pictures and report.html [default: WORK/stats].", show_default=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON instead of tables.")] = False,
-    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for pictures [default: WORK/stats].", show_default=False)] = None,
+    config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe whose [targets] the build is compared with [default: 3dmov].", show_default=False)] = None,
 ) -> None:
-    """What is in a build: clouds per source and variant, points per cloud, licences, failures; a contact sheet."""
+    """What is in a build (manifests and shards only, no re-rendering): clouds per source and variant, points per
+    cloud, bbox extents, licences, splits, shards, failures; histograms, a contact sheet, thumbnails and report.html."""
     import json
 
     from rich.table import Table
 
     from mov3d.stats import summarize
+    from mov3d.stats.report import write_report
     from mov3d.store import WorkDir
 
     wd = WorkDir.at(work)
     if not wd.manifests.exists():
         raise Mov3dError(f"no manifests under {wd.root}: run `mov3d ingest ...` first (or pass --work)")
+    targets = _recipe(config, None)["targets"]
     s = summarize(wd)
+    paths = write_report(wd, s, out or wd.root / "stats", targets)
     if as_json:
-        console.print_json(json.dumps(s.to_dict()))
+        console.print_json(json.dumps(s.to_dict(targets)))
         return
     t = Table(title=f"clouds in {wd.root}")
-    for col in ("source", "variant", "clouds", "points min", "median", "max", "median extent"):
+    for col in ("source", "variant", "clouds", "points min", "median", "max", "median extent", "target", "missing"):
         t.add_column(col, justify="left" if col in ("source", "variant") else "right")
-    for (src, var), n in sorted(s.clouds.items()):
-        lo, med, hi = s.points[(src, var)]
-        t.add_row(src, var or "-", str(n), str(lo), str(med), str(hi), f"{s.extent[(src, var)]:.2f}")
-    t.add_row("total", "", str(s.total_clouds), "", "", "", "")
+    for row in s.against_targets(targets):
+        key = (row["source"], row["variant"])
+        pts = s.points.get(key, ("-", "-", "-"))
+        ext = f"{s.extent[key]:.2f}" if key in s.extent else "-"
+        t.add_row(row["source"], row["variant"] or "-", str(row["clouds"]), *map(str, pts), ext,
+                  str(row.get("target", "")), str(row.get("missing", "")))
+    t.add_row("total", "", str(s.total_clouds), "", "", "", "", "", "")
     console.print(t)
-    lt = Table(title="licences")
-    lt.add_column("licence")
-    lt.add_column("clouds", justify="right")
-    for lic, n in s.licenses.most_common():
-        lt.add_row(lic, str(n))
-    console.print(lt)
-    shards = sorted(wd.shards.glob("*.tar")) if wd.shards.exists() else []
-    if shards:
-        from mov3d.stats.figures import contact_sheet
-
-        sheet = contact_sheet(shards, (out or wd.root / "stats") / "contact_sheet.png")
-        console.print(f"{len(shards)} shards; contact sheet: {sheet}")
+    for title, items in (("licences", s.licenses.most_common()), ("splits", sorted(s.splits.items()))):
+        lt = Table(title=title)
+        lt.add_column(title[:-1])
+        lt.add_column("clouds" if title == "licences" else "samples", justify="right")
+        for k, n in items:
+            lt.add_row(str(k), str(n))
+        console.print(lt)
+    console.print(f"shards: {s.shards['count']} ({s.shards['samples']} samples, {s.shards['bytes'] / 1e6:.1f} MB)")
     if s.failures:
         ft = Table(title="failures")
         for col in ("stage", "type", "count", "example"):
@@ -569,6 +573,91 @@ def stats_cmd(
         console.print(ft)
     else:
         console.print("no failures")
+    console.print(f"report: {paths['report']}")
+
+
+@cli.command("verify")
+@guarded
+def verify_cmd(work: WorkOpt = None) -> None:
+    """Re-read every shard: sha256 against shards.parquet, every member decodes, counts match the manifests,
+    no sample in two splits. Exits 1 with the list of problems."""
+    from mov3d.stats.verify import verify
+    from mov3d.store import WorkDir
+
+    wd = WorkDir.at(work)
+    bar = _Bar("verify")
+    bar.bar.unit = "shard"
+    try:
+        problems = verify(wd, progress=bar)
+    finally:
+        bar.close()
+    if problems:
+        for p in problems:
+            console.print(f"problem: {p}")
+        console.print(f"{len(problems)} problems in {wd.root}")
+        raise typer.Exit(1)
+    console.print(f"{wd.root}: every shard verified")
+
+
+@cli.command("licenses")
+@guarded
+def licenses_cmd(
+    work: WorkOpt = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="CSV listing [default: WORK/licenses.csv]; a .md summary is written beside it.", show_default=False)] = None,
+) -> None:
+    """Licence counts and, per sample, its source, identifier and licence (to publish a build lawfully)."""
+    from mov3d.stats.licenses import write_licenses
+    from mov3d.store import WorkDir
+
+    wd = WorkDir.at(work)
+    counts, csv_path, md_path = write_licenses(wd, out or wd.root / "licenses.csv")
+    for (src, lic), n in sorted(counts.items()):
+        console.print(f"{src}: {n} × {lic}")
+    console.print(f"listing: {csv_path}; summary: {md_path}")
+
+
+@cli.command("build")
+@guarded
+def build_cmd(
+    recipe: Annotated[str, typer.Argument(help="Recipe name (demo, 3dmov, 3dmov_no_scannet, ...) or .toml path.")],
+    work: WorkOpt = None,
+    sets: SetOpt = None,
+) -> None:
+    """Run ingest -> render (-> pretrain) as the recipe's [build] table says, resumable stage by stage."""
+    from mov3d.build import check_build, run_build
+    from mov3d.store import WorkDir
+
+    r = _recipe(recipe, sets)
+    check_build(r)  # a wrong key or a missing root fails here, before any work
+    wd = WorkDir.at(work)
+    _log_to_work(wd, "build")
+    bars: list[_Bar] = []
+
+    def factory(name: str) -> _Bar:
+        if bars:
+            bars[-1].close()
+        bars.append(_Bar(name))
+        return bars[-1]
+
+    try:
+        rep = run_build(r, wd, progress_factory=factory, on_stage=lambda s: console.print(f"[build] {s}"))
+    finally:
+        for b in bars:
+            b.close()
+    from mov3d.ingest import summary_lines as ingest_lines
+    from mov3d.render.stage import summary_lines as render_lines
+
+    for stage, res in rep.stages:
+        if stage == "ingest":
+            for s in res:
+                for line in ingest_lines(s):
+                    console.print(line)
+        elif stage == "render":
+            for line in render_lines(res):
+                console.print(line)
+        else:
+            console.print(f"pretrain: {res.steps} steps; encoder {res.encoder}")
+    console.print(f"work directory: {wd.root}")
 
 
 app = cli

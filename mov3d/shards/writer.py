@@ -20,7 +20,7 @@ import tarfile
 import tempfile
 from pathlib import Path
 
-from mov3d.store.atomic import TMP_PREFIX, atomic_write_bytes
+from mov3d.store.atomic import TMP_PREFIX, replace_if_changed
 
 MTIME = 0
 UNAME = GNAME = "mov3d"
@@ -99,4 +99,4 @@ def write_wids_index(path: str | os.PathLike, name: str, shards: list[dict]) -> 
     doc = {"__kind__": "wids-shard-index-v1", "wids_version": 1, "name": name,
            "shardlist": [{"url": s["url"], "nsamples": int(s["nsamples"]), "filesize": int(s["filesize"]),
                           "sha256": s["sha256"]} for s in shards]}
-    atomic_write_bytes(path, (json.dumps(doc, indent=1) + "\n").encode())
+    replace_if_changed(path, (json.dumps(doc, indent=1) + "\n").encode())  # a rerun rewrites nothing

@@ -20,14 +20,32 @@ class BuildSummary:
     synthetic: int = 0
     failures: Counter = field(default_factory=Counter)  # (stage, error_type) -> count
     failure_examples: dict = field(default_factory=dict)
+    splits: Counter = field(default_factory=Counter)  # split -> samples (splits.parquet)
+    shards: dict = field(default_factory=lambda: {"count": 0, "samples": 0, "bytes": 0})
 
     @property
     def total_clouds(self) -> int:
         return sum(self.clouds.values())
 
-    def to_dict(self) -> dict:
+    def against_targets(self, targets: dict | None) -> list[dict]:
+        """Per (source, variant): clouds, the recipe's target (key ``source`` or ``source_variant``), missing."""
+        rows = []
+        for (s, v), n in sorted(self.clouds.items()):
+            row = {"source": s, "variant": v, "key": f"{s}/{v}".rstrip("/"), "clouds": n}
+            t = (targets or {}).get(f"{s}_{v}" if v else s)
+            if t is not None:
+                row["target"], row["missing"] = int(t), max(0, int(t) - n)
+            rows.append(row)
+        for key, t in sorted((targets or {}).items()):  # targets of sources not built at all
+            s, _, v = key.partition("_")
+            if (s, v) not in self.clouds:
+                rows.append({"source": s, "variant": v, "key": f"{s}/{v}".rstrip("/"), "clouds": 0,
+                             "target": int(t), "missing": int(t)})
+        return rows
+
+    def to_dict(self, targets: dict | None = None) -> dict:
         return {
-            "clouds": [{"source": s, "variant": v, "clouds": n} for (s, v), n in sorted(self.clouds.items(), key=str)],
+            "clouds": self.against_targets(targets),
             "total_clouds": self.total_clouds,
             "points_per_cloud": {f"{s}/{v}".rstrip("/"): dict(zip(("min", "median", "max"), p))
                                  for (s, v), p in sorted(self.points.items())},
@@ -36,6 +54,8 @@ class BuildSummary:
             "synthetic": self.synthetic,
             "failures": [{"stage": st, "error_type": et, "count": n, "example": self.failure_examples[(st, et)]}
                          for (st, et), n in sorted(self.failures.items())],
+            "splits": dict(sorted(self.splits.items())),
+            "shards": dict(self.shards),
         }
 
 
@@ -59,6 +79,11 @@ def summarize(work: WorkDir) -> BuildSummary:
         a = np.asarray(v)
         s.points[key] = (int(a.min()), int(np.median(a)), int(a.max()))
         s.extent[key] = round(float(np.median(ext[key])), 3)
+    if (work.manifests / "splits.parquet").exists():
+        s.splits.update(pq.read_table(work.manifests / "splits.parquet", columns=["split"]).column("split").to_pylist())
+    if (work.manifests / "shards.parquet").exists():
+        t = pq.read_table(work.manifests / "shards.parquet").to_pydict()
+        s.shards = {"count": len(t["shard"]), "samples": int(sum(t["samples"])), "bytes": int(sum(t["bytes"]))}
     if work.failures_manifest.exists():
         for row in pq.read_table(work.failures_manifest).to_pylist():
             k = (row["stage"], row["error_type"])

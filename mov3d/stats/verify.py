@@ -1,0 +1,110 @@
+"""``mov3d verify``: re-read every shard and check it against the manifests.
+
+Checks: each shard's size and sha256 against ``shards.parquet``; every member decodes (JSON parses, PNGs decode,
+depth PNGs are 16-bit); each sample has its JSON and every view's RGB and depth; sample counts per shard match
+``shards.parquet`` and ``splits.parquet``; every sample is in the clouds manifest; no sample is in two splits
+or two shards. Returns the list of problems (empty = the build is sound).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tarfile
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from mov3d.store.layout import WorkDir
+
+
+def _sha(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for b in iter(lambda: f.read(1 << 20), b""):
+            h.update(b)
+    return h.hexdigest()
+
+
+def _check_member(name: str, data: bytes) -> str | None:
+    import cv2
+
+    if name.endswith(".json"):
+        try:
+            json.loads(data)
+        except Exception as e:
+            return f"{name}: JSON does not parse ({e})"
+        return None
+    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        return f"{name}: PNG does not decode"
+    if name.endswith(".depth.png") and img.dtype != np.uint16:
+        return f"{name}: depth is {img.dtype}, expected uint16"
+    if not name.endswith(".depth.png") and (img.ndim != 3 or img.shape[2] != 3):
+        return f"{name}: RGB has shape {img.shape}"
+    return None
+
+
+def verify(work: WorkDir, progress=None) -> list[str]:
+    problems: list[str] = []
+    shards_pq = work.manifests / "shards.parquet"
+    if not shards_pq.exists():
+        return [f"{shards_pq} is missing: run `mov3d render` first"]
+    shards = pq.read_table(shards_pq).to_pylist()
+    splits = pq.read_table(work.manifests / "splits.parquet").to_pylist() if (work.manifests / "splits.parquet").exists() else []
+    clouds = set(pq.read_table(work.clouds_manifest, columns=["sample_id"]).column("sample_id").to_pylist()) \
+        if work.clouds_manifest.exists() else set()
+    by_split: dict[str, set] = {}
+    for r in splits:
+        by_split.setdefault(r["split"], set()).add(r["sample_id"])
+    twice = set.intersection(*by_split.values()) if len(by_split) > 1 else set()
+    problems += [f"sample {s} is in both splits" for s in sorted(twice)]
+    listed = Counter(r["shard"] for r in splits)
+    seen: dict[str, str] = {}
+    if progress is not None:
+        progress.set_total(len(shards))
+    for s in shards:
+        path = work.shards / s["shard"]
+        if not path.exists():
+            problems.append(f"{s['shard']}: missing")
+            continue
+        if path.stat().st_size != s["bytes"]:
+            problems.append(f"{s['shard']}: {path.stat().st_size} bytes, manifest says {s['bytes']}")
+        if _sha(path) != s["sha256"]:
+            problems.append(f"{s['shard']}: sha256 differs from shards.parquet")
+        members: dict[str, set] = {}
+        views_of: dict[str, list] = {}
+        try:
+            with tarfile.open(path) as tf:
+                for m in tf:
+                    if not m.isfile():
+                        continue
+                    key, _, ext = m.name.partition(".")
+                    data = tf.extractfile(m).read()
+                    err = _check_member(m.name, data)
+                    if err:
+                        problems.append(f"{s['shard']}: {err}")
+                    members.setdefault(key, set()).add(ext)
+                    if ext == "json" and not err:
+                        views_of[key] = [v["name"] for v in json.loads(data).get("views", [])]
+        except (tarfile.TarError, OSError, EOFError) as e:
+            problems.append(f"{s['shard']}: unreadable tar ({e})")
+            continue
+        for key, exts in members.items():
+            want = {"json"} | {f"{v}.png" for v in views_of.get(key, [])} | {f"{v}.depth.png" for v in views_of.get(key, [])}
+            for miss in sorted(want - exts):
+                problems.append(f"{s['shard']}: sample {key} lacks {key}.{miss}")
+            if key in seen:
+                problems.append(f"sample {key} is in {seen[key]} and {s['shard']}")
+            seen[key] = s["shard"]
+            if clouds and key not in clouds:
+                problems.append(f"{s['shard']}: sample {key} is not in clouds.parquet")
+        if len(members) != s["samples"]:
+            problems.append(f"{s['shard']}: {len(members)} samples, shards.parquet says {s['samples']}")
+        if splits and listed.get(s["shard"], 0) != s["samples"]:
+            problems.append(f"{s['shard']}: splits.parquet lists {listed.get(s['shard'], 0)} samples, shards.parquet {s['samples']}")
+        if progress is not None:
+            progress.update(1)
+    return problems
