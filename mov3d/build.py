@@ -43,7 +43,8 @@ def check_build(recipe: dict) -> None:
         load_recipe(b["pretrain_recipe"])
 
 
-def run_build(recipe: dict, work: WorkDir, progress_factory=None, on_stage=None) -> BuildReport:
+def run_build(recipe: dict, work: WorkDir, progress_factory=None, on_stage=None, executor=None) -> BuildReport:
+    """Run the stages; ``executor`` (local or Ray) runs ingest's and render's per-item work (default: local)."""
     check_build(recipe)
     b = recipe["build"]
     rep = BuildReport()
@@ -54,14 +55,14 @@ def run_build(recipe: dict, work: WorkDir, progress_factory=None, on_stage=None)
 
             if on_stage:
                 on_stage("ingest (demo data)")
-            rep.stages.append(("ingest", ingest_demo(work, recipe, progress_factory=progress_factory)))
+            rep.stages.append(("ingest", ingest_demo(work, recipe, progress_factory=progress_factory, executor=executor)))
         else:
             from mov3d.ingest.api import ingest
 
             for s in b["sources"]:
                 if on_stage:
                     on_stage(f"ingest {s}")
-                rep.stages.append(("ingest", [ingest(s, work, recipe, progress=bar(f"ingest {s}"))]))
+                rep.stages.append(("ingest", [ingest(s, work, recipe, progress=bar(f"ingest {s}"), executor=executor)]))
     if "render" in b["stages"]:
         from mov3d.executor import make_executor
         from mov3d.render import parse_views
@@ -74,7 +75,8 @@ def run_build(recipe: dict, work: WorkDir, progress_factory=None, on_stage=None)
                           margin=float(r["margin"]), background=tuple(int(v) for v in r["background"]),
                           png_level=int(r["png_level"]))
         rep.stages.append(("render", run_render(work, spec, n_val=int(r["val"]), shard_size=int(r["shard_size"]),
-                                                executor=make_executor("local", int(r["workers"])), progress=bar("render"))))
+                                                executor=executor or make_executor("local", int(r["workers"])),
+                                                progress=bar("render"))))
     if "pretrain" in b["stages"]:
         from mov3d.config import load_recipe
         from mov3d.train.pretrain import run_pretrain

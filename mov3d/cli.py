@@ -82,6 +82,8 @@ SetOpt = Annotated[Optional[list[str]], typer.Option("--set", help="Override a r
 WorkersOpt = Annotated[Optional[int], typer.Option("--workers", "-j", min=1, help="Worker processes [default: recipe's ingest.workers].", show_default=False)]
 LimitOpt = Annotated[Optional[int], typer.Option("--limit", min=0, help="Process at most this many inputs (in sorted order).", show_default=False)]
 StrictOpt = Annotated[bool, typer.Option("--strict", help="Exit non-zero if any input failed.")]
+ExecOpt = Annotated[str, typer.Option("--executor", help="Where per-item work runs: local (process pool) or ray.")]
+RayAddrOpt = Annotated[Optional[str], typer.Option("--ray-address", help="Ray cluster: auto, HOST:PORT, or unset for a local Ray.", show_default=False)]
 RootOpt = Annotated[Optional[Path], typer.Option("--root", help="Dataset root [default: $MOV3D_<SOURCE>_ROOT, else the recipe's sources.<source>.root].", show_default=False)]
 
 
@@ -189,7 +191,18 @@ def _report_ingest(summaries, strict: bool) -> None:
         raise typer.Exit(1)
 
 
-def _run_ingest(source: str, work: Path | None, config, sets, root, workers, limit, strict, extra: dict) -> None:
+def _executor(kind: str, workers: int | None, address: str | None, default_workers: int):
+    from mov3d.executor import make_executor
+
+    if kind not in ("local", "ray"):
+        raise Mov3dError(f"--executor {kind}: choose local or ray")
+    if kind == "ray":
+        return make_executor("ray", workers, address=address)
+    return make_executor("local", workers or default_workers)
+
+
+def _run_ingest(source: str, work: Path | None, config, sets, root, workers, limit, strict, extra: dict,
+                executor: str = "local", ray_address: str | None = None) -> None:
     from mov3d.ingest import ingest, resolve_root
     from mov3d.store import WorkDir
 
@@ -197,9 +210,10 @@ def _run_ingest(source: str, work: Path | None, config, sets, root, workers, lim
     root = resolve_root(source, root, recipe)  # a missing root fails before anything is created
     wd = WorkDir.at(work)
     _log_to_work(wd, f"ingest-{source}")
+    ex = _executor(executor, workers, ray_address, int(recipe["ingest"]["workers"]))
     bar = _Bar(f"ingest {source}")
     try:
-        summary = ingest(source, wd, recipe, root=root, workers=workers, limit=limit, progress=bar)
+        summary = ingest(source, wd, recipe, root=root, limit=limit, executor=ex, progress=bar)
     finally:
         bar.close()
     console.print(f"work directory: {wd.root}")
@@ -220,10 +234,12 @@ def ingest_scannet(
     workers: WorkersOpt = None,
     limit: LimitOpt = None,
     strict: StrictOpt = False,
+    executor: ExecOpt = "local",
+    ray_address: RayAddrOpt = None,
 ) -> None:
     """ScanNet v2 scans (sceneSSSS_RR/ with _vh_clean_2.ply + .txt): axis-aligned, cut into partitions."""
     _run_ingest("scannet", work, config, sets, root, workers, limit, strict,
-                {"sources.scannet.partitions": partitions})
+                {"sources.scannet.partitions": partitions}, executor, ray_address)
 
 
 @ingest_cli.command("toscene")
@@ -237,9 +253,12 @@ def ingest_toscene(
     workers: WorkersOpt = None,
     limit: LimitOpt = None,
     strict: StrictOpt = False,
+    executor: ExecOpt = "local",
+    ray_address: RayAddrOpt = None,
 ) -> None:
     """TO-Scene tabletop scenes (.npz with coordinates, colours, optional labels)."""
-    _run_ingest("toscene", work, config, sets, root, workers, limit, strict, {"sources.toscene.variant": variant})
+    _run_ingest("toscene", work, config, sets, root, workers, limit, strict, {"sources.toscene.variant": variant},
+                executor, ray_address)
 
 
 @ingest_cli.command("objaverse")
@@ -256,6 +275,8 @@ def ingest_objaverse(
     workers: WorkersOpt = None,
     limit: LimitOpt = None,
     strict: StrictOpt = False,
+    executor: ExecOpt = "local",
+    ray_address: RayAddrOpt = None,
 ) -> None:
     """A local folder of Objaverse-XL files (glb, gltf, obj+mtl, stl, ply, off) sampled into coloured clouds."""
     licenses = [x.strip() for item in (license or []) for x in item.split(",") if x.strip()] or None
@@ -264,7 +285,7 @@ def ingest_objaverse(
         "sources.objaverse.points": points,
         "sources.objaverse.licenses": licenses,
         "sources.objaverse.up_axis_override": up_axis,
-    })
+    }, executor, ray_address)
 
 
 @ingest_cli.command("demo")
@@ -319,6 +340,8 @@ def render_cmd(
     sets: SetOpt = None,
     workers: WorkersOpt = None,
     strict: StrictOpt = False,
+    executor: ExecOpt = "local",
+    ray_address: RayAddrOpt = None,
 ) -> None:
     """Render every cloud into orthographic RGB + depth views and write WebDataset shards."""
     from mov3d.render import parse_views
@@ -338,13 +361,11 @@ def render_cmd(
     if not wd.clouds_manifest.exists():
         raise Mov3dError(f"no clouds manifest in {wd.root}: run `mov3d ingest ...` first (or pass --work)")
     _log_to_work(wd, "render")
-    from mov3d.executor import make_executor
-
+    ex = _executor(executor, workers, ray_address, int(r["workers"]))
     bar = _Bar("render")
     bar.bar.unit = "cloud"
     try:
-        s = run_render(wd, spec, n_val=int(r["val"]), shard_size=int(r["shard_size"]),
-                       executor=make_executor("local", workers or int(r["workers"])), progress=bar)
+        s = run_render(wd, spec, n_val=int(r["val"]), shard_size=int(r["shard_size"]), executor=ex, progress=bar)
     finally:
         bar.close()
     console.print(f"shards in {wd.shards}")
@@ -622,6 +643,9 @@ def build_cmd(
     recipe: Annotated[str, typer.Argument(help="Recipe name (demo, 3dmov, 3dmov_no_scannet, ...) or .toml path.")],
     work: WorkOpt = None,
     sets: SetOpt = None,
+    workers: WorkersOpt = None,
+    executor: ExecOpt = "local",
+    ray_address: RayAddrOpt = None,
 ) -> None:
     """Run ingest -> render (-> pretrain) as the recipe's [build] table says, resumable stage by stage."""
     from mov3d.build import check_build, run_build
@@ -640,7 +664,8 @@ def build_cmd(
         return bars[-1]
 
     try:
-        rep = run_build(r, wd, progress_factory=factory, on_stage=lambda s: console.print(f"[build] {s}"))
+        ex = _executor(executor, workers, ray_address, int(r["ingest"]["workers"]))
+        rep = run_build(r, wd, progress_factory=factory, on_stage=lambda s: console.print(f"[build] {s}"), executor=ex)
     finally:
         for b in bars:
             b.close()

@@ -57,6 +57,8 @@ def _init_worker(queue=None) -> None:
 class LocalExecutor:
     """In-process (``workers <= 1``) or a spawn-started process pool with at most ``in_flight`` tasks queued."""
 
+    live_progress = True  # report_progress() calls reach on_progress while tasks run
+
     def __init__(self, workers: int = 1, in_flight: int | None = None):
         self.workers = max(1, int(workers))
         self.in_flight = in_flight or 4 * self.workers
@@ -103,10 +105,65 @@ class LocalExecutor:
                     yield fut.result()
 
 
-def make_executor(kind: str = "local", workers: int = 1, **kwargs: Any) -> Executor:
-    """Executor by name (``local``; ``ray`` arrives with issue 7)."""
+def _ray_call(fn, task):  # runs on a Ray worker
+    return fn(task)
+
+
+class RayExecutor:
+    """Tasks as Ray remote calls on an existing cluster (``address``) or a local Ray (``ray.init(num_cpus=workers)``).
+
+    At most ``in_flight`` tasks are submitted at once (back-pressure: the task stream is consumed lazily); a task
+    whose worker dies is retried by Ray (``max_retries``); exceptions raised by the task itself are results of
+    the stage's own error handling (failures rows), not retried. Workers read and write the shared file system
+    the paths point at; the driver alone writes manifests, so outputs are byte-identical to ``LocalExecutor``'s.
+    Progress is reported per finished task (``live_progress`` is False).
+    """
+
+    live_progress = False
+
+    def __init__(self, workers: int | None = None, address: str | None = None, in_flight: int | None = None,
+                 max_retries: int = 3):
+        try:
+            import ray
+        except ImportError:
+            from mov3d.errors import Mov3dError
+
+            raise Mov3dError("--executor ray needs Ray: pip install 'mov3d[ray]' (or pip install ray)") from None
+        self.ray = ray
+        if not ray.is_initialized():
+            if address:
+                ray.init(address=address, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False)
+        self.workers = int(ray.cluster_resources().get("CPU", workers or 1))
+        self.in_flight = in_flight or 2 * self.workers
+        self._remote = ray.remote(num_cpus=1, max_retries=max_retries)(_ray_call)
+
+    def imap_unordered(self, fn, tasks, on_progress=None):
+        ray = self.ray
+        fn_ref = ray.put(fn)
+        pending = []
+        it = iter(tasks)
+        exhausted = False
+        while True:
+            while not exhausted and len(pending) < self.in_flight:
+                try:
+                    pending.append(self._remote.remote(fn_ref, next(it)))
+                except StopIteration:
+                    exhausted = True
+            if not pending:
+                return
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                yield ray.get(ref)
+
+
+def make_executor(kind: str = "local", workers: int = 1, address: str | None = None, **kwargs: Any) -> Executor:
+    """Executor by name: ``local`` (process pool) or ``ray`` (``address``: ``auto``, ``HOST:PORT`` or None = local Ray)."""
     if kind == "local":
         return LocalExecutor(workers, **kwargs)
+    if kind == "ray":
+        return RayExecutor(workers, address, **kwargs)
     from mov3d.errors import Mov3dError
 
-    raise Mov3dError(f"unknown executor {kind!r}; available: local")
+    raise Mov3dError(f"unknown executor {kind!r}; available: local, ray")

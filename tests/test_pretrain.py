@@ -166,3 +166,12 @@ def test_ddp_two_cpu_processes(demo_shards, tmp_path):
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
     assert (tmp_path / "ddp" / "encoder.safetensors").exists()
     assert json.loads((tmp_path / "ddp" / "run.json").read_text())["world_size"] == 2
+
+
+def test_pretrain_streams_shards_through_pipe_urls(demo_shards, tmp_path):
+    n = len(list(demo_shards.shards.glob("train-*.tar")))
+    spec = f"pipe:cat {demo_shards.shards}/train-{{000000..{n - 1:06d}}}.tar"
+    recipe = _tiny(["pretrain.samples_per_shard=2", "pretrain.batch_size=2", "pretrain.val_every=1000",
+                    "pretrain.ckpt_every=1000"])
+    s = run_pretrain(spec, tmp_path / "run", recipe, max_steps=3)
+    assert s.steps == 3 and s.corrupt == 0 and (tmp_path / "run" / "encoder.safetensors").exists()

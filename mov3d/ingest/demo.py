@@ -231,7 +231,7 @@ def write_demo_sources(folder: Path, n: int = 8, seed: int = 0) -> dict[str, Pat
 
 
 def ingest_demo(work, recipe: dict, n: int | None = None, seed: int | None = None, workers: int | None = None,
-                limit: int | None = None, progress_factory=None) -> list:
+                limit: int | None = None, progress_factory=None, executor=None) -> list:
     """Write the demo sources (if changed) and ingest them with the real ingesters."""
     from mov3d.ingest.api import ingest
 
@@ -242,5 +242,6 @@ def ingest_demo(work, recipe: dict, n: int | None = None, seed: int | None = Non
     for source in ("objaverse", "toscene", "scannet"):
         progress = progress_factory(source) if progress_factory else None
         summaries.append(ingest(source, work, recipe, root=roots[source], workers=workers, limit=limit,
-                                progress=progress, extra_params={"synthetic": True, "license": DEMO_LICENSE}))
+                                executor=executor, progress=progress,
+                                extra_params={"synthetic": True, "license": DEMO_LICENSE}))
     return summaries

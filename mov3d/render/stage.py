@@ -80,11 +80,12 @@ class RenderSpec:
 class ShardTask:
     name: str  # e.g. train-000000
     split: str
-    rows: list  # manifest rows of its samples, in shard order
+    rows: list | None  # manifest rows of its samples, in shard order (filled in just before submission)
     clouds_dir: str
     shards_dir: str
     spec: RenderSpec
     content_hash: str
+    indices: tuple = ()  # row numbers in clouds.parquet
 
 
 @dataclass
@@ -142,23 +143,29 @@ def assign_splits(sample_ids: list[str], group_ids: list[str], n_val: int) -> di
     return split
 
 
-def plan_shards(work: WorkDir, spec: RenderSpec, n_val: int, shard_size: int) -> list[ShardTask]:
+def plan_shards(work: WorkDir, spec: RenderSpec, n_val: int, shard_size: int) -> tuple[list[ShardTask], pa.Table]:
+    """The shard plan (tasks without their rows) and the manifest table the rows come from.
+
+    Only three columns are read as Python values to plan; a task's rows are taken from the (columnar, compact)
+    table when it is submitted, so the driver's memory does not grow with a list of every row.
+    """
     if not work.clouds_manifest.exists():
         raise Mov3dError(f"no {work.clouds_manifest}: run `mov3d ingest ...` first (or pass --work)")
     if shard_size < 1:
         raise Mov3dError("--shard-size must be at least 1")
     table = pq.read_table(work.clouds_manifest)
-    rows = table.to_pylist()
-    split = assign_splits([r["sample_id"] for r in rows], [r["group_id"] for r in rows], n_val)
+    ids = table.column("sample_id").to_pylist()
+    shas = table.column("cloud_sha256").to_pylist()
+    split = assign_splits(ids, table.column("group_id").to_pylist(), n_val)
     tasks = []
     for name in ("train", "val"):
-        part = sorted((r for r in rows if split[r["sample_id"]] == name), key=lambda r: _h(r["sample_id"]))
+        part = sorted((i for i in range(len(ids)) if split[ids[i]] == name), key=lambda i: _h(ids[i]))
         for k in range(0, len(part), shard_size):
             chunk = part[k:k + shard_size]
-            content = _h("\n".join(f"{r['sample_id']}:{r['cloud_sha256']}" for r in chunk))
-            tasks.append(ShardTask(f"{name}-{k // shard_size:06d}", name, chunk, str(work.clouds),
-                                   str(work.shards), spec, content))
-    return tasks
+            content = _h("\n".join(f"{ids[i]}:{shas[i]}" for i in chunk))
+            tasks.append(ShardTask(f"{name}-{k // shard_size:06d}", name, None, str(work.clouds), str(work.shards),
+                                   spec, content, tuple(chunk)))
+    return tasks, table
 
 
 # ---------------------------------------------------------------------------------------------- work
@@ -276,7 +283,7 @@ def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: i
     t0 = time.perf_counter()
     executor = executor or LocalExecutor(1)
     summary = RenderSummary()
-    tasks = plan_shards(work, spec, n_val, shard_size)
+    tasks, table = plan_shards(work, spec, n_val, shard_size)
     work.shards.mkdir(parents=True, exist_ok=True)
     clean_temporaries(work.shards)
     records: dict[str, dict] = {}
@@ -288,12 +295,19 @@ def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: i
         else:
             records[t.name] = rec
             summary.shards_skipped += 1
+    n_todo = sum(len(t.indices) for t in todo)
     if progress is not None:
-        progress.set_total(sum(len(t.rows) for t in todo))
+        progress.set_total(n_todo)
     log.info("render: %d shards planned, %d already done, %d clouds to render on %d worker(s)", len(tasks),
-             summary.shards_skipped, sum(len(t.rows) for t in todo), executor.workers)
-    on_progress = progress.update if progress is not None else None
-    for res in executor.imap_unordered(render_shard, todo, on_progress=on_progress):
+             summary.shards_skipped, n_todo, executor.workers)
+    import dataclasses
+
+    with_rows = (dataclasses.replace(t, rows=table.take(list(t.indices)).to_pylist()) for t in todo)
+    live = getattr(executor, "live_progress", True)
+    on_progress = progress.update if progress is not None and live else None
+    for res in executor.imap_unordered(render_shard, with_rows, on_progress=on_progress):
+        if progress is not None and not live:
+            progress.update(len(res.sample_ids) + len(res.failures))
         rec = res.record()
         atomic_write_bytes(_record_path(work, res.name), json.dumps(rec, sort_keys=True).encode())
         records[res.name] = rec
