@@ -128,11 +128,17 @@ def _log_to_work(work, stage: str) -> None:
 class _Bar:
     """tqdm progress bar behind the library's Progress interface."""
 
-    def __init__(self, desc: str):
+    def __init__(self, desc: str, unit: str = "file"):
         from tqdm import tqdm
 
-        self.bar = tqdm(total=0, desc=desc, unit="file", dynamic_ncols=True, file=sys.stderr,
+        self.bar = tqdm(total=0, desc=desc, unit=unit, dynamic_ncols=True, file=sys.stderr,
                         disable=None)  # disabled automatically when stderr is not a terminal
+
+    def __enter__(self) -> "_Bar":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
 
     def set_total(self, total: int) -> None:
         self.bar.reset(total=total)
@@ -211,11 +217,8 @@ def _run_ingest(source: str, work: Path | None, config, sets, root, workers, lim
     wd = WorkDir.at(work)
     _log_to_work(wd, f"ingest-{source}")
     ex = _executor(executor, workers, ray_address, int(recipe["ingest"]["workers"]))
-    bar = _Bar(f"ingest {source}")
-    try:
+    with _Bar(f"ingest {source}") as bar:
         summary = ingest(source, wd, recipe, root=root, limit=limit, executor=ex, progress=bar)
-    finally:
-        bar.close()
     console.print(f"work directory: {wd.root}")
     _report_ingest([summary], strict)
 
@@ -362,12 +365,8 @@ def render_cmd(
         raise Mov3dError(f"no clouds manifest in {wd.root}: run `mov3d ingest ...` first (or pass --work)")
     _log_to_work(wd, "render")
     ex = _executor(executor, workers, ray_address, int(r["workers"]))
-    bar = _Bar("render")
-    bar.bar.unit = "cloud"
-    try:
+    with _Bar("render", "cloud") as bar:
         s = run_render(wd, spec, n_val=int(r["val"]), shard_size=int(r["shard_size"]), executor=ex, progress=bar)
-    finally:
-        bar.close()
     console.print(f"shards in {wd.shards}")
     for line in summary_lines(s):
         console.print(line)
@@ -403,12 +402,8 @@ def train_pretrain(
     run = out or wd.root / "runs" / f"pretrain-{Path(name).stem.removeprefix('pretrain_')}"
     if run.exists() and (run / "checkpoints" / "last.pt").exists() and not resume:
         raise Mov3dError(f"{run} already holds a run: pass --resume to continue it, or --out for a new one")
-    bar = _Bar("pretrain")
-    bar.bar.unit = "step"
-    try:
+    with _Bar("pretrain", "step") as bar:
         s = run_pretrain(shard_spec, run, recipe, resume=resume, progress=bar, max_steps=max_steps)
-    finally:
-        bar.close()
     if s.first_loss is None:
         console.print(f"pretrain: the run is complete ({s.steps} steps); nothing to do")
     else:
@@ -440,12 +435,8 @@ def train_finetune(
     run = out or wd.root / "runs" / f"finetune-{tag}"
     if (run / "checkpoints" / "last.pt").exists() and not resume:
         raise Mov3dError(f"{run} already holds a run: pass --resume to continue it, or --out for a new one")
-    bar = _Bar("finetune")
-    bar.bar.unit = "step"
-    try:
+    with _Bar("finetune", "step") as bar:
         s = run_finetune(demos, run, recipe, encoder, resume=resume, progress=bar, max_steps=max_steps)
-    finally:
-        bar.close()
     if s.losses:
         console.print(f"finetune: steps {s.start_step} -> {s.steps}; loss {s.losses[0][1]:.3f} -> {s.losses[-1][1]:.3f}")
     if s.offline:
@@ -468,12 +459,8 @@ def demos_generate(
         raise Mov3dError(f"--sim {sim}: only metaworld is available")
     from mov3d.sim.generate import generate_demos
 
-    bar = _Bar("demos")
-    bar.bar.unit = "episode"
-    try:
+    with _Bar("demos", "episode") as bar:
         s = generate_demos([t.strip() for t in tasks.split(",") if t.strip()], episodes, out, seed=seed, progress=bar)
-    finally:
-        bar.close()
     for t, n in s.episodes.items():
         console.print(f"{t}: {n} episodes, {s.keyframes[t]:.1f} keyframes each")
     console.print(f"{s.skipped} already present, {s.discarded} unsuccessful expert runs discarded; demos in {out}")
@@ -521,16 +508,12 @@ def eval_cmd(
     if baselines:
         specs += [b for b in ("expert", "noop") if b not in specs]
     results = {}
-    bar = _Bar("eval")
-    bar.bar.unit = "episode"
-    bar.set_total(len(specs) * len(task_list) * episodes)
-    try:
+    with _Bar("eval", "episode") as bar:
+        bar.set_total(len(specs) * len(task_list) * episodes)
         for spec in specs:
             label = spec if spec in ("expert", "noop") else (Path(spec).name + (" [blank]" if blank else ""))
             results[label] = evaluate(spec, task_list, episodes, seed, blank=blank and spec not in ("expert", "noop"),
                                       progress=bar, video=video, video_dir=out / "videos")
-    finally:
-        bar.close()
     csv_path, md_path = write_tables(results, out)
     console.print(md_path.read_text())
     console.print(f"tables: {csv_path}, {md_path}")
@@ -606,12 +589,8 @@ def verify_cmd(work: WorkOpt = None) -> None:
     from mov3d.store import WorkDir
 
     wd = WorkDir.at(work)
-    bar = _Bar("verify")
-    bar.bar.unit = "shard"
-    try:
+    with _Bar("verify", "shard") as bar:
         problems = verify(wd, progress=bar)
-    finally:
-        bar.close()
     if problems:
         for p in problems:
             console.print(f"problem: {p}")
