@@ -59,9 +59,10 @@ class LocalExecutor:
 
     live_progress = True  # report_progress() calls reach on_progress while tasks run
 
-    def __init__(self, workers: int = 1, in_flight: int | None = None):
+    def __init__(self, workers: int = 1, in_flight: int | None = None, max_tasks_per_child: int | None = None):
         self.workers = max(1, int(workers))
         self.in_flight = in_flight or 4 * self.workers
+        self.max_tasks_per_child = max_tasks_per_child  # recycle worker processes (flat memory on long runs)
 
     def imap_unordered(self, fn: Callable[[T], R], tasks: Iterable[T],
                        on_progress: Callable[[int], None] | None = None) -> Iterator[R]:
@@ -84,8 +85,8 @@ class LocalExecutor:
                 except Exception:  # queue.Empty
                     return
 
-        with cf.ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker,
-                                    initargs=(queue,)) as pool:
+        with cf.ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,),
+                                    max_tasks_per_child=self.max_tasks_per_child) as pool:
             pending: set[cf.Future[Any]] = set()
             it = iter(tasks)
             exhausted = False

@@ -113,7 +113,7 @@ def run_ingest(
     clean_temporaries(work.clouds)
 
     with IngestState(work.ingest_db) as state:
-        tasks: list[Task] = []
+        todo: list[tuple[str, str]] = []  # (relpath, fingerprint): Tasks are built lazily as they are submitted
         for relpath, fp in mod.discover(root, params):
             if limit is not None and summary.discovered >= limit:
                 break
@@ -121,10 +121,12 @@ def run_ingest(
             if state.is_current(source, relpath, fp, phash):
                 summary.skipped += 1
                 continue
-            tasks.append(Task(source, str(root), relpath, fp, params, phash, str(work.clouds)))
+            todo.append((relpath, fp))
         log.info("%s: %d inputs, %d already current, %d to process with %d worker(s)", source,
-                 summary.discovered, summary.skipped, len(tasks), executor.workers)
-        progress.set_total(len(tasks))
+                 summary.discovered, summary.skipped, len(todo), executor.workers)
+        progress.set_total(len(todo))
+        root_s, clouds_s = str(root), str(work.clouds)
+        tasks = (Task(source, root_s, relpath, fp, params, phash, clouds_s) for relpath, fp in todo)
         for result in executor.imap_unordered(process_task, tasks):
             state.record(result)
             summary.processed += 1

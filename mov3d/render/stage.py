@@ -38,7 +38,7 @@ from mov3d.executor import Executor, LocalExecutor, report_progress
 from mov3d.store.atomic import atomic_write_bytes, clean_temporaries
 from mov3d.store.failures import merge_failures, write_stage_failures
 from mov3d.store.layout import WorkDir
-from mov3d.store.manifest import write_manifest
+from mov3d.store.manifest import write_manifest, write_table_manifest
 
 log = logging.getLogger(__name__)
 
@@ -286,7 +286,7 @@ def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: i
     tasks, table = plan_shards(work, spec, n_val, shard_size)
     work.shards.mkdir(parents=True, exist_ok=True)
     clean_temporaries(work.shards)
-    records: dict[str, dict] = {}
+    records: dict[str, dict] = {}  # shard -> its record (sample ids, size, sha256, failures)
     todo = []
     for t in tasks:
         rec = _is_done(work, t)
@@ -305,6 +305,8 @@ def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: i
     with_rows = (dataclasses.replace(t, rows=table.take(list(t.indices)).to_pylist()) for t in todo)
     live = getattr(executor, "live_progress", True)
     on_progress = progress.update if progress is not None and live else None
+    if isinstance(executor, LocalExecutor) and executor.workers > 1:
+        executor = LocalExecutor(executor.workers, max_tasks_per_child=4)  # fresh workers keep their memory flat
     for res in executor.imap_unordered(render_shard, with_rows, on_progress=on_progress):
         if progress is not None and not live:
             progress.update(len(res.sample_ids) + len(res.failures))
@@ -315,20 +317,24 @@ def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: i
         summary.clouds += len(res.sample_ids)
     _remove_stale(work, {t.name for t in tasks})
     # manifests, in plan order
-    shard_rows, split_rows, fail_rows = [], [], []
+    shard_rows, fail_rows = [], []
+    cols: dict[str, list] = {"sample_id": [], "split": [], "shard": [], "index": []}
     for t in tasks:
-        rec = records[t.name]
-        shard_rows.append({"shard": f"{t.name}.tar", "split": t.split, "samples": len(rec["sample_ids"]),
+        rec = records.pop(t.name)
+        n = len(rec["sample_ids"])
+        shard_rows.append({"shard": f"{t.name}.tar", "split": t.split, "samples": n,
                            "bytes": rec["bytes"], "sha256": rec["sha256"], "spec_hash": rec["spec_hash"]})
-        split_rows += [{"sample_id": s, "split": t.split, "shard": f"{t.name}.tar", "index": i}
-                       for i, s in enumerate(rec["sample_ids"])]
-        summary.samples[t.split] += len(rec["sample_ids"])
+        cols["sample_id"] += rec["sample_ids"]
+        cols["split"] += [t.split] * n
+        cols["shard"] += [f"{t.name}.tar"] * n
+        cols["index"] += range(n)
+        summary.samples[t.split] += n
         for f in rec["failures"]:
             fail_rows.append(f)
             summary.failures[f["error_type"]] += 1
             summary.failure_examples.setdefault(f["error_type"], f"{f['path']}: {f['message']}")
     write_manifest(work.manifests / "shards.parquet", shard_rows, SHARDS_SCHEMA)
-    write_manifest(work.manifests / "splits.parquet", sorted(split_rows, key=lambda r: r["sample_id"]), SPLITS_SCHEMA)
+    write_table_manifest(work.manifests / "splits.parquet", cols, SPLITS_SCHEMA, sort_by="sample_id")
     for split in ("train", "val"):
         listed = [{"url": r["shard"], "nsamples": r["samples"], "filesize": r["bytes"], "sha256": r["sha256"]}
                   for r in shard_rows if r["split"] == split and r["samples"] > 0]

@@ -26,6 +26,9 @@ class WorkDir:
 
     root: Path
 
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "root", Path(self.root))  # accept str too
+
     @classmethod
     def at(cls, work: str | os.PathLike | None) -> "WorkDir":
         return cls(resolve_work(work))
