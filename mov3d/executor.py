@@ -18,6 +18,7 @@ number of tasks in flight (back-pressure: the task stream is consumed lazily). A
 from __future__ import annotations
 
 import concurrent.futures as cf
+import itertools
 import multiprocessing as mp
 import os
 from collections.abc import Callable, Iterable, Iterator
@@ -59,14 +60,23 @@ class LocalExecutor:
 
     live_progress = True  # report_progress() calls reach on_progress while tasks run
 
-    def __init__(self, workers: int = 1, in_flight: int | None = None, max_tasks_per_child: int | None = None):
+    def __init__(self, workers: int = 1, in_flight: int | None = None, recycle_after: int | None = None):
         self.workers = max(1, int(workers))
         self.in_flight = in_flight or 4 * self.workers
-        self.max_tasks_per_child = max_tasks_per_child  # recycle worker processes (flat memory on long runs)
+        # a fresh pool every `recycle_after` tasks per worker keeps long runs' memory flat (the stdlib's
+        # max_tasks_per_child can deadlock on Python 3.11 when a worker is replaced)
+        self.recycle_after = recycle_after
 
     def imap_unordered(self, fn: Callable[[T], R], tasks: Iterable[T],
                        on_progress: Callable[[int], None] | None = None) -> Iterator[R]:
         global _reporter
+        if self.recycle_after and self.workers > 1:
+            it = iter(tasks)
+            while True:
+                chunk = list(itertools.islice(it, self.recycle_after * self.workers))
+                if not chunk:
+                    return
+                yield from LocalExecutor(self.workers, self.in_flight).imap_unordered(fn, chunk, on_progress)
         if self.workers == 1:
             previous, _reporter = _reporter, on_progress
             try:
@@ -85,8 +95,7 @@ class LocalExecutor:
                 except Exception:  # queue.Empty
                     return
 
-        with cf.ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,),
-                                    max_tasks_per_child=self.max_tasks_per_child) as pool:
+        with cf.ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool:
             pending: set[cf.Future[Any]] = set()
             it = iter(tasks)
             exhausted = False

@@ -306,7 +306,7 @@ def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: i
     live = getattr(executor, "live_progress", True)
     on_progress = progress.update if progress is not None and live else None
     if isinstance(executor, LocalExecutor) and executor.workers > 1:
-        executor = LocalExecutor(executor.workers, max_tasks_per_child=4)  # fresh workers keep their memory flat
+        executor = LocalExecutor(executor.workers, recycle_after=4)  # fresh workers keep their memory flat
     for res in executor.imap_unordered(render_shard, with_rows, on_progress=on_progress):
         if progress is not None and not live:
             progress.update(len(res.sample_ids) + len(res.failures))
