@@ -2,8 +2,9 @@
 
 For each size N (default 1,000 / 5,000 / 20,000 clouds; ``--quick``: 200 / 1,000 / 2,000) a fresh work directory
 is built from N procedural TO-Scene-style tabletop .npz files (20,000 points each), then ingested and rendered
-with 2 worker processes, each stage in its own subprocess so its peak RSS (``ru_maxrss``) is its own; a worker's
-peak comes from ``RUSAGE_CHILDREN`` (the largest finished child). Goal: flat within ±10% from the smallest size to
+with 2 worker processes, each stage in its own subprocess. Peak RSS is read as ``VmHWM`` from /proc: the driver's
+own, and the largest of its worker processes' (polled while they run). ``ru_maxrss`` would be wrong here: a
+spawned worker is fork+exec'd and inherits the driver's RSS at fork time as its high-water mark. Goal: flat within ±10% from the smallest size to
 the largest. Also printed: ingest and render milliseconds per cloud (wall time x workers / clouds).
 
 Usage: python benchmarks/scale.py [--quick] [--sizes 1000,5000] [--workers 2] [--keep DIR]
@@ -22,7 +23,36 @@ from pathlib import Path
 import numpy as np
 
 STAGE = r"""
-import json, resource, sys, time
+import json, os, sys, threading, time
+from pathlib import Path
+
+
+def hwm_mb(pid="self"):
+    # VmHWM: peak RSS of the process's current image (reset by exec, unlike ru_maxrss, which a fork+exec'd
+    # worker inherits from the parent's RSS at fork time)
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    return 0.0
+
+
+worker_peak = [0.0]
+
+
+def watch():  # poll this process's children (the pool workers)
+    me = str(os.getpid())
+    while True:
+        for d in Path("/proc").iterdir():
+            if d.name.isdigit():
+                try:
+                    if (d / "stat").read_text().split(") ")[1].split()[1] == me:
+                        worker_peak[0] = max(worker_peak[0], hwm_mb(d.name))
+                except (OSError, IndexError):
+                    pass
+        time.sleep(0.2)
+
+
+threading.Thread(target=watch, daemon=True).start()
 from mov3d.config import load_recipe
 from mov3d.executor import LocalExecutor
 from mov3d.store import WorkDir
@@ -38,10 +68,7 @@ else:
     s = run_render(work, RenderSpec(), n_val=100, shard_size=500, executor=LocalExecutor(workers))
     n = s.clouds
 dt = time.perf_counter() - t
-kb = 1024
-print(json.dumps({"n": n, "seconds": dt,
-                  "driver_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / kb,
-                  "worker_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / kb}))
+print(json.dumps({"n": n, "seconds": dt, "driver_mb": hwm_mb(), "worker_mb": worker_peak[0]}))
 """
 
 
