@@ -154,33 +154,10 @@ class _Bar:
 
 
 def _recipe(config: str | None, overrides: list[str] | None, extra: dict | None = None) -> dict:
-    from mov3d.config import load_recipe, parse_override
+    """The resolved recipe: ``--config`` <- ``--set`` overrides <- the command's own options (``extra``)."""
+    from mov3d.config import apply_options, load_recipe
 
-    sets = list(overrides or [])
-    recipe = load_recipe(config, sets)
-    if extra:
-        from mov3d.config import _merge
-
-        for key, value in extra.items():
-            if value is not None:
-                recipe = _merge(recipe, _nest(key, value), load_recipe_base(), "option")
-    return recipe
-
-
-def load_recipe_base() -> dict:
-    from mov3d.config import _read
-
-    return _read("base")[0]
-
-
-def _nest(dotted: str, value) -> dict:
-    out: dict = {}
-    cur = out
-    parts = dotted.split(".")
-    for p in parts[:-1]:
-        cur = cur.setdefault(p, {})
-    cur[parts[-1]] = value
-    return out
+    return apply_options(load_recipe(config, list(overrides or [])), extra or {})
 
 
 def _report_ingest(summaries, strict: bool) -> None:

@@ -95,6 +95,26 @@ def load_recipe(name_or_path: str | None = None, overrides: list[str] | None = N
     return recipe
 
 
+def nest(dotted: str, value: Any) -> dict:
+    """``("a.b.c", v)`` -> ``{"a": {"b": {"c": v}}}``."""
+    out: dict = {}
+    cur = out
+    parts = dotted.split(".")
+    for p in parts[:-1]:
+        cur = cur.setdefault(p, {})
+    cur[parts[-1]] = value
+    return out
+
+
+def apply_options(recipe: dict, options: dict[str, Any], where: str = "option") -> dict:
+    """Set dotted keys from command-line options (None = not given), with the same key and type checks as a recipe."""
+    base, _ = _read(_BASE)
+    for key, value in options.items():
+        if value is not None:
+            recipe = _merge(recipe, nest(key, value), base, where)
+    return recipe
+
+
 def parse_override(item: str) -> dict:
     """``a.b.c=VALUE`` -> ``{"a": {"b": {"c": VALUE}}}``; VALUE is TOML (``3``, ``true``, ``[1,2]``) or a bare string."""
     key, sep, raw = item.partition("=")
@@ -104,13 +124,7 @@ def parse_override(item: str) -> dict:
         value = tomllib.loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw
-    out: dict = {}
-    cur = out
-    parts = key.strip().split(".")
-    for p in parts[:-1]:
-        cur = cur.setdefault(p, {})
-    cur[parts[-1]] = value
-    return out
+    return nest(key.strip(), value)
 
 
 def get(recipe: dict, dotted: str) -> Any:

@@ -112,15 +112,6 @@ class IngestState:
         for path, source, stage, error_type, message in cur:
             yield {"path": path, "source": source, "stage": stage, "error_type": error_type, "message": message}
 
-    def duplicates_of(self, source: str, key: str) -> list[str]:
-        """Sample ids this input produced that another (smaller-keyed) input already provides."""
-        cur = self.db.execute(
-            "SELECT c.sample_id FROM clouds c WHERE c.source=? AND c.key=? AND EXISTS (SELECT 1 FROM clouds d "
-            "WHERE d.sample_id=c.sample_id AND (d.source < c.source OR (d.source = c.source AND d.key < c.key)))",
-            (source, key),
-        )
-        return [r[0] for r in cur]
-
     def duplicate_count(self, source: str | None = None) -> int:
         q = "SELECT COUNT(*) - COUNT(DISTINCT sample_id) FROM clouds"
         args: tuple = ()

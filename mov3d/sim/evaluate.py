@@ -71,17 +71,14 @@ def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, 
     import torch
 
     from mov3d.policy.rvt import predict_point
-    from mov3d.policy.views import render_policy_views
+    from mov3d.policy.views import frames_to_cloud, render_policy_views
+    from mov3d.sim.metaworld import camera_dicts
 
     cfg = policy.cfg
     sim.reset(EVAL_SEED_OFFSET + episode)
     steps = 0
     while steps < sim.max_steps:
-        cams = {f.name: {"rgb": f.rgb, "depth": f.depth, "intrinsics": f.intrinsics, "extrinsics": f.extrinsics,
-                         "near": 0.0, "far": 5.0} for f in sim.observe()}
-        from mov3d.policy.views import frames_to_cloud
-
-        xyz, rgb = frames_to_cloud(cams, cfg.bounds)
+        xyz, rgb = frames_to_cloud(camera_dicts(sim.observe()), cfg.bounds)
         views_rgb, views_depth, cameras = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size, blank=blank)
         if frames_out is not None:
             frames_out.append(np.concatenate(list(views_rgb), axis=1))

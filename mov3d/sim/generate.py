@@ -34,8 +34,9 @@ def episode_dir(out: Path, task: str, n: int) -> Path:
 
 
 def frame_from(sim, step: int, gripper_open: float) -> Frame:
-    cams = {f.name: {"rgb": f.rgb, "depth": f.depth, "intrinsics": f.intrinsics, "extrinsics": f.extrinsics,
-                     "near": NEAR, "far": FAR} for f in sim.observe()}
+    from mov3d.sim.metaworld import camera_dicts
+
+    cams = camera_dicts(sim.observe(), NEAR, FAR)
     pose = np.r_[sim.ee_pos, [0.0, 0.0, 0.0, 1.0]]
     return Frame(cams, pose, gripper_open, step)
 

@@ -46,27 +46,17 @@ class CameraFrame:
     extrinsics: np.ndarray  # [4, 4] camera -> world (OpenGL convention: looks along -z, y up)
 
 
-def backproject(frame: CameraFrame, max_depth: float = 5.0) -> tuple[np.ndarray, np.ndarray]:
-    """World points (N, 3) and colours (N, 3) of the pixels of one RGB-D frame with depth < ``max_depth``."""
-    h, w = frame.depth.shape
-    K = frame.intrinsics
-    v, u = np.mgrid[0:h, 0:w]
-    z = frame.depth.astype(np.float64)
-    ok = (z > 0) & (z < max_depth)
-    x = (u[ok] + 0.5 - K[0, 2]) / K[0, 0] * z[ok]
-    y = (v[ok] + 0.5 - K[1, 2]) / K[1, 1] * z[ok]
-    cam = np.stack([x, -y, -z[ok]], axis=1)  # image y down -> camera y up; camera looks along -z
-    world = cam @ frame.extrinsics[:3, :3].T + frame.extrinsics[:3, 3]
-    return world.astype(np.float32), frame.rgb[ok]
+def camera_dicts(frames: list[CameraFrame], near: float = 0.0, far: float = 5.0) -> dict:
+    """Frames as the per-camera dicts the demos format and ``policy.views.frames_to_cloud`` use."""
+    return {f.name: {"rgb": f.rgb, "depth": f.depth, "intrinsics": f.intrinsics, "extrinsics": f.extrinsics,
+                     "near": near, "far": far} for f in frames}
 
 
 def merge_cloud(frames: list[CameraFrame], bounds=WORKSPACE) -> tuple[np.ndarray, np.ndarray]:
     """All cameras back-projected into one world cloud, cropped to the workspace bounds."""
-    xyz, rgb = zip(*(backproject(f) for f in frames))
-    xyz, rgb = np.concatenate(xyz), np.concatenate(rgb)
-    b = np.asarray(bounds, np.float32).reshape(2, 3)
-    keep = ((xyz >= b[0]) & (xyz <= b[1])).all(axis=1)
-    return xyz[keep], rgb[keep]
+    from mov3d.policy.views import frames_to_cloud
+
+    return frames_to_cloud(camera_dicts(frames), bounds)
 
 
 class MetaWorldTask:

@@ -145,10 +145,6 @@ def _same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
     return os.path.getsize(a) == os.path.getsize(b) and _sha(a) == _sha(b)
 
 
-def read_manifest(path: str | os.PathLike) -> pa.Table:
-    return pq.read_table(path)
-
-
 def schema_json(schema: pa.Schema) -> list[dict]:
     return [{"name": f.name, "type": str(f.type)} for f in schema]
 

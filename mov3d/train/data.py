@@ -37,7 +37,6 @@ from mov3d.errors import Mov3dError
 
 log = logging.getLogger(__name__)
 
-from mov3d.models.preprocess import MEAN, STD, normalise  # noqa: F401  (re-exported for loaders)
 
 
 @dataclass(frozen=True)
