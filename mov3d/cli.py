@@ -443,6 +443,32 @@ def demos_generate(
     console.print(f"{s.skipped} already present, {s.discarded} unsuccessful expert runs discarded; demos in {out}")
 
 
+@demos_cli.command("scenes")
+@guarded
+def demos_scenes(
+    out: Annotated[Path, typer.Option("--out", help="Folder of TO-Scene-style .npz scenes to write.")],
+    sim: Annotated[str, typer.Option("--sim", help="Simulator (metaworld).")] = "metaworld",
+    tasks: Annotated[str, typer.Option("--tasks", help="Comma-separated Meta-World tasks, or all (MT50).")] = "all",
+    per_task: Annotated[int, typer.Option("--per-task", min=1, help="Scenes per task.")] = 8,
+    seed: Annotated[int, typer.Option("--seed", help="Seed of the scene states.")] = 0,
+) -> None:
+    """Randomised Meta-World tabletop scenes back-projected from RGB-D (a coloured pretraining corpus; ingest
+    them with `mov3d ingest toscene --root OUT --variant vanilla`)."""
+    if sim != "metaworld":
+        raise Mov3dError(f"--sim {sim}: only metaworld is available")
+    from mov3d.sim.scenes import write_scenes
+
+    names = None if tasks.strip() == "all" else [t.strip() for t in tasks.split(",") if t.strip()]
+    with _Bar("scenes", "scene") as bar:
+        s = write_scenes(out, names, per_task, seed, progress=bar)
+    pts = f", {sum(s.points) // len(s.points):,} points each on average" if s.points else ""
+    console.print(f"{s.written} scenes written, {s.skipped} already present{pts}; scenes in {out}")
+    for task, msg in s.failures.items():
+        console.print(f"[red]{task} skipped: {msg}[/red]")
+    if s.failures:
+        raise typer.Exit(1)
+
+
 @demos_cli.command("info")
 @guarded
 def demos_info(root: Annotated[Path, typer.Argument(help="A demonstrations folder (mov3d's or RLBench's).")]) -> None:

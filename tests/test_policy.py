@@ -34,6 +34,17 @@ def test_keyframes_on_a_synthetic_trajectory():
     assert keyframe_indices(pos, np.ones(36), min_gap=5) == [11, 35]
 
 
+def test_a_pause_right_after_a_gripper_change_is_the_grasp_keyframe():
+    # descend 20 steps, start closing at step 14 while still descending, come to rest at step 20, lift
+    pos = np.zeros((40, 3))
+    pos[:21, 2] = np.linspace(0.2, 0.0, 21)
+    pos[21:, 2] = np.linspace(0.0, 0.2, 19)
+    pos[20] = pos[21] = 0.0
+    grip = np.r_[np.ones(14), np.zeros(26)]
+    keys = keyframe_indices(pos, grip, min_gap=8)
+    assert 14 not in keys and any(19 <= k <= 21 for k in keys) and keys[-1] == 39
+
+
 def _fake_rlbench_pickle(obs_count=3) -> bytes:
     """An RLBench-like Demo pickled with stand-in classes that exist only while pickling."""
     demo_mod, obs_mod = types.ModuleType("rlbench.demo"), types.ModuleType("rlbench.backend.observation")
@@ -183,6 +194,77 @@ def test_metaworld_backprojection_lands_on_the_goal():
     assert magenta.sum() > 20
     assert np.linalg.norm(xyz[magenta].mean(0) - sim.goal_pos) < 0.02  # the goal sphere's visible surface
     sim.close()
+
+
+def test_expert_keyframes_replayed_by_the_eval_controller_succeed():
+    """The controller of `mov3d eval` (move, then actuate; grasps from above) reaches what the demos label: the
+    expert's keyframes of pick-place, replayed as targets, pick and place the puck."""
+    from mov3d.sim.evaluate import EVAL_SEED_OFFSET, actuate, drive
+    from mov3d.sim.generate import rollout_expert
+    from mov3d.sim.metaworld import MetaWorldTask
+
+    sim = MetaWorldTask("pick-place-v3", seed=0)
+    wins = 0
+    for e in range(2):
+        actions, ee, grip, success = rollout_expert(sim, EVAL_SEED_OFFSET + e)
+        assert success is not None and len(ee) == success + 21  # settled 20 steps past the first success
+        sim.reset(EVAL_SEED_OFFSET + e)
+        g, ok, left = -1.0, False, sim.max_steps
+        for k in keyframe_indices(ee, grip):
+            new = 1.0 if grip[k] == 0 else -1.0
+            wps = [ee[k] + [0, 0, 0.06], ee[k]] if new > g and ee[k][2] < sim.ee_pos[2] - 0.06 else [ee[k]]
+            for w in wps:
+                n, ok = drive(sim, w, g, left, 10.0, 0.005, 60)
+                left -= n
+                if ok:
+                    break
+            if ok:
+                break
+            if new != g:
+                n, ok = actuate(sim, new, 25, left)
+                left, g = left - n, new
+                if ok:
+                    break
+        wins += ok
+    sim.close()
+    assert wins == 2
+
+
+def test_demo_generation_resumes_to_the_same_episodes(tmp_path):
+    import json
+
+    from mov3d.sim.generate import generate_demos
+
+    generate_demos(["reach-v3"], 1, tmp_path / "a", seed=0)
+    generate_demos(["reach-v3"], 2, tmp_path / "a", seed=0)  # resumed: episode 0 kept, episode 1 added
+    generate_demos(["reach-v3"], 2, tmp_path / "b", seed=0)
+    for n in range(2):
+        rel = f"reach-v3/all_variations/episodes/episode{n}/meta.json"
+        a, b = (json.loads((tmp_path / x / rel).read_text()) for x in "ab")
+        assert a == b and a["episode_seed"] == 1000 * n + 0
+
+
+def test_metaworld_scenes_are_deterministic_coloured_toscene_npz(tmp_path):
+    from mov3d.ingest.toscene import read_toscene_npz
+    from mov3d.sim.scenes import scene_path, write_scenes
+
+    s = write_scenes(tmp_path / "a", ["reach-v3"], per_task=2, seed=0)
+    assert s.written == 2 and not s.failures
+    again = write_scenes(tmp_path / "a", ["reach-v3"], per_task=2, seed=0)
+    assert again.written == 0 and again.skipped == 2  # resumable
+    write_scenes(tmp_path / "b", ["reach-v3"], per_task=1, seed=0)
+    a0, b0 = scene_path(tmp_path / "a", "reach-v3", 0), scene_path(tmp_path / "b", "reach-v3", 0)
+    assert a0.read_bytes() == b0.read_bytes()  # same arguments, same bytes
+    assert a0.read_bytes() != scene_path(tmp_path / "a", "reach-v3", 1).read_bytes()
+    with np.load(a0) as z:
+        assert sorted(z.files) == ["color", "xyz"] and z["xyz"].dtype == np.float32 and z["color"].dtype == np.uint8
+    xyz, rgb, labels, _ = read_toscene_npz(a0)  # what `mov3d ingest toscene` reads
+    assert len(xyz) > 10_000 and not labels
+    lo, hi = np.array(BOUNDS[:3]), np.array(BOUNDS[3:])
+    assert ((xyz >= lo - 1e-6) & (xyz <= hi + 1e-6)).all()  # cropped to the policy's workspace
+    assert len(np.unique(rgb, axis=0)) > 50  # MuJoCo material colours, not one flat colour
+    magenta = (rgb[:, 0] > 200) & (rgb[:, 1] < 80) & (rgb[:, 2] > 200)
+    assert magenta.sum() > 10  # the goal marker is in the corpus too
 
 
 @pytest.mark.timeout(500)

@@ -18,8 +18,10 @@ def keyframe_indices(ee_pos: np.ndarray, gripper_open: np.ndarray, pause_speed: 
       a local minimum below ``dip_ratio`` times the trajectory's peak speed;
     - it is the last step, or listed in ``extra`` (e.g. the first success).
 
-    Keyframes closer than ``min_gap`` steps to the previous one are merged into it (a gripper change, an
-    ``extra`` step or the last step replaces a pause).
+    Keyframes closer than ``min_gap`` steps to the previous one are merged into it: a gripper change, an
+    ``extra`` step or the last step replaces a pause before it, and a pause replaces a gripper change before
+    it (an expert that closes while still descending grasps where it comes to rest, not where it starts
+    closing: Meta-World's pick-place closes ~7 steps and 2 cm above its grasp).
     """
     ee_pos = np.asarray(ee_pos, np.float64)
     grip = np.asarray(gripper_open) > 0.5
@@ -41,7 +43,7 @@ def keyframe_indices(ee_pos: np.ndarray, gripper_open: np.ndarray, pause_speed: 
     keys: list[int] = []
     for i in sorted(strong | pauses):
         if keys and i - keys[-1] < min_gap:
-            if i in strong:
+            if i in strong or change[keys[-1]]:
                 keys[-1] = i
             continue
         keys.append(i)

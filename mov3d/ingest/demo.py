@@ -25,7 +25,7 @@ import trimesh
 from PIL import Image
 from plyfile import PlyData, PlyElement
 
-from mov3d.store.atomic import replace_if_changed
+from mov3d.store.atomic import npz_bytes, replace_if_changed
 
 DEMO_LICENSE = "CC0-1.0"
 PALETTE = np.array([
@@ -137,23 +137,7 @@ def _tabletop_bytes(rng: np.random.Generator, crowd: bool) -> bytes:
         m.apply_translation([rng.uniform(-w / 2 + 0.1, w / 2 - 0.1), rng.uniform(-d / 2 + 0.1, d / 2 - 0.1), h + 0.02 - lo[2]])
         parts.append((m, _color(rng), 2 + int(rng.integers(5)), k + 1))
     xyz, rgb, sem, ins = _sample_parts(parts, 30000 if crowd else 20000, rng)
-    buf = io.BytesIO()
-    np.savez(buf, xyz=xyz, color=rgb, semantic_label=sem, instance_label=ins)
-    return _fixed_npz(buf.getvalue())
-
-
-def _fixed_npz(data: bytes) -> bytes:
-    """Re-pack an .npz with fixed member timestamps (np.savez stamps the current time)."""
-    import zipfile
-
-    src = zipfile.ZipFile(io.BytesIO(data))
-    out = io.BytesIO()
-    with zipfile.ZipFile(out, "w", compression=zipfile.ZIP_STORED) as dst:
-        for info in src.infolist():
-            fixed = zipfile.ZipInfo(info.filename, date_time=(1980, 1, 1, 0, 0, 0))
-            fixed.external_attr = 0o644 << 16
-            dst.writestr(fixed, src.read(info.filename))
-    return out.getvalue()
+    return npz_bytes(xyz=xyz, color=rgb, semantic_label=sem, instance_label=ins)
 
 
 def _room(rng: np.random.Generator) -> trimesh.Trimesh:

@@ -2,7 +2,8 @@
 
 A learned policy acts keyframe by keyframe: observe the cameras -> merged cloud -> policy views -> predicted
 next target (3D point + gripper open/close) -> a proportional controller drives the end effector there
-(until within ``reach_tol`` or ``max_moves`` steps) -> observe again, until the episode's step budget ends.
+(until within ``reach_tol`` or ``max_moves`` steps; a grasp is approached from above) and then opens or
+closes the gripper in place -> observe again, for at most 25 keyframes within the episode's step budget.
 It sees rendered images and the task id only. Success is Meta-World's ``info["success"]`` at any step.
 Episodes are seeded (episode ``e`` of seed ``s`` is the same for every policy), and disjoint from the
 demonstration seeds.
@@ -66,8 +67,40 @@ def run_noop(sim, episode: int) -> bool:
     return False
 
 
+def drive(sim, target: np.ndarray, grip: float, budget: int, gain: float, tol: float, max_moves: int) -> tuple[int, bool]:
+    """Proportional control of the end effector to ``target`` with the gripper command held at ``grip``
+    (+1 close, -1 open); stops within ``tol`` metres, after ``max_moves`` steps or at ``budget``.
+    Returns (steps taken, success seen)."""
+    n = 0
+    while n < min(max_moves, budget):
+        err = target - sim.ee_pos
+        if np.linalg.norm(err) < tol:
+            break
+        _, ok = sim.step(np.r_[np.clip(gain * err, -1, 1), grip])
+        n += 1
+        if ok:
+            return n, True
+    return n, False
+
+
+def actuate(sim, grip: float, steps: int, budget: int) -> tuple[int, bool]:
+    """Hold the end effector still for ``steps`` steps while the gripper opens or closes."""
+    n = 0
+    while n < min(steps, budget):
+        _, ok = sim.step(np.r_[0.0, 0.0, 0.0, grip])
+        n += 1
+        if ok:
+            return n, True
+    return n, False
+
+
 def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, gain: float = 10.0,
-               reach_tol: float = 0.01, max_moves: int = 60, frames_out: list | None = None) -> bool:
+               reach_tol: float = 0.005, max_moves: int = 60, max_decisions: int = 25, grip_steps: int = 25,
+               approach_height: float = 0.06, frames_out: list | None = None) -> bool:
+    """One episode keyframe by keyframe. Per decision: predict (target, gripper); when the gripper is to close
+    on something below, approach from ``approach_height`` above the target first; drive there with the
+    gripper as it was; then open or close it in place (as RLBench executes a keyframe: move, then actuate).
+    At most ``max_decisions`` keyframes (PerAct/RVT's episode length, 25) within the episode's step budget."""
     import torch
 
     from mov3d.policy.rvt import predict_point
@@ -76,8 +109,10 @@ def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, 
 
     cfg = policy.cfg
     sim.reset(EVAL_SEED_OFFSET + episode)
-    steps = 0
-    while steps < sim.max_steps:
+    steps, grip = 0, -1.0  # Meta-World: +1 closes the gripper; episodes start open
+    for _ in range(max_decisions):
+        if steps >= sim.max_steps:
+            break
         xyz, rgb = frames_to_cloud(camera_dicts(sim.observe()), cfg.bounds)
         views_rgb, views_depth, cameras = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size, blank=blank)
         if frames_out is not None:
@@ -86,16 +121,21 @@ def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, 
             o = policy(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]),
                        torch.from_numpy(views_depth.astype(np.int32)[None]), torch.tensor([task_index]), cfg.views)
         target = predict_point(o["heatmap"][0], cameras, cfg.bounds).numpy().astype(np.float64)
-        close = bool(o["gripper"][0].argmax() == 0)  # class 1 = open
-        for _ in range(max_moves):
-            err = target - sim.ee_pos
-            a = np.r_[np.clip(gain * err, -1, 1), 1.0 if close else -1.0]
-            _, ok = sim.step(a)
-            steps += 1
+        new_grip = 1.0 if int(o["gripper"][0].argmax()) == 0 else -1.0  # class 1 = open
+        waypoints = [target]
+        if new_grip > grip and target[2] < sim.ee_pos[2] - approach_height:  # a grasp below: come from above
+            waypoints.insert(0, target + np.array([0.0, 0.0, approach_height]))
+        for w in waypoints:
+            n, ok = drive(sim, w, grip, sim.max_steps - steps, gain, reach_tol, max_moves)
+            steps += n
             if ok:
                 return True
-            if np.linalg.norm(err) < reach_tol or steps >= sim.max_steps:
-                break
+        if new_grip != grip:
+            n, ok = actuate(sim, new_grip, grip_steps, sim.max_steps - steps)
+            steps += n
+            if ok:
+                return True
+            grip = new_grip
     return False
 
 

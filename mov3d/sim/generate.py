@@ -23,6 +23,8 @@ from mov3d.demos.keyframes import keyframe_indices
 log = logging.getLogger(__name__)
 
 NEAR, FAR = 0.01, 5.0
+SETTLE_STEPS = 20  # expert steps recorded past the first success (the last keyframe)
+MAX_ATTEMPTS = 20  # expert rollouts tried per episode before a task is given up
 DESCRIPTIONS = {
     "reach-v3": "reach the magenta goal", "button-press-v3": "press the button",
     "drawer-open-v3": "open the drawer", "pick-place-v3": "put the puck on the magenta goal",
@@ -41,8 +43,12 @@ def frame_from(sim, step: int, gripper_open: float) -> Frame:
     return Frame(cams, pose, gripper_open, step)
 
 
-def rollout_expert(sim, episode: int) -> tuple[list, np.ndarray, np.ndarray, int | None]:
-    """(actions, ee positions after each step, gripper open after each step, first success step or None)."""
+def rollout_expert(sim, episode: int, settle: int = SETTLE_STEPS) -> tuple[list, np.ndarray, np.ndarray, int | None]:
+    """(actions, ee positions after each step, gripper open after each step, first success step or None).
+
+    The expert runs ``settle`` steps past its first success (within the step budget): Meta-World declares
+    success at a threshold (reach: 5 cm from the goal), so the first success pose lies on the boundary of the
+    success region, and a keyframe there is a target a controller misses by a hair; the settled pose is inside."""
     obs = sim.reset(episode)
     policy = sim.expert()
     actions, ee, grip, success = [], [], [], None
@@ -52,8 +58,9 @@ def rollout_expert(sim, episode: int) -> tuple[list, np.ndarray, np.ndarray, int
         actions.append(a)
         ee.append(sim.ee_pos)
         grip.append(1.0 if a[3] <= 0 else 0.0)  # Meta-World: action[3] > 0 closes the gripper
-        if ok:
+        if ok and success is None:
             success = t
+        if success is not None and t >= success + settle:
             break
     return actions, np.array(ee), np.array(grip), success
 
@@ -75,8 +82,8 @@ def generate_demos(tasks: list[str], episodes: int, out: Path, seed: int = 0, ca
         progress.set_total(len(tasks) * episodes)
     for task in tasks:
         sim = MetaWorldTask(task, seed, cameras or DEFAULT_CAMERAS, size)
-        kept, tried, nkeys = 0, 0, []
-        while kept < episodes and tried < 4 * episodes + 10:
+        kept, nkeys = 0, []
+        while kept < episodes:
             folder = episode_dir(out, task, kept)
             if (folder / "meta.json").exists():
                 kept += 1
@@ -84,13 +91,18 @@ def generate_demos(tasks: list[str], episodes: int, out: Path, seed: int = 0, ca
                 if progress is not None:
                     progress.update(1)
                 continue
-            episode_seed = tried + 1000 * kept  # deterministic: episode k uses the first successful seed after k
-            actions, ee, grip, success = rollout_expert(sim, episode_seed)
-            tried += 1
-            if success is None:
+            # deterministic and resumable: episode k tries seeds 1000 k, 1000 k + 1, ... and keeps the first success
+            for attempt in range(MAX_ATTEMPTS):
+                episode_seed = 1000 * kept + attempt
+                actions, ee, grip, success = rollout_expert(sim, episode_seed)
+                if success is not None:
+                    break
                 s.discarded += 1
-                continue
-            keys = keyframe_indices(ee, grip, extra=(success,))
+            else:
+                log.warning("%s: the expert failed %d times for episode %d; stopping at %d episodes", task,
+                            MAX_ATTEMPTS, kept, kept)
+                break
+            keys = keyframe_indices(ee, grip)  # gripper changes, pauses, the settled last step
             sim.reset(episode_seed)
             frames = [frame_from(sim, -1, 1.0)]
             for t, a in enumerate(actions):

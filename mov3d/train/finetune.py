@@ -166,6 +166,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
         progress.update(step)
     batch = int(fc["batch_size"])
     model.train()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     while step < total:
         rng = np.random.default_rng([int(fc["seed"]), step])
         idx = rng.choice(len(train), size=min(batch, len(train)), replace=len(train) < batch)
@@ -195,6 +196,8 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
             torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step}, buf)
             atomic_write_bytes(ckpt, buf.getvalue())
     summary.steps = step
+    train_time = {"wall_s": round(time.perf_counter() - wall0, 1), "cpu_s": round(time.process_time() - cpu0, 1),
+                  "steps": step - summary.start_step, "torch_threads": torch.get_num_threads()}
     summary.offline = offline_metrics(model, val, cfg) if val else {}
     for k, v in summary.offline.items():
         writer.add_scalar(f"val/{k}", v, step)
@@ -202,7 +205,8 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     save_policy(out / "policy.pt", model, cfg, enc_info, recipe)
     atomic_write_bytes(out / "metrics.json", json.dumps({"steps": step, "offline": summary.offline,
                                                          "train_samples": len(train), "val_samples": len(val),
-                                                         "tasks": tasks, "encoder": enc_info}, indent=2,
+                                                         "tasks": tasks, "encoder": enc_info,
+                                                         "train_time_this_sitting": train_time}, indent=2,
                                                         default=str).encode())
     return summary
 

@@ -287,8 +287,8 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
                 writer.add_scalar("train/lr", opt.param_groups[0]["lr"], step)
                 writer.add_scalar("train/samples_per_s", n_log / max(dt, 1e-9), step)
                 if mcfg.hyperbolic:
-                    writer.add_scalar("train/curvature", float(model.curv), step)
-                    writer.add_scalar("train/alpha", float(model.alpha), step)
+                    writer.add_scalar("train/curvature", float(model.curv.detach()), step)
+                    writer.add_scalar("train/alpha", float(model.alpha.detach()), step)
                 summary.samples_per_s = n_log / max(dt, 1e-9)
                 t_log, n_log = time.perf_counter(), 0
             if dist.main and val is not None and (step % int(cfg["val_every"]) == 0 or step == total):
