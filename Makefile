@@ -9,7 +9,8 @@ RESUME  = $(if $(wildcard $(WORK)/runs/pretrain-tiny/checkpoints/last.pt),--resu
 FT_RESUME = $(if $(wildcard $(WORK)/runs/finetune-tiny/checkpoints/last.pt),--resume,)
 DEMO_TASKS = reach-v3,button-press-v3
 
-.PHONY: demo test install clean docs
+.PHONY: demo test install clean docs exp-demos exp-corpus-in exp-corpus-out exp-pretrain-geolink \
+        exp-pretrain-mae exp-pretrain-geolink-ood exp-row-a exp-row-b exp-row-b-ood exp-row-c exp-row-de exp-row-f
 
 $(BIN)/.mov3d-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -39,3 +40,66 @@ docs: install
 
 clean:
 	rm -rf $(WORK)
+
+# ---------------------------------------------------------------------------------------------------------
+# The policy experiment of docs/results.md: one target per row (each resumable; rows depend on their data).
+EXP          ?= $(WORK)/experiment
+EXP_TASKS     = reach-v3,button-press-v3,drawer-open-v3,pick-place-v3
+EXP_SEEDS     = 0 1
+EXP_EPISODES  = 25
+EXP_BEST     ?= scratch-s0
+comma        := ,
+empty        :=
+space        := $(empty) $(empty)
+exp_runs      = $(subst $(space),$(comma),$(foreach s,$(EXP_SEEDS),$(EXP)/runs/ft-$(1)-s$(s)))
+exp_resume    = $$(test -f $(1)/checkpoints/last.pt && echo --resume)
+
+exp-demos: install
+	$(BIN)/mov3d demos generate --sim metaworld --tasks $(EXP_TASKS) --episodes 20 --seed 0 --out $(EXP)/demos
+
+exp-corpus-in: install  # in-domain: 500 Meta-World scenes (50 tasks x 10) + the procedural data at n = 32
+	$(BIN)/mov3d demos scenes --out $(EXP)/scenes --per-task 10 --seed 0
+	$(BIN)/mov3d ingest toscene --root $(EXP)/scenes --variant vanilla --work $(EXP)/corpus-in
+	$(BIN)/mov3d ingest demo --n 32 --work $(EXP)/corpus-in
+	$(BIN)/mov3d render --work $(EXP)/corpus-in
+
+exp-corpus-out: install  # no Meta-World asset: the procedural data only, at n = 128 (512 clouds)
+	$(BIN)/mov3d ingest demo --n 128 --work $(EXP)/corpus-out
+	$(BIN)/mov3d render --work $(EXP)/corpus-out
+
+# $(1) recipe, $(2) corpus, $(3) run name
+define exp_pretrain
+	$(BIN)/mov3d train pretrain --config $(1) --shards $(EXP)/$(2)/shards --out $(EXP)/runs/$(3) \
+	    $(call exp_resume,$(EXP)/runs/$(3))
+endef
+
+exp-pretrain-geolink: install
+	$(call exp_pretrain,pretrain_metaworld_cpu,corpus-in,pt-geolink-in)
+exp-pretrain-mae: install
+	$(call exp_pretrain,pretrain_metaworld_cpu_mae_star,corpus-in,pt-mae-in)
+exp-pretrain-geolink-ood: install
+	$(call exp_pretrain,pretrain_metaworld_cpu,corpus-out,pt-geolink-out)
+
+# $(1) row name, $(2) --encoder: finetune once per training seed at the same budget, then evaluate every seed
+define exp_row
+	for s in $(EXP_SEEDS); do r=$(EXP)/runs/ft-$(1)-s$$s; \
+	  $(BIN)/mov3d train finetune --config finetune_metaworld_cpu --demos $(EXP)/demos --encoder $(2) --out $$r \
+	      --set finetune.seed=$$s $(call exp_resume,$$r) || exit 1; done
+	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines \
+	    --policy $(call exp_runs,$(1)) --out $(EXP)/eval/$(1)
+endef
+
+exp-row-a: install  # (a) a GeoLink encoder at random initialisation (frozen), the policy trained from scratch
+	$(call exp_row,scratch,scratch)
+exp-row-b: install  # (b) GeoLink pretrained in-domain
+	$(call exp_row,geolink-in,$(EXP)/runs/pt-geolink-in/encoder.safetensors)
+exp-row-b-ood: install  # (b') GeoLink pretrained without any Meta-World asset
+	$(call exp_row,geolink-out,$(EXP)/runs/pt-geolink-out/encoder.safetensors)
+exp-row-c: install  # (c) MAE* pretrained in-domain
+	$(call exp_row,mae-in,$(EXP)/runs/pt-mae-in/encoder.safetensors)
+exp-row-de: install  # (d) the scripted expert and (e) no-op, on the same episodes
+	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 \
+	    --policy expert,noop --no-baselines --out $(EXP)/eval/baselines
+exp-row-f: install  # (f) the best policy fed blank images: EXP_BEST=<row>-s<seed>, e.g. geolink-in-s0
+	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines --blank \
+	    --policy $(EXP)/runs/ft-$(EXP_BEST) --out $(EXP)/eval/blank
