@@ -134,3 +134,20 @@ def get(recipe: dict, dotted: str) -> Any:
             raise ConfigError(f"recipe has no key {dotted!r}")
         cur = cur[p]
     return cur
+
+
+class DictConfig:
+    """``to_dict`` / ``from_dict`` for a config dataclass saved beside weights as JSON: tuple fields travel as
+    lists and come back as tuples; keys the class does not know (a newer file) are ignored; missing keys take
+    the field's default."""
+
+    def to_dict(self) -> dict:
+        from dataclasses import asdict
+
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+
+    @classmethod
+    def from_dict(cls, d: dict):
+        fields = cls.__dataclass_fields__
+        tuples = {k for k, f in fields.items() if isinstance(f.default, tuple)}
+        return cls(**{k: tuple(v) if k in tuples else v for k, v in d.items() if k in fields})

@@ -15,3 +15,23 @@ def test_readme_names_the_two_commands_and_docs_exist():
     for link in ("docs/architecture.md", "docs/data-formats.md", "docs/cameras.md", "docs/reproducing.md",
                  "docs/policy.md", "docs/cli.md", "docs/images/demo_views.png"):
         assert (ROOT / link).exists(), link
+
+
+def test_every_experiment_command_in_results_md_is_a_make_target_with_real_recipes():
+    import re
+    import shutil
+    import subprocess
+
+    import pytest
+
+    if shutil.which("make") is None:
+        pytest.fail("make is not installed (the README's commands need it)")
+    text = (ROOT / "docs" / "results.md").read_text()
+    targets = sorted(set(re.findall(r"make (exp-[a-z0-9-]+)", text)))
+    assert len(targets) >= 10, targets
+    for t in targets:  # a dry run: the target exists and every recipe it names ships in pipelines/
+        out = subprocess.run(["make", "-n", "-o", ".venv/bin/.mov3d-installed", t, "EXP=/nonexistent"], cwd=ROOT,
+                             capture_output=True, text=True)
+        assert out.returncode == 0, (t, out.stderr)
+        for name in re.findall(r"--config (\S+)", out.stdout):
+            assert (ROOT / "pipelines" / f"{name}.toml").exists(), (t, name)

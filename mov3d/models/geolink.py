@@ -34,12 +34,13 @@ initialised the same way, for finetuning.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
+from mov3d.config import DictConfig
 from mov3d.models import lorentz as L
 from mov3d.models.layers import Block, CrossBlock, PatchEmbed, init_weights, sincos_pos_embed_2d
 from mov3d.models.losses import corr_loss, masked_mse
@@ -48,7 +49,7 @@ PAPER_VIEWS = ("top", "front", "back", "left", "right")
 
 
 @dataclass
-class GeoLinkConfig:
+class GeoLinkConfig(DictConfig):
     img_size: int = 224
     patch_size: int = 16
     in_chans: int = 3
@@ -76,18 +77,6 @@ class GeoLinkConfig:
     w_intra: float = 1.0
     w_inter: float = 0.5
     extra: dict = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["views"] = list(self.views)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "GeoLinkConfig":
-        d = dict(d)
-        d["views"] = tuple(d.get("views", PAPER_VIEWS))
-        known = {f for f in cls.__dataclass_fields__}
-        return cls(**{k: v for k, v in d.items() if k in known})
 
 
 def _nearest_known_view(name: str, known: list[str]) -> str:

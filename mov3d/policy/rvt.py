@@ -20,20 +20,21 @@ its bilinearly interpolated log-probability in every view.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mov3d.config import DictConfig
 from mov3d.models.layers import Block, init_weights, sincos_pos_embed_2d
 from mov3d.models.preprocess import normalise
 from mov3d.render.cameras import VIEW_ROTATIONS
 
 
 @dataclass
-class PolicyConfig:
+class PolicyConfig(DictConfig):
     views: tuple = ("top", "front", "back", "left", "right")
     img_size: int = 224
     patch_size: int = 16
@@ -48,19 +49,6 @@ class PolicyConfig:
     encoder_mode: str = "frozen"  # frozen | finetune (when an encoder is given)
     bounds: tuple = (-0.55, 0.25, -0.05, 0.55, 1.05, 0.55)
     extra: dict = field(default_factory=dict)
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["views"], d["tasks"], d["bounds"] = list(self.views), list(self.tasks), list(self.bounds)
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "PolicyConfig":
-        d = dict(d)
-        for k in ("views", "tasks", "bounds"):
-            if k in d:
-                d[k] = tuple(d[k])
-        return cls(**{k: v for k, v in d.items() if k in cls.__dataclass_fields__})
 
 
 class MultiviewPolicy(nn.Module):
