@@ -97,9 +97,9 @@ exp-row-b-ood: install  # (b') GeoLink pretrained without any Meta-World asset
 	$(call exp_row,geolink-out,$(EXP)/runs/pt-geolink-out/encoder.safetensors)
 exp-row-c: install  # (c) MAE* pretrained in-domain
 	$(call exp_row,mae-in,$(EXP)/runs/pt-mae-in/encoder.safetensors)
-exp-row-de: install  # (d) the scripted expert and (e) no-op, on the same episodes
+exp-row-de: install  # (d) the scripted expert, (e) no-op and the blind average demonstration, on the same episodes
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 \
-	    --policy expert,noop --no-baselines --out $(EXP)/eval/baselines
+	    --policy expert,noop,open-loop:$(EXP)/demos --no-baselines --out $(EXP)/eval/baselines
 exp-row-f: install  # (f) the best policy fed blank images: EXP_BEST=<row>-s<seed>, e.g. geolink-in-s0
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines --blank \
-	    --policy $(EXP)/runs/ft-$(EXP_BEST) --out $(EXP)/eval/blank
+	    --policy $(EXP)/runs/ft-$(EXP_BEST) --out $(EXP)/eval/blank-$(EXP_BEST)

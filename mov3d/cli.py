@@ -491,7 +491,7 @@ def demos_info(root: Annotated[Path, typer.Argument(help="A demonstrations folde
 @cli.command("eval")
 @guarded
 def eval_cmd(
-    policy: Annotated[str, typer.Option("--policy", help="A finetune run folder (or policy.pt), expert, or noop; repeatable with commas.")],
+    policy: Annotated[str, typer.Option("--policy", help="A finetune run folder (or policy.pt), expert, noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated.")],
     out: Annotated[Path, typer.Option("--out", help="Folder for results.csv / results.md (and videos).")],
     sim: Annotated[str, typer.Option("--sim", help="Simulator (metaworld).")] = "metaworld",
     tasks: TasksOpt = DEFAULT_TASKS,
@@ -514,8 +514,9 @@ def eval_cmd(
     with _Bar("eval", "episode") as bar:
         bar.set_total(len(specs) * len(task_list) * episodes)
         for spec in specs:
-            label = spec if spec in ("expert", "noop") else (Path(spec).name + (" [blank]" if blank else ""))
-            results[label] = evaluate(spec, task_list, episodes, seed, blank=blank and spec not in ("expert", "noop"),
+            fixed = spec in ("expert", "noop") or spec.startswith("open-loop:")
+            label = spec.split(":")[0] if fixed else (Path(spec).name + (" [blank]" if blank else ""))
+            results[label] = evaluate(spec, task_list, episodes, seed, blank=blank and not fixed,
                                       progress=bar, video=video, video_dir=out / "videos")
     csv_path, md_path = write_tables(results, out)
     console.print(md_path.read_text())

@@ -290,10 +290,18 @@ def test_generate_finetune_eval_end_to_end(tmp_path):
                          "--out", str(run), "--max-steps", "6", "--resume"])
     assert res.exit_code == 0, res.output
     ev = tmp_path / "eval"
-    res = r.invoke(cli, ["eval", "--sim", "metaworld", "--policy", str(run), "--tasks", "reach-v3", "--episodes", "2",
-                         "--seed", "0", "--out", str(ev)])
+    res = r.invoke(cli, ["eval", "--sim", "metaworld", "--policy", f"{run},open-loop:{demos}", "--tasks", "reach-v3",
+                         "--episodes", "2", "--seed", "0", "--out", str(ev)])
     assert res.exit_code == 0, res.output
     table = (ev / "results.md").read_text()
-    assert "| expert | 100%" in table and "| noop |" in table and "| ft |" in table
+    assert "| expert | 100%" in table and "| noop |" in table and "| ft |" in table and "| open-loop |" in table
     rows = (ev / "results.csv").read_text().splitlines()
-    assert rows[0] == "policy,task,successes,episodes,rate,ci95_low,ci95_high" and len(rows) == 1 + 3 * 2
+    assert rows[0] == "policy,task,successes,episodes,rate,ci95_low,ci95_high" and len(rows) == 1 + 4 * 2
+
+    from mov3d.sim.evaluate import mean_keyframe_plan
+
+    plan = mean_keyframe_plan(demos, "reach-v3")  # the blind baseline: the average demonstration's keyframes
+    eps = [read_episode(f) for f in episode_folders(demos) if "reach-v3" in str(f)]
+    assert len(plan) == len(eps[0].keyframes) == len(eps[1].keyframes)
+    want = np.mean([ep.frames[ep.keyframes[-1]].gripper_pose[:3] for ep in eps], axis=0)
+    assert np.allclose(plan[-1][0], want) and plan[-1][1] == -1.0  # reach keeps the gripper open

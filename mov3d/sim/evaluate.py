@@ -94,13 +94,33 @@ def actuate(sim, grip: float, steps: int, budget: int) -> tuple[int, bool]:
     return n, False
 
 
-def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, gain: float = 10.0,
-               reach_tol: float = 0.005, max_moves: int = 60, max_decisions: int = 25, grip_steps: int = 25,
-               approach_height: float = 0.06, frames_out: list | None = None) -> bool:
-    """One episode keyframe by keyframe. Per decision: predict (target, gripper); when the gripper is to close
-    on something below, approach from ``approach_height`` above the target first; drive there with the
-    gripper as it was; then open or close it in place (as RLBench executes a keyframe: move, then actuate).
-    At most ``max_decisions`` keyframes (PerAct/RVT's episode length, 25) within the episode's step budget."""
+def execute_keyframe(sim, target: np.ndarray, new_grip: float, grip: float, budget: int, gain: float = 10.0,
+                     reach_tol: float = 0.005, max_moves: int = 60, grip_steps: int = 25,
+                     approach_height: float = 0.06) -> tuple[int, bool]:
+    """One keyframe as RLBench executes it: when the gripper is to close on something below, first to
+    ``approach_height`` above the target; then to the target with the gripper as it was (``grip``); then open
+    or close it in place (``new_grip``; +1 close, -1 open). Returns (steps taken, success seen)."""
+    waypoints = [target]
+    if new_grip > grip and target[2] < sim.ee_pos[2] - approach_height:  # a grasp below: come from above
+        waypoints.insert(0, target + np.array([0.0, 0.0, approach_height]))
+    steps = 0
+    for w in waypoints:
+        n, ok = drive(sim, w, grip, budget - steps, gain, reach_tol, max_moves)
+        steps += n
+        if ok:
+            return steps, True
+    if new_grip != grip:
+        n, ok = actuate(sim, new_grip, grip_steps, budget - steps)
+        steps += n
+        if ok:
+            return steps, True
+    return steps, False
+
+
+def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, max_decisions: int = 25,
+               frames_out: list | None = None, **control) -> bool:
+    """One episode keyframe by keyframe: observe -> predict (target, gripper) -> ``execute_keyframe``; at most
+    ``max_decisions`` keyframes (PerAct/RVT's episode length, 25) within the episode's step budget."""
     import torch
 
     from mov3d.policy.rvt import predict_point
@@ -122,30 +142,57 @@ def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, 
                        torch.from_numpy(views_depth.astype(np.int32)[None]), torch.tensor([task_index]), cfg.views)
         target = predict_point(o["heatmap"][0], cameras, cfg.bounds).numpy().astype(np.float64)
         new_grip = 1.0 if int(o["gripper"][0].argmax()) == 0 else -1.0  # class 1 = open
-        waypoints = [target]
-        if new_grip > grip and target[2] < sim.ee_pos[2] - approach_height:  # a grasp below: come from above
-            waypoints.insert(0, target + np.array([0.0, 0.0, approach_height]))
-        for w in waypoints:
-            n, ok = drive(sim, w, grip, sim.max_steps - steps, gain, reach_tol, max_moves)
-            steps += n
-            if ok:
-                return True
-        if new_grip != grip:
-            n, ok = actuate(sim, new_grip, grip_steps, sim.max_steps - steps)
-            steps += n
-            if ok:
-                return True
-            grip = new_grip
+        n, ok = execute_keyframe(sim, target, new_grip, grip, sim.max_steps - steps, **control)
+        steps, grip = steps + n, new_grip
+        if ok:
+            return True
+    return False
+
+
+def mean_keyframe_plan(demos: Path, task: str) -> list[tuple[np.ndarray, float]]:
+    """The task's average demonstration: per keyframe index, the mean gripper position over the episodes with
+    the most common keyframe count and the majority gripper state -> [(position, +1 close / -1 open)]."""
+    from collections import Counter
+
+    from mov3d.demos.format import episode_folders, read_episode
+    from mov3d.errors import Mov3dError
+
+    eps = [ep for ep in (read_episode(f) for f in episode_folders(demos)) if ep.task == task]
+    if not eps:
+        raise Mov3dError(f"open-loop: no {task} episodes under {demos}")
+    k = Counter(len(ep.keyframes) for ep in eps).most_common(1)[0][0]
+    eps = [ep for ep in eps if len(ep.keyframes) == k]
+    plan = []
+    for i in range(k):
+        frames = [ep.frames[ep.keyframes[i]] for ep in eps]
+        pos = np.mean([np.asarray(f.gripper_pose[:3], np.float64) for f in frames], axis=0)
+        opened = np.mean([float(f.gripper_open) for f in frames]) > 0.5
+        plan.append((pos, -1.0 if opened else 1.0))
+    return plan
+
+
+def run_open_loop(sim, episode: int, plan: list[tuple[np.ndarray, float]], **control) -> bool:
+    """A blind baseline: the task's average demonstration keyframes, executed without looking. Whatever it
+    achieves is achievable with no observation at all (e.g. a button whose placement varies little)."""
+    sim.reset(EVAL_SEED_OFFSET + episode)
+    steps, grip = 0, -1.0
+    for target, new_grip in plan:
+        n, ok = execute_keyframe(sim, target, new_grip, grip, sim.max_steps - steps, **control)
+        steps, grip = steps + n, new_grip
+        if ok:
+            return True
     return False
 
 
 def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank: bool = False, progress=None,
              video: int = 0, video_dir: Path | None = None) -> list[TaskResult]:
-    """Success per task for ``policy_spec``: a policy run folder / policy.pt, ``expert`` or ``noop``."""
+    """Success per task for ``policy_spec``: a policy run folder / policy.pt, ``expert``, ``noop`` or
+    ``open-loop:DEMOS`` (the average demonstration of each task in DEMOS, executed blind)."""
     from mov3d.sim.metaworld import MetaWorldTask
 
     policy, name = None, policy_spec
-    if policy_spec not in ("expert", "noop"):
+    open_loop = policy_spec.startswith("open-loop:")
+    if policy_spec not in ("expert", "noop") and not open_loop:
         from mov3d.train.finetune import load_policy
 
         policy = load_policy(Path(policy_spec))
@@ -154,8 +201,11 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
     for task in tasks:
         sim = MetaWorldTask(task, seed)
         r = TaskResult(task, name)
+        plan = mean_keyframe_plan(Path(policy_spec.split(":", 1)[1]), task) if open_loop else None
         for e in range(episodes):
-            if policy_spec == "expert":
+            if open_loop:
+                ok = run_open_loop(sim, e, plan)
+            elif policy_spec == "expert":
                 ok = run_expert(sim, e)
             elif policy_spec == "noop":
                 ok = run_noop(sim, e)
