@@ -45,7 +45,7 @@ clean:
 # The policy experiment of docs/results.md: one target per row (each resumable; rows depend on their data).
 EXP          ?= $(WORK)/experiment
 EXP_TASKS     = reach-v3,button-press-v3,drawer-open-v3,pick-place-v3
-EXP_SEEDS     = 0 1
+EXP_SEEDS     = 0 1 2
 EXP_EPISODES  = 25
 EXP_BEST     ?= scratch-s0
 comma        := ,
