@@ -199,7 +199,7 @@ def test_metaworld_backprojection_lands_on_the_goal():
 def test_expert_keyframes_replayed_by_the_eval_controller_succeed():
     """The controller of `mov3d eval` (move, then actuate; grasps from above) reaches what the demos label: the
     expert's keyframes of pick-place, replayed as targets, pick and place the puck."""
-    from mov3d.sim.evaluate import EVAL_SEED_OFFSET, actuate, drive
+    from mov3d.sim.evaluate import EVAL_SEED_OFFSET, run_open_loop
     from mov3d.sim.generate import rollout_expert
     from mov3d.sim.metaworld import MetaWorldTask
 
@@ -208,24 +208,8 @@ def test_expert_keyframes_replayed_by_the_eval_controller_succeed():
     for e in range(2):
         actions, ee, grip, success = rollout_expert(sim, EVAL_SEED_OFFSET + e)
         assert success is not None and len(ee) == success + 21  # settled 20 steps past the first success
-        sim.reset(EVAL_SEED_OFFSET + e)
-        g, ok, left = -1.0, False, sim.max_steps
-        for k in keyframe_indices(ee, grip):
-            new = 1.0 if grip[k] == 0 else -1.0
-            wps = [ee[k] + [0, 0, 0.06], ee[k]] if new > g and ee[k][2] < sim.ee_pos[2] - 0.06 else [ee[k]]
-            for w in wps:
-                n, ok = drive(sim, w, g, left, 10.0, 0.005, 60)
-                left -= n
-                if ok:
-                    break
-            if ok:
-                break
-            if new != g:
-                n, ok = actuate(sim, new, 25, left)
-                left, g = left - n, new
-                if ok:
-                    break
-        wins += ok
+        plan = [(ee[k], 1.0 if grip[k] == 0 else -1.0) for k in keyframe_indices(ee, grip)]
+        wins += run_open_loop(sim, e, plan)  # the same reset, the eval controller, this episode's own keyframes
     sim.close()
     assert wins == 2
 

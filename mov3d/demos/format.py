@@ -149,8 +149,8 @@ def episode_folders(root: Path) -> Iterator[Path]:
 
 
 def iter_episodes(root: Path, tasks=None) -> Iterator[Episode]:
+    """The episodes under ``root`` (of ``tasks`` only, when given: other folders are not read)."""
     for folder in episode_folders(root):
-        task = folder.parents[2].name if folder.parent.parent.name == "all_variations" else folder.parents[2].name
-        if tasks and task not in tasks:
+        if tasks and folder.parents[2].name not in tasks:  # <task>/{all_variations,variationN}/episodes/episodeN
             continue
         yield read_episode(folder)

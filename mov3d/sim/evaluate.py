@@ -60,11 +60,7 @@ def run_expert(sim, episode: int) -> bool:
 
 def run_noop(sim, episode: int) -> bool:
     sim.reset(EVAL_SEED_OFFSET + episode)
-    for _ in range(sim.max_steps):
-        _, ok = sim.step(np.zeros(4))
-        if ok:
-            return True
-    return False
+    return actuate(sim, 0.0, sim.max_steps, sim.max_steps)[1]  # a zero action for the whole episode
 
 
 def drive(sim, target: np.ndarray, grip: float, budget: int, gain: float, tol: float, max_moves: int) -> tuple[int, bool]:
@@ -154,10 +150,10 @@ def mean_keyframe_plan(demos: Path, task: str) -> list[tuple[np.ndarray, float]]
     the most common keyframe count and the majority gripper state -> [(position, +1 close / -1 open)]."""
     from collections import Counter
 
-    from mov3d.demos.format import episode_folders, read_episode
+    from mov3d.demos.format import iter_episodes
     from mov3d.errors import Mov3dError
 
-    eps = [ep for ep in (read_episode(f) for f in episode_folders(demos)) if ep.task == task]
+    eps = list(iter_episodes(demos, [task]))
     if not eps:
         raise Mov3dError(f"open-loop: no {task} episodes under {demos}")
     k = Counter(len(ep.keyframes) for ep in eps).most_common(1)[0][0]

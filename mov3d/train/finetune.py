@@ -46,13 +46,10 @@ class Sample:
 
 
 def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int) -> tuple[list[str], list[Sample], list[Sample]]:
-    from mov3d.demos.format import episode_folders, read_episode
+    from mov3d.demos.format import iter_episodes
 
     by_task: dict[str, list] = {}
-    for folder in episode_folders(demos):
-        ep = read_episode(folder)
-        if tasks and ep.task not in tasks:
-            continue
+    for ep in iter_episodes(demos, tasks):  # other tasks' folders are skipped unread
         by_task.setdefault(ep.task, []).append(ep)
     if not by_task:
         raise Mov3dError(f"no episodes under {demos} (expected <task>/all_variations/episodes/episodeN)")
