@@ -1,16 +1,18 @@
 """Pretraining cost: GeoLink (all losses) vs plain MAE (hyperbolic off, L_corr/L_etl off), same model size,
 same batch, same run; and loader throughput from real shards.
 
-1. Step time (forward + backward + AdamW step), median over ``--steps`` after warm-up, for
-   - GeoLink: hyperbolic lift, L_corr (soft ranks), both entailment terms, L_intra, L_inter;
+1. Step time (forward + backward + AdamW step), median over ``--steps`` after warm-up, of ``--repeats``
+   interleaved rounds, for
+   - GeoLink: hyperbolic lift, L_corr (soft full-row ranks), both entailment terms, L_intra, L_inter;
+   - GeoLink without L_corr (``w_corr = 0``): L_corr's share of the step is 1 - this / GeoLink;
    - plain MAE: the same network with ``hyperbolic=False`` (MAE*: no lift, no hyperbolic terms), L_intra + L_inter;
-   printed in ms with the ratio GeoLink / MAE (goal <= 1.10x).
+   printed in ms with the ratio GeoLink / MAE (goal <= 1.10x), the median of the per-round ratios.
    Default: a reduced size that runs in about a minute on a CPU (width 192, 4 blocks, batch 8, 224 px, 5 views);
    ``--paper`` uses the paper's size (width 768, 8 blocks, decoder 512x2, batch 64) — for a GPU.
 2. Loader: samples/s of the streaming loader (tar read + 5 RGB PNGs decoded with cv2 to uint8 tensors) per
    worker process, from the shards in ``--shards`` (default: a demo build made on the fly).
 
-Usage: python benchmarks/pretrain_step.py [--paper] [--steps 5] [--batch N] [--device cpu|cuda] [--shards DIR]
+Usage: python benchmarks/pretrain_step.py [--paper] [--steps 5] [--repeats 3] [--batch N] [--device cpu|cuda] [--shards DIR]
 """
 
 from __future__ import annotations
@@ -85,6 +87,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--paper", action="store_true")
     ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--batch", type=int, default=None)
     ap.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     ap.add_argument("--shards", type=Path, default=None)
@@ -94,17 +97,26 @@ def main() -> None:
         size = dict()
         batch = args.batch or 64
     else:
-        size = dict(embed_dim=192, depth=4, num_heads=4, decoder_dim=128, decoder_depth=2, decoder_heads=4, cross_depth=2)
+        size = dict(embed_dim=192, depth=4, num_heads=4, decoder_dim=128, decoder_depth=2, decoder_heads=4,
+                    inter_decoder_dim=128, inter_decoder_heads=4, cross_depth=2)
         batch = args.batch or 8
     amp = args.device == "cuda"
     geo = GeoLinkConfig(**size)
+    nocorr = GeoLinkConfig(**size, w_corr=0.0)
     mae = GeoLinkConfig(**size, hyperbolic=False)
-    print(f"1. step time, {'paper' if args.paper else 'reduced'} size {size or '(768 x 8, decoder 512 x 2)'}, "
-          f"batch {batch} x 5 views x 224 px, device {args.device}{' bf16' if amp else ''}, median of {args.steps}")
-    t_mae, t_geo = step_times([mae, geo], batch, args.steps, args.device, amp)
+    print(f"1. step time, {'paper' if args.paper else 'reduced'} size {size or '(768 x 8, decoders 512 x 2)'}, "
+          f"batch {batch} x 5 views x 224 px, device {args.device}{' bf16' if amp else ''}, "
+          f"{args.repeats} rounds x median of {args.steps}")
+    rounds = np.array([step_times([mae, nocorr, geo], batch, args.steps, args.device, amp) for _ in range(args.repeats)])
+    t_mae, t_nocorr, t_geo = np.median(rounds, axis=0)
+    ratio = float(np.median(rounds[:, 2] / rounds[:, 0]))
+    share = float(np.median(1.0 - rounds[:, 1] / rounds[:, 2]))
     print(f"   plain MAE (MAE*, intra + inter)   {t_mae:8.1f} ms/step")
+    print(f"   GeoLink without L_corr            {t_nocorr:8.1f} ms/step")
     print(f"   GeoLink (all losses)              {t_geo:8.1f} ms/step")
-    print(f"   ratio GeoLink / MAE               {t_geo / t_mae:.2f}x  (goal <= 1.10x)")
+    print(f"   ratio GeoLink / MAE               {ratio:.2f}x  (goal <= 1.10x; per round: "
+          f"{', '.join(f'{r:.2f}' for r in rounds[:, 2] / rounds[:, 0])})")
+    print(f"   L_corr's share of the GeoLink step {100 * share:.1f} %")
     with tempfile.TemporaryDirectory() as tmp:
         shards = args.shards or demo_shards(Path(tmp))
         rate, n = loader_throughput(shards)

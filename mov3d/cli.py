@@ -363,7 +363,7 @@ def train_pretrain(
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder [default: WORK/runs/pretrain-<recipe>].", show_default=False)] = None,
     sets: SetOpt = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint (same data order, same RNG).")] = False,
-    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps (overrides the recipe).", show_default=False)] = None,
+    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop early at this global step; the schedule keeps the recipe's length, so --resume continues it exactly.", show_default=False)] = None,
 ) -> None:
     """Pretrain the GeoLink encoder (or an ablation) on WebDataset shards; writes checkpoints, TensorBoard logs,
     reconstructions and RUN/encoder.safetensors."""
@@ -386,6 +386,10 @@ def train_pretrain(
     else:
         console.print(f"pretrain: steps {s.start_step} -> {s.steps}; loss {s.first_loss:.4f} -> {s.last_loss:.4f}; "
                       f"{s.samples_per_s:.1f} samples/s; {s.corrupt} corrupt samples skipped")
+    if s.steps < s.schedule_steps:
+        console.print(f"pretrain: stopped at step {s.steps} of the schedule's {s.schedule_steps}; --resume continues it")
+    for w in s.warnings:
+        console.print(f"[yellow]warning:[/yellow] {w}")
     console.print(f"run folder: {run}  (TensorBoard: tensorboard --logdir {run / 'tb'})")
     console.print(f"encoder: {s.encoder}")
 

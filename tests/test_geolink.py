@@ -1,5 +1,7 @@
 """GeoLink: every loss term has a gradient, ablation switches change the graph, any number of views."""
 
+import math
+
 import pytest
 import torch
 
@@ -85,12 +87,39 @@ def test_masking_is_independent_per_view_and_75_percent():
     assert len({tuple(r.tolist()) for r in mask}) == 10  # every view its own mask
 
 
-def test_curvature_and_scale_are_clamped():
+def test_curvature_and_scale_parameters_are_clamped_in_place_and_keep_their_gradient():
+    """MERU's way: the parameters are clamped at the start of the forward, so at a bound the loss still has a
+    gradient with respect to them (a clamp inside the forward pass would pass exactly zero)."""
     m = geolink_tiny(curv_init=1.0)
     with torch.no_grad():
         m.log_curv.fill_(10.0)
         m.log_alpha.fill_(3.0)
+    out = m(_x(), V5, generator=torch.Generator().manual_seed(0))
+    assert float(m.log_curv) == pytest.approx(math.log(10.0)) and float(m.log_alpha) == 0.0
     assert float(m.curv) == pytest.approx(10.0) and float(m.alpha) == pytest.approx(1.0)
+    out["loss"].backward()
+    assert m.log_curv.grad is not None and float(m.log_curv.grad.abs()) > 0
+    assert m.log_alpha.grad is not None and float(m.log_alpha.grad.abs()) > 0
+    with torch.no_grad():
+        m.log_curv.fill_(-10.0)
+    m.clamp_hyperbolic()
+    assert float(m.curv) == pytest.approx(0.1)
+
+
+def test_config_fields_are_the_recipe_tables_keys():
+    """One config surface: GeoLinkConfig is built from the checked recipe ([model] + [loss] as w_*), with
+    base.toml's defaults."""
+    from dataclasses import fields
+
+    from mov3d.config import load_recipe
+
+    base = load_recipe("base")
+    names = {f.name for f in fields(GeoLinkConfig)} - {"in_chans", "extra"}
+    assert names == set(base["model"]) | {f"w_{k}" for k in base["loss"]}
+    tiny = load_recipe("pretrain_tiny", ["model.topk=5", "loss.inter=0.25"])
+    cfg = GeoLinkConfig.from_recipe(tiny)
+    assert (cfg.embed_dim, cfg.topk, cfg.w_inter, cfg.views) == (96, 5, 0.25, tuple(tiny["model"]["views"]))
+    assert GeoLinkConfig() == GeoLinkConfig.from_recipe(base)
 
 
 def test_paper_size_config():
@@ -115,3 +144,15 @@ def test_no_nan_under_bf16_autocast_on_cpu_for_200_steps():
         out["loss"].backward()
         assert all(torch.isfinite(p.grad).all() for p in m.parameters() if p.grad is not None)
         opt.step()
+
+
+def test_inter_decoder_is_separate_and_attends_to_visible_patches_only():
+    m = geolink_tiny()
+    seen = {}
+    m.cross_blocks[0].register_forward_hook(lambda mod, args, out: seen.update(memory=args[1].shape))
+    out = m(_x(), V5, generator=torch.Generator().manual_seed(0), anchor=2)
+    assert seen["memory"] == (2 * 4, 12, m.cfg.inter_decoder_dim)  # B*(V-1) memories of the 12 visible patches
+    out["inter"].backward()
+    assert all(p.grad is None for p in m.decoder_blocks.parameters())  # the intra decoder takes no part
+    assert all(p.grad is None for p in m.decoder_pred.parameters())
+    assert m.inter_pred.weight.grad is not None and m.inter_pred.weight.grad.abs().sum() > 0

@@ -97,6 +97,23 @@ def test_pairwise_dist_matches_reference_symmetric_zero_diagonal(c):
     assert (d >= 0).all() and np.allclose(d, d.T, atol=1e-6) and (np.diag(d) == 0).all()
 
 
+@pytest.mark.parametrize("c", C)
+def test_pairwise_dist_gram_matches_reference_within_stated_tolerance(c):
+    # the Gram form (L_corr's full rows): points at norms up to 5, absolute error <= 2e-3 in float32 against the
+    # float64 acosh reference; symmetric, zero diagonal with zero gradient there, finite gradients elsewhere
+    x = L.exp_map0(torch.tensor(rand_tangent(64, 8, 1e-3, 3 / math.sqrt(c), 5)), c)
+    d64 = ref_dist(full(x.numpy()[:, None], c), full(x.numpy()[None], c), c)
+    xf = x.float().requires_grad_(True)
+    d = L.pairwise_dist_gram(xf, curv=c)
+    off = ~np.eye(64, dtype=bool)
+    assert np.abs(d.detach().double().numpy() - d64)[off].max() < 2e-3
+    assert (torch.diagonal(d) == 0).all() and torch.allclose(d, d.T, atol=1e-5)
+    d.sum().backward()
+    assert torch.isfinite(xf.grad).all() and xf.grad.abs().sum() > 0
+    x64 = x[:6].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda a: L.pairwise_dist_gram(a, 1.3)[~torch.eye(6, dtype=torch.bool)], (x64,))
+
+
 def test_pairwise_dist_close_pairs_and_finite_gradients():
     # close pairs: x and x + delta at ||x|| = 1, 5, 30, with ||delta|| = 1e-3 (relative error <= 1e-3 in float32;
     # the acosh form loses these completely at ||x|| = 30). Inputs are rounded to float32 first, so the

@@ -1,10 +1,12 @@
 """L_corr: the paper-form metric, its soft surrogate, and their relation."""
 
 import numpy as np
+import pytest
 import torch
 
 from mov3d.models import lorentz as L
-from mov3d.models.losses import corr_loss, hard_ranks, neighbour_distances, rank_correlation, soft_ranks, topk_rank_correlation
+from mov3d.models.losses import (_paper_correlation, corr_loss, distance_matrices, hard_ranks, rank_correlation, soft_ranks, soft_ranks_at,
+                                 topk_neighbours, topk_rank_correlation)
 
 
 def test_identical_orders_give_one_and_reversed_give_minus_one():
@@ -43,22 +45,50 @@ def test_surrogate_approaches_paper_form_as_tau_shrinks():
     assert gaps[-1] < 1e-3 and gaps[-1] < gaps[0]
 
 
-def test_paper_metric_equals_a_naive_loop():
-    f, x = _points(n=2, p=9, dim=4, seed=1)
-    k, c = 4, 0.7
+def _naive_paper_metric(f, x, k, c, full_row=True):
+    """The paper's definition, written out: full-row ranks (argsort twice over the whole row, the patch itself
+    included) gathered at the Top-K Euclidean neighbours; ``full_row=False`` ranks among the K only."""
     total, count = 0.0, 0
     for b in range(f.shape[0]):
         for m in range(f.shape[1]):
-            de = [float(torch.norm(f[b, m] - f[b, n])) for n in range(f.shape[1])]
+            de = np.array([float(torch.norm(f[b, m] - f[b, n])) for n in range(f.shape[1])])
+            dh = np.array([float(L.pairwise_dist(x[b, m:m + 1], x[b, n:n + 1], c)) if n != m else 0.0
+                           for n in range(f.shape[1])])
             nbrs = sorted((i for i in range(f.shape[1]) if i != m), key=lambda i: de[i])[:k]
-            e = [de[i] for i in nbrs]
-            h = [float(L.pairwise_dist(x[b, m:m + 1], x[b, i:i + 1], c)) for i in nbrs]
-            re = np.argsort(np.argsort(e)).astype(float)
-            rh = np.argsort(np.argsort(h)).astype(float)
+            if full_row:
+                re = np.argsort(np.argsort(de))[nbrs].astype(float)
+                rh = np.argsort(np.argsort(dh))[nbrs].astype(float)
+            else:
+                re = np.argsort(np.argsort(de[nbrs])).astype(float)
+                rh = np.argsort(np.argsort(dh[nbrs])).astype(float)
             ze, zh = (re - re.mean()) / re.std(), (rh - rh.mean()) / rh.std()
             total += float(np.mean(ze * zh))
             count += 1
-    assert abs(float(topk_rank_correlation(f, x, k, c)) - total / count) < 1e-5
+    return total / count
+
+
+def test_paper_metric_equals_a_naive_loop_of_full_row_ranks():
+    f, x = _points(n=2, p=9, dim=4, seed=1)
+    k, c = 4, 0.7
+    assert abs(float(topk_rank_correlation(f, x, k, c)) - _naive_paper_metric(f, x, k, c)) < 1e-5
+    # ranking among the K neighbours only is another quantity (what an earlier version computed): neighbour 1
+    # pushed to the far end of the hyperbolic row keeps its within-K rank 2 but has full-row rank 5
+    de = torch.tensor([[[0.0, 1.0, 2.0, 3.0, 4.0, 5.0]]])
+    dh = torch.tensor([[[0.0, 10.0, 1.0, 2.0, 3.0, 4.0]]])
+    idx = topk_neighbours(torch.tensor([[[0.0, 1, 2, 3, 4, 5]] * 6]), 3)[:, :1]  # row 0's Top-3: patches 1, 2, 3
+    assert idx.tolist() == [[[1, 2, 3]]]
+    full = float(_paper_correlation(de, dh, idx))
+    within = float(rank_correlation(hard_ranks(torch.gather(de, -1, idx)), hard_ranks(torch.gather(dh, -1, idx))).mean())
+    assert full == pytest.approx(-0.7206, abs=1e-3) and within == pytest.approx(-0.5, abs=1e-5)
+
+
+def test_soft_full_row_ranks_tend_to_hard_full_row_ranks():
+    f, x = _points(n=3, p=12, dim=5, seed=5)
+    de, dh = distance_matrices(f, x, 1.0)
+    idx = topk_neighbours(de, 5)
+    hard = torch.gather(hard_ranks(dh), -1, idx)
+    errs = [float((soft_ranks_at(dh, idx, tau) - 0.5 - hard).abs().max()) for tau in (0.3, 0.03, 1e-8)]
+    assert errs[0] > errs[1] > errs[2] and errs[2] < 1e-3
 
 
 def test_gradcheck_and_one_descent_step_improves_paper_metric():
@@ -77,7 +107,10 @@ def test_gradcheck_and_one_descent_step_improves_paper_metric():
     assert after > before
 
 
-def test_neighbour_distances_shapes():
+def test_distance_matrices_match_pairwise_references():
     f, x = _points(n=3, p=10, dim=5)
-    e, h = neighbour_distances(f, x, 4, 1.0)
-    assert e.shape == h.shape == (3, 10, 4) and (e > 0).all() and (h > 0).all()
+    de, dh = distance_matrices(f, x, 0.7)
+    assert de.shape == dh.shape == (3, 10, 10)
+    assert torch.allclose(de, torch.cdist(f, f), atol=1e-9)
+    assert torch.allclose(dh, L.pairwise_dist(x, curv=0.7), atol=1e-9)
+    assert (torch.diagonal(de, dim1=-2, dim2=-1) == 0).all() and (torch.diagonal(dh, dim1=-2, dim2=-1) == 0).all()

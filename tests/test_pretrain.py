@@ -82,21 +82,42 @@ def test_tiny_model_overfits_16_demo_samples(demo_shards):
     assert float(out["intra"]) <= 0.3 * first, (first, float(out["intra"]))
 
 
-def test_resume_is_exact(demo_shards, tmp_path):
+def test_l_corr_acts_at_initialisation_on_rendered_views(demo_shards):
+    """The lift is not norm-equalised (lift_proj after the final LayerNorm): the paper-form correlation between
+    Euclidean and hyperbolic Top-K ranks is below 1, and L_corr moves the encoder (>= 1 % of L_intra's gradient)."""
+    train = ShardList.from_dir(demo_shards.shards, "train")
+    batch = next(iter(MultiviewStream(train, 0, 0, 0, 1, 1, 8, 112, 1)))
+    torch.manual_seed(0)
+    m = geolink_tiny()
+    out = m(normalise(batch["imgs"]), batch["views"], generator=torch.Generator().manual_seed(0))
+    assert float(out["corr_paper"]) < 0.99
+    enc = [p for n, p in m.named_parameters() if n.startswith(("patch_embed", "blocks"))]
+    norm = lambda gs: torch.sqrt(sum((g * g).sum() for g in gs))  # noqa: E731
+    g_corr = norm(torch.autograd.grad(out["corr"], enc, retain_graph=True))
+    g_intra = norm(torch.autograd.grad(out["intra"], enc, retain_graph=True))
+    assert g_corr >= 0.01 * g_intra, (float(g_corr), float(g_intra))
+
+
+def test_resume_is_exact_past_warm_up_and_across_an_epoch_boundary(demo_shards, tmp_path):
+    """2N steps in one go == N steps, then --resume to 2N: the schedule's length is the recipe's (max_steps = 2N
+    here), --max-steps only stops early; warm-up is 1 step, and epochs are 4 steps long (16 samples, batch 4)."""
+    n = 3
     recipe = _tiny(["pretrain.batch_size=4", "pretrain.shuffle_buffer=8", "pretrain.val_every=1000",
-                    "pretrain.ckpt_every=1000", "pretrain.log_every=1"])
-    n = 2
-    whole = run_pretrain(str(demo_shards.shards), tmp_path / "a", recipe, max_steps=2 * n)
-    run_pretrain(str(demo_shards.shards), tmp_path / "b", recipe, max_steps=n)
-    resumed = run_pretrain(str(demo_shards.shards), tmp_path / "b", recipe, resume=True, max_steps=2 * n)
-    assert resumed.start_step == n
+                    "pretrain.ckpt_every=1000", "pretrain.log_every=1", f"pretrain.max_steps={2 * n}",
+                    "pretrain.warmup_steps=1"])
+    whole = run_pretrain(str(demo_shards.shards), tmp_path / "a", recipe)
+    half = run_pretrain(str(demo_shards.shards), tmp_path / "b", recipe, max_steps=n)
+    assert half.steps == n and half.schedule_steps == 2 * n
+    resumed = run_pretrain(str(demo_shards.shards), tmp_path / "b", recipe, resume=True)
+    assert resumed.start_step == n and resumed.steps == whole.steps == 2 * n
     la, lb = dict(whole.losses), dict(resumed.losses)
     for s in range(n + 1, 2 * n + 1):
         assert abs(la[s] - lb[s]) < 1e-6, (s, la[s], lb[s])
-    a = torch.load(tmp_path / "a" / "checkpoints" / "last.pt", weights_only=False)["model"]
-    b = torch.load(tmp_path / "b" / "checkpoints" / "last.pt", weights_only=False)["model"]
+    a = torch.load(tmp_path / "a" / "checkpoints" / "last.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "b" / "checkpoints" / "last.pt", weights_only=True)["model"]
     for k in a:
         assert torch.allclose(a[k], b[k], atol=1e-6), k
+    assert sorted(p.name for p in (tmp_path / "b" / "checkpoints").iterdir()) == ["last.pt", "rank-0-step-0000006.pt"]
 
 
 def test_cli_pretrain_writes_run_and_loss_falls(demo_shards, tmp_path):
@@ -123,8 +144,14 @@ def test_cli_pretrain_writes_run_and_loss_falls(demo_shards, tmp_path):
     ea.Reload()
     tags = set(ea.Tags()["scalars"])
     for t in ("train/corr", "train/etl_patch", "train/etl_mask", "train/intra", "train/inter", "train/corr_paper",
-              "train/curvature", "train/alpha", "train/lr", "train/samples_per_s", "val/loss", "val/corr_paper"):
+              "train/curvature", "train/alpha", "train/lr", "train/samples_per_s", "val/loss", "val/corr_paper",
+              "train/etl_aperture", "train/etl_patch_angle", "train/etl_mask_angle", "train/grad_share/corr",
+              "train/grad_share/intra"):
         assert t in tags, t
+    corr = [e.value for e in ea.Scalars("train/corr_paper")]
+    assert max(corr) < 1.0 and max(corr) - min(corr) > 1e-3  # below 1 and moving
+    shares = [e.value for e in ea.Scalars("train/grad_share/corr")]
+    assert min(shares) > 0.001  # L_corr moves the encoder throughout
     assert any(t.startswith("val/norm_cls/") for t in tags) and any(t.startswith("val/norm_patch/") for t in tags)
     losses = [e.value for e in ea.Scalars("train/loss")]
     assert np.mean(losses[-4:]) < np.mean(losses[:4])
@@ -155,17 +182,38 @@ def test_ablation_recipes_express_the_paper_table():
         assert r["model"]["embed_dim"] == 768 and r["pretrain"]["lr"] == 5.12e-4  # the paper otherwise
 
 
-@pytest.mark.timeout(400)
-def test_ddp_two_cpu_processes(demo_shards, tmp_path):
+def _torchrun(args, port, timeout=300):
     env = dict(os.environ, PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
-    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
-           "-m", "mov3d", "train", "pretrain", "--work", str(demo_shards.root), "--config", "pretrain_tiny",
-           "--out", str(tmp_path / "ddp"), "--max-steps", "3", "--set", "pretrain.loader_workers=1",
-           "--set", "pretrain.batch_size=2", "--set", "pretrain.device='cpu'", "--set", "pretrain.dist_timeout_s=120"]
-    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", str(port),
+           "-m", "mov3d", "train", "pretrain", *args]
+    r = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
-    assert (tmp_path / "ddp" / "encoder.safetensors").exists()
-    assert json.loads((tmp_path / "ddp" / "run.json").read_text())["world_size"] == 2
+
+
+@pytest.mark.timeout(500)
+def test_ddp_resume_is_exact_with_two_gloo_ranks(demo_shards, tmp_path):
+    """2 gloo ranks: 2N steps == N + resume + N, past warm-up and across an epoch boundary (each rank's own
+    masking generator and stream positions are saved and restored; 16 samples / 2 ranks / batch 2 = 4 steps
+    an epoch)."""
+    common = ["--work", str(demo_shards.root), "--config", "pretrain_tiny", "--set", "pretrain.loader_workers=1",
+              "--set", "pretrain.batch_size=2", "--set", "pretrain.device='cpu'", "--set", "pretrain.dist_timeout_s=120",
+              "--set", "pretrain.max_steps=6", "--set", "pretrain.warmup_steps=1", "--set", "pretrain.val_every=1000",
+              "--set", "pretrain.ckpt_every=1000", "--set", "pretrain.shuffle_buffer=8"]
+    _torchrun([*common, "--out", str(tmp_path / "a")], 29517)
+    _torchrun([*common, "--out", str(tmp_path / "b"), "--max-steps", "3"], 29518)
+    assert sorted(p.name for p in (tmp_path / "b" / "checkpoints").glob("rank-*")) == \
+        ["rank-0-step-0000003.pt", "rank-1-step-0000003.pt"]
+    r0 = torch.load(tmp_path / "b" / "checkpoints" / "rank-0-step-0000003.pt", weights_only=True)
+    r1 = torch.load(tmp_path / "b" / "checkpoints" / "rank-1-step-0000003.pt", weights_only=True)
+    assert not torch.equal(r0["generator"], r1["generator"])  # every rank its own masks
+    _torchrun([*common, "--out", str(tmp_path / "b"), "--resume"], 29519)
+    assert (tmp_path / "a" / "encoder.safetensors").exists()
+    assert json.loads((tmp_path / "a" / "run.json").read_text())["world_size"] == 2
+    a = torch.load(tmp_path / "a" / "checkpoints" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "b" / "checkpoints" / "last.pt", weights_only=True)
+    assert a["step"] == b["step"] == 6
+    for k in a["model"]:
+        assert torch.allclose(a["model"][k], b["model"][k], atol=1e-6), k
 
 
 def test_pretrain_streams_shards_through_pipe_urls(demo_shards, tmp_path):
@@ -175,3 +223,43 @@ def test_pretrain_streams_shards_through_pipe_urls(demo_shards, tmp_path):
                     "pretrain.ckpt_every=1000"])
     s = run_pretrain(spec, tmp_path / "run", recipe, max_steps=3)
     assert s.steps == 3 and s.corrupt == 0 and (tmp_path / "run" / "encoder.safetensors").exists()
+
+
+TINY_MODEL = ["model.img_size=32", "model.patch_size=8", "model.embed_dim=32", "model.depth=1", "model.num_heads=2",
+              "model.decoder_dim=32", "model.decoder_depth=1", "model.decoder_heads=2", "model.inter_decoder_dim=32",
+              "model.inter_decoder_heads=2", "model.cross_depth=1", "model.topk=3"]
+
+
+def _training_recipes() -> list[str]:
+    from mov3d.config import recipe_names
+
+    return [n for n in recipe_names() if n.startswith("pretrain")]
+
+
+@pytest.mark.parametrize("name", _training_recipes())
+def test_every_pretraining_recipe_runs_past_an_epoch_boundary(demo_shards, tmp_path, name):
+    """Every pretraining recipe (the paper's, each ablation, the CPU ones) runs end to end on the demo build at a
+    tiny size for two epochs, its source filter counted before training."""
+    recipe = load_recipe(name, [*TINY_MODEL, "pretrain.batch_size=2", "pretrain.epochs=2", "pretrain.max_steps=0",
+                                "pretrain.warmup_steps=1", "pretrain.loader_workers=1", "pretrain.device='cpu'",
+                                "pretrain.val_every=1000", "pretrain.val_batches=1", "pretrain.ckpt_every=1000",
+                                "pretrain.grad_share_every=3"])
+    train = ShardList.from_dir(demo_shards.shards, "train")
+    exclude = tuple(recipe["pretrain"]["exclude_sources"])
+    spe = [steps_per_epoch(train, e, 0, 1, 1, 2, exclude) for e in range(2)]
+    s = run_pretrain(str(demo_shards.shards), tmp_path / "run", recipe)
+    assert s.steps == sum(spe) > spe[0] and np.isfinite(s.last_loss)
+    assert (tmp_path / "run" / "encoder.safetensors").exists()
+
+
+def test_a_source_filter_is_counted_before_training(demo_shards, tmp_path):
+    train = ShardList.from_dir(demo_shards.shards, "train")
+    assert train.sources is not None and sum(sum(d.values()) for d in train.sources) == sum(train.samples)
+    n_scannet = sum(d.get("scannet", 0) for d in train.sources)
+    assert 0 < n_scannet < sum(train.samples)
+    assert steps_per_epoch(train, 0, 0, 1, 1, 1, ("scannet",)) == sum(train.samples) - n_scannet
+    # a filter that leaves a worker without a full batch: one clear error before any step
+    recipe = _tiny(["pretrain.exclude_sources=['scannet', 'objaverse']", "pretrain.batch_size=8"])
+    with pytest.raises(Exception, match="after excluding scannet, objaverse are too few"):
+        run_pretrain(str(demo_shards.shards), tmp_path / "run", recipe)
+    assert not (tmp_path / "run" / "checkpoints").exists()

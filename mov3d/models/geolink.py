@@ -6,21 +6,31 @@ The paper's steps, as methods, in order (shapes for B samples of V views, L = (H
    + a learnable *view embedding* added to every patch of that view.                       [B*V, L, D]
 2. ``random_masking``: 75% of each view's patches dropped, drawn independently per view.    [B*V, L', D]
 3. ``forward_encoder``: a per-view CLS token (with its position) prepended; N ViT blocks; views are encoded
-   independently (views are folded into the batch), so any number of views works.
+   independently (views are folded into the batch), so any number of views works; the final LayerNorm, then
+   (hyperbolic only) ``lift_proj``, a learned Linear — the Euclidean embedding that is lifted (MERU projects
+   before its lift). Without it every token has norm sqrt(D) after the LayerNorm, the exponential map only
+   stretches radially, and hyperbolic and Euclidean neighbour ranks coincide: L_corr would be 0 with no
+   gradient (docs/reproducing.md).
    -> CLS embeddings [B*V, D], visible-patch embeddings [B*V, L', D].
 4. ``mask_embeddings``: learnable mask tokens (randomly initialised, not zeros) through a Linear, at the
    masked positions.                                                                       [B*V, L-L', D]
 5. ``lift``: tangent vectors ``alpha * f`` (MERU's learned scale, alpha <= 1) mapped onto the hyperboloid
-   with ``exp_map0`` at the learned curvature c (clamped to [c0/10, 10 c0]); hyperbolic math in float32.
-6. ``hyperbolic_losses``: L_corr (Top-K rank correlation, soft surrogate; losses.py), entailment
-   CLS -> patches and CLS -> mask embeddings (MERU cones). L_hyper = 1 L_corr + 0.5 L_etl,p + 0.1 L_etl,m.
+   with ``exp_map0`` at the learned curvature c; hyperbolic math in float32. As in MERU, the *parameters*
+   log c and log alpha are clamped in place at the start of every forward (c to [c0/10, 10 c0], alpha <= 1),
+   so the optimiser can never carry them past a bound where a clamped value would pass no gradient.
+6. ``hyperbolic_losses``: L_corr (Top-K rank correlation of full-row ranks, soft surrogate; losses.py),
+   entailment CLS -> patches and CLS -> mask embeddings (MERU cones), and the cone angles/apertures as
+   metrics. L_hyper = 1 L_corr + 0.5 L_etl,p + 0.1 L_etl,m.
 7. ``log_map0`` back to the tangent space before the decoders.
-8. ``forward_intra``: the MAE decoder per view (2 blocks, width 512) reconstructs each view's pixels.
-9. ``forward_inter``: CroCo-style — one random anchor view a; for each other view i, the anchor's tokens
-   (visible patches + mask tokens, on the anchor's grid) cross-attend to view i's tokens through 2
-   cross-attention blocks (8 heads), then the same MAE decoder predicts the anchor image Î_{i->a}.
-10. ``forward_loss``: pixel MSE on masked patches (optionally per-patch normalised pixels);
-    L_recon = 1 L_intra + 0.5 L_inter (mean over the V-1 views i).
+8. ``forward_intra``: the intra-view MAE decoder (2 blocks, width 512): every view reconstructs itself from
+   [CLS, visible patches, mask tokens].
+9. ``forward_inter``: the inter-view decoder, separate weights (CroCo): one random anchor view a; for each other
+   view i, the anchor's patch + mask tokens (queries, on the anchor's grid) cross-attend to view i's *visible
+   patch* features (keys/values; no mask tokens, no CLS) through 2 cross-attention blocks (8 heads); its own
+   prediction head gives the anchor image Î_{i->a}.
+10. ``forward_loss``: pixel MSE on the masked patches (MAE's choice, for both decoders: the anchor's visible
+    patches are in the queries, so reconstructing them would be copying); optionally per-patch normalised
+    pixels. L_recon = 1 L_intra + 0.5 L_inter (mean over the V-1 views i).
 
 ``hyperbolic=False`` is the paper's MAE*: Euclidean features, no lift, no curvature/scale parameters and
 no hyperbolic losses. A zero loss weight skips that term's computation entirely.
@@ -48,35 +58,62 @@ from mov3d.models.losses import corr_loss, masked_mse
 PAPER_VIEWS = ("top", "front", "back", "left", "right")
 
 
+def _recipe_defaults() -> dict:
+    """base.toml's [model] and [loss] tables, as GeoLinkConfig fields (loss weights prefixed ``w_``): the one
+    place every default of the model lives."""
+    from mov3d.config import load_recipe
+
+    base = load_recipe("base")
+    return {**base["model"], **{f"w_{k}": v for k, v in base["loss"].items()}}
+
+
+_D = _recipe_defaults()
+
+
 @dataclass
 class GeoLinkConfig(DictConfig):
-    img_size: int = 224
-    patch_size: int = 16
+    """The model's settings: exactly the recipe's ``[model]`` keys plus its ``[loss]`` weights as ``w_<term>``.
+
+    Defaults are base.toml's (read once, above); ``from_recipe`` builds the config from a checked recipe, and a
+    test keeps the field list equal to the recipe tables' keys.
+    """
+
+    img_size: int = _D["img_size"]
+    patch_size: int = _D["patch_size"]
     in_chans: int = 3
-    embed_dim: int = 768
-    depth: int = 8
-    num_heads: int = 8
-    mlp_ratio: float = 4.0
-    decoder_dim: int = 512
-    decoder_depth: int = 2
-    decoder_heads: int = 8
-    cross_depth: int = 2
-    mask_ratio: float = 0.75
-    views: tuple = PAPER_VIEWS
-    hyperbolic: bool = True
-    curv_init: float = 1.0
-    learn_curv: bool = True
-    topk: int = 8
-    corr_tau: float = 0.1
-    corr_soft_euclidean: bool = True
-    min_radius: float = 0.1
-    norm_pix_loss: bool = False
-    w_corr: float = 1.0
-    w_etl_patch: float = 0.5
-    w_etl_mask: float = 0.1
-    w_intra: float = 1.0
-    w_inter: float = 0.5
+    embed_dim: int = _D["embed_dim"]
+    depth: int = _D["depth"]
+    num_heads: int = _D["num_heads"]
+    mlp_ratio: float = _D["mlp_ratio"]
+    decoder_dim: int = _D["decoder_dim"]          # the intra-view (MAE) decoder
+    decoder_depth: int = _D["decoder_depth"]
+    decoder_heads: int = _D["decoder_heads"]
+    inter_decoder_dim: int = _D["inter_decoder_dim"]  # the inter-view (CroCo) decoder, its own weights
+    inter_decoder_heads: int = _D["inter_decoder_heads"]
+    cross_depth: int = _D["cross_depth"]
+    mask_ratio: float = _D["mask_ratio"]
+    views: tuple = tuple(_D["views"])
+    hyperbolic: bool = _D["hyperbolic"]
+    curv_init: float = _D["curv_init"]
+    learn_curv: bool = _D["learn_curv"]
+    topk: int = _D["topk"]
+    corr_tau: float = _D["corr_tau"]
+    corr_soft_euclidean: bool = _D["corr_soft_euclidean"]
+    min_radius: float = _D["min_radius"]
+    norm_pix_loss: bool = _D["norm_pix_loss"]
+    w_corr: float = _D["w_corr"]
+    w_etl_patch: float = _D["w_etl_patch"]
+    w_etl_mask: float = _D["w_etl_mask"]
+    w_intra: float = _D["w_intra"]
+    w_inter: float = _D["w_inter"]
     extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_recipe(cls, recipe: dict, **overrides) -> "GeoLinkConfig":
+        """The config of a resolved recipe (``mov3d.config.load_recipe``): its [model] table and [loss] weights."""
+        m = dict(recipe["model"])
+        m["views"] = tuple(m["views"])
+        return cls(**{**m, **{f"w_{k}": v for k, v in recipe["loss"].items()}, **overrides})
 
 
 def _nearest_known_view(name: str, known: list[str]) -> str:
@@ -115,7 +152,9 @@ class GeoLinkEncoder(nn.Module):
         self.view_embed = nn.Parameter(torch.zeros(len(cfg.views), D))
         self.blocks = nn.ModuleList([Block(D, cfg.num_heads, cfg.mlp_ratio) for _ in range(cfg.depth)])
         self.norm = nn.LayerNorm(D)
-        if cfg.hyperbolic:  # MERU: learned log-curvature and log-scale, clamped when used
+        if cfg.hyperbolic:
+            self.lift_proj = nn.Linear(D, D)  # the embedding that is lifted: norms differ per token (see step 3)
+            # MERU: learned log-curvature and log-scale; the parameters are clamped in place (clamp_hyperbolic)
             self.log_curv = nn.Parameter(torch.tensor(math.log(cfg.curv_init)), requires_grad=cfg.learn_curv)
             self.log_alpha = nn.Parameter(torch.tensor(math.log(D**-0.5)))
         self._init()
@@ -127,14 +166,29 @@ class GeoLinkEncoder(nn.Module):
 
     # ------------------------------------------------------------------ hyperbolic parameters
 
+    def curv_bounds(self) -> tuple[float, float]:
+        """MERU's bounds of the curvature: [c0 / 10, 10 c0]."""
+        return self.cfg.curv_init / 10.0, self.cfg.curv_init * 10.0
+
+    @torch.no_grad()
+    def clamp_hyperbolic(self) -> None:
+        """Clamp the *parameters* in place (MERU does this at the start of each forward): log c to the bounds
+        and log alpha <= 0. A value clamped in the forward pass instead passes zero gradient outside the bounds,
+        and Adam's momentum can carry the parameter further out and leave it there."""
+        if self.cfg.hyperbolic:
+            lo, hi = self.curv_bounds()
+            self.log_curv.clamp_(math.log(lo), math.log(hi))
+            self.log_alpha.clamp_(max=0.0)
+
     @property
     def curv(self) -> Tensor:
-        c0 = self.cfg.curv_init
-        return self.log_curv.exp().clamp(c0 / 10.0, c0 * 10.0)
+        """c > 0, in [c0/10, 10 c0] once ``clamp_hyperbolic`` ran."""
+        return self.log_curv.exp()
 
     @property
     def alpha(self) -> Tensor:
-        return self.log_alpha.clamp(max=0.0).exp()
+        """MERU's feature scale, in (0, 1] once ``clamp_hyperbolic`` ran."""
+        return self.log_alpha.exp()
 
     # ------------------------------------------------------------------ views
 
@@ -208,6 +262,8 @@ class GeoLinkEncoder(nn.Module):
         for blk in self.blocks:
             x = blk(x)
         x = self.norm(x)
+        if self.cfg.hyperbolic:
+            x = self.lift_proj(x)  # [B*V, 1+L', D]: what is lifted, with per-token norms
         return x[:, 0], x[:, 1:], m, ids_restore
 
     # ------------------------------------------------------------------ 5, 7: hyperboloid
@@ -235,6 +291,7 @@ class GeoLinkEncoder(nn.Module):
         tangent space at the origin (MAE*: Euclidean features), on a (grid x grid) raster; if hyperbolic also
         ``h_cls``/``h_patches``, the hyperboloid points."""
         b, v = imgs.shape[:2]
+        self.clamp_hyperbolic()
         cls, patches, _, _ = self.forward_encoder(imgs, views, mask=False)
         out = {"cls": self.to_tangent(cls).reshape(b, v, -1),
                "patches": self.to_tangent(patches).reshape(b, v, self.num_patches, -1)}
@@ -252,16 +309,24 @@ class GeoLink(GeoLinkEncoder):
 
     def __init__(self, cfg: GeoLinkConfig):
         super().__init__(cfg)
-        D, Dd = cfg.embed_dim, cfg.decoder_dim
+        D, Dd, Di = cfg.embed_dim, cfg.decoder_dim, cfg.inter_decoder_dim
         self.mask_token = nn.Parameter(torch.zeros(1, 1, D))
         self.mask_proj = nn.Linear(D, D)
+        # intra-view decoder (MAE)
         self.decoder_embed = nn.Linear(D, Dd)
         self.register_buffer("decoder_pos_embed", torch.from_numpy(
             sincos_pos_embed_2d(Dd, self.grid, cls_token=True))[None], persistent=False)
         self.decoder_blocks = nn.ModuleList([Block(Dd, cfg.decoder_heads, cfg.mlp_ratio) for _ in range(cfg.decoder_depth)])
         self.decoder_norm = nn.LayerNorm(Dd)
         self.decoder_pred = nn.Linear(Dd, cfg.patch_size**2 * cfg.in_chans)
-        self.cross_blocks = nn.ModuleList([CrossBlock(Dd, cfg.decoder_heads, cfg.mlp_ratio) for _ in range(cfg.cross_depth)])
+        # inter-view decoder (CroCo): its own embedding, cross-attention blocks and prediction head
+        self.inter_embed = nn.Linear(D, Di)
+        self.register_buffer("inter_pos_embed", torch.from_numpy(sincos_pos_embed_2d(Di, self.grid))[None],
+                             persistent=False)
+        self.cross_blocks = nn.ModuleList([CrossBlock(Di, cfg.inter_decoder_heads, cfg.mlp_ratio)
+                                           for _ in range(cfg.cross_depth)])
+        self.inter_norm = nn.LayerNorm(Di)
+        self.inter_pred = nn.Linear(Di, cfg.patch_size**2 * cfg.in_chans)
         self._init()
         nn.init.normal_(self.mask_token, std=0.02)  # randomly initialised mask tokens (paper), not zeros
 
@@ -285,12 +350,13 @@ class GeoLink(GeoLinkEncoder):
     # ------------------------------------------------------------------ 6: hyperbolic losses
 
     def hyperbolic_losses(self, cls: Tensor, patches: Tensor, masks: Tensor) -> dict[str, Tensor]:
-        """L_corr (soft; + paper-form metric) and the two entailment losses, in float32 outside autocast."""
+        """L_corr (soft; + paper-form metric), the two entailment losses and their cone angles (metrics), in
+        float32 outside autocast."""
         cfg = self.cfg
         out: dict[str, Tensor] = {}
         with torch.autocast(device_type=cls.device.type, enabled=False):
             c = self.curv
-            f = self.alpha * patches.float()
+            f = self.alpha * patches.float()  # [N, L', D] the Euclidean (tangent) embeddings that are lifted
             h_cls = L.exp_map0(self.alpha * cls.float(), c).unsqueeze(1)  # [N, 1, D]
             h_patch = L.exp_map0(f, c)  # [N, L', D]
             if cfg.w_corr > 0:
@@ -298,43 +364,52 @@ class GeoLink(GeoLinkEncoder):
                                                            cfg.corr_soft_euclidean)
             if cfg.w_etl_patch > 0:
                 out["etl_patch"] = L.entailment_loss(h_cls, h_patch, c, cfg.min_radius)
-            if cfg.w_etl_mask > 0:
-                out["etl_mask"] = L.entailment_loss(h_cls, L.exp_map0(self.alpha * masks.float(), c), c, cfg.min_radius)
+            h_mask = L.exp_map0(self.alpha * masks.float(), c) if cfg.w_etl_mask > 0 else None
+            if h_mask is not None:
+                out["etl_mask"] = L.entailment_loss(h_cls, h_mask, c, cfg.min_radius)
+            with torch.no_grad():  # the cones, watched in TensorBoard (radians)
+                out["etl_aperture"] = L.half_aperture(h_cls, c, cfg.min_radius).mean()
+                out["etl_patch_angle"] = L.oxy_angle(h_cls, h_patch, c).mean()
+                if h_mask is not None:
+                    out["etl_mask_angle"] = L.oxy_angle(h_cls, h_mask, c).mean()
             out["norm_cls"] = h_cls.detach().norm(dim=-1).squeeze(1)  # [N] per view, for per-source logging
             out["norm_patch"] = h_patch.detach().norm(dim=-1).mean(dim=1)  # [N]
         return out
 
-    # ------------------------------------------------------------------ 8-9: decoders
+    # ------------------------------------------------------------------ 8: intra-view decoder
 
-    def decoder_tokens(self, cls: Tensor, patches: Tensor, masks: Tensor, ids_restore: Tensor) -> Tensor:
-        """[cls, visible, mask tokens] unshuffled onto the full grid, in decoder width: (N, 1+L, Dd)."""
+    def forward_intra(self, cls: Tensor, patches: Tensor, masks: Tensor, ids_restore: Tensor) -> Tensor:
+        """Each view reconstructs itself (MAE): [cls, visible, mask tokens] unshuffled onto the grid -> 2 blocks
+        -> pixels. cls (N, D), patches (N, L', D), masks (N, L-L', D) -> (N, L, p*p*3)."""
         x = self.decoder_embed(torch.cat([patches, masks], dim=1))  # [N, L, Dd] in shuffle order
-        x = torch.gather(x, 1, ids_restore.unsqueeze(-1).expand(-1, -1, x.shape[-1]))
-        x = torch.cat([self.decoder_embed(cls).unsqueeze(1), x], dim=1)
-        return x + self.decoder_pos_embed
-
-    def decode(self, x: Tensor) -> Tensor:
-        """The MAE decoder: (N, 1+L, Dd) -> pixels (N, L, p*p*3)."""
+        x = torch.gather(x, 1, ids_restore.unsqueeze(-1).expand(-1, -1, x.shape[-1]))  # raster order
+        x = torch.cat([self.decoder_embed(cls).unsqueeze(1), x], dim=1) + self.decoder_pos_embed  # [N, 1+L, Dd]
         for blk in self.decoder_blocks:
             x = blk(x)
         return self.decoder_pred(self.decoder_norm(x))[:, 1:]
 
-    def forward_intra(self, tokens: Tensor) -> Tensor:
-        """Each view reconstructs itself: (B*V, 1+L, Dd) -> (B*V, L, p*p*3)."""
-        return self.decode(tokens)
+    # ------------------------------------------------------------------ 9: inter-view decoder
 
-    def forward_inter(self, tokens: Tensor, b: int, v: int, anchor: int) -> Tensor:
+    def forward_inter(self, patches: Tensor, masks: Tensor, ids_restore: Tensor, b: int, v: int, anchor: int) -> Tensor:
         """The anchor view reconstructed from each other view (CroCo): -> (B, V-1, L, p*p*3).
 
-        Queries: the anchor's tokens (visible + mask tokens, anchor grid); memory: view i's tokens.
+        Queries: the anchor's patch + mask tokens on the anchor's grid (B, L, Di); keys/values: view i's
+        visible patch features at their own grid positions (B, L', Di). patches (B*V, L', D), masks
+        (B*V, L-L', D), ids_restore (B*V, L), all in shuffle order (visible first).
         """
-        t = tokens.reshape(b, v, *tokens.shape[1:])
+        l_vis = patches.shape[1]
+        q = self.inter_embed(torch.cat([patches, masks], dim=1))  # [B*V, L, Di] shuffle order
+        q = torch.gather(q, 1, ids_restore.unsqueeze(-1).expand(-1, -1, q.shape[-1])) + self.inter_pos_embed
+        ids_vis = ids_restore.argsort(dim=1)[:, :l_vis]  # [B*V, L'] grid positions of the visible patches
+        kv = self.inter_embed(patches) + torch.gather(
+            self.inter_pos_embed.expand(patches.shape[0], -1, -1), 1, ids_vis.unsqueeze(-1).expand(-1, -1, q.shape[-1]))
+        q, kv = q.reshape(b, v, *q.shape[1:]), kv.reshape(b, v, *kv.shape[1:])
         others = [i for i in range(v) if i != anchor]
-        q = t[:, anchor].unsqueeze(1).expand(-1, v - 1, -1, -1).flatten(0, 1)  # [B*(V-1), 1+L, Dd]
-        memory = t[:, others].flatten(0, 1)  # [B*(V-1), 1+L, Dd]
+        x = q[:, anchor].unsqueeze(1).expand(-1, v - 1, -1, -1).flatten(0, 1)  # [B*(V-1), L, Di]
+        memory = kv[:, others].flatten(0, 1)  # [B*(V-1), L', Di]
         for blk in self.cross_blocks:
-            q = blk(q, memory)
-        return self.decode(q).reshape(b, v - 1, self.num_patches, -1)
+            x = blk(x, memory)
+        return self.inter_pred(self.inter_norm(x)).reshape(b, v - 1, self.num_patches, -1)
 
     # ------------------------------------------------------------------ 10: losses
 
@@ -347,24 +422,25 @@ class GeoLink(GeoLinkEncoder):
 
     def forward(self, imgs: Tensor, views, generator: torch.Generator | None = None, anchor: int | None = None) -> dict:
         """imgs (B, V, 3, H, W) normalised pixels, ``views`` V names -> dict with ``loss`` (the weighted sum),
-        each term, ``corr_paper`` (metric), per-view hyperbolic norms, predictions and the mask."""
+        each term, ``corr_paper`` (metric), cone angles, per-view hyperbolic norms, predictions and the mask."""
         cfg = self.cfg
         b, v = imgs.shape[:2]
+        self.clamp_hyperbolic()
         cls, patches, mask, ids_restore = self.forward_encoder(imgs, views, mask=True, generator=generator)
         masks = self.mask_embeddings(mask, ids_restore)
         out: dict = {}
         if cfg.hyperbolic:
             out.update(self.hyperbolic_losses(cls, patches, masks))
-        tokens = self.decoder_tokens(self.to_tangent(cls), self.to_tangent(patches), self.to_tangent(masks), ids_restore)
+        cls_t, patches_t, masks_t = self.to_tangent(cls), self.to_tangent(patches), self.to_tangent(masks)
         target = self.target(imgs.flatten(0, 1))  # [B*V, L, p*p*3]
         if cfg.w_intra > 0:
-            pred = self.forward_intra(tokens)
+            pred = self.forward_intra(cls_t, patches_t, masks_t, ids_restore)
             out["intra"] = masked_mse(pred, target, mask)
             out["pred_intra"] = pred.detach()
         if cfg.w_inter > 0 and v > 1:
             if anchor is None:
                 anchor = int(torch.randint(v, (1,), generator=generator))
-            pred_x = self.forward_inter(tokens, b, v, anchor)  # [B, V-1, L, p*p*3]
+            pred_x = self.forward_inter(patches_t, masks_t, ids_restore, b, v, anchor)  # [B, V-1, L, p*p*3]
             t_a = target.reshape(b, v, *target.shape[1:])[:, anchor]
             m_a = mask.reshape(b, v, -1)[:, anchor]
             out["inter"] = torch.stack([masked_mse(pred_x[:, i], t_a, m_a) for i in range(v - 1)]).mean()
@@ -387,13 +463,12 @@ LOSS_TERMS = ("corr", "etl_patch", "etl_mask", "intra", "inter")
 
 
 def geolink_paper(**kw) -> GeoLink:
-    """The paper's size: 8 blocks, width 768, 8 heads; decoder 2 blocks, width 512."""
+    """The paper's size (base.toml / pretrain_geolink): 8 blocks, width 768, 8 heads; decoders 2 blocks, width 512."""
     return GeoLink(GeoLinkConfig(**kw))
 
 
 def geolink_tiny(**kw) -> GeoLink:
-    """A CPU-sized GeoLink for the demo and tests."""
-    base = dict(img_size=112, embed_dim=96, depth=2, num_heads=4, decoder_dim=64, decoder_depth=1,
-                decoder_heads=4, cross_depth=1, topk=4)
-    base.update(kw)
-    return GeoLink(GeoLinkConfig(**base))
+    """The CPU-sized GeoLink of ``pipelines/pretrain_tiny.toml`` (the demo and tests); ``kw`` overrides fields."""
+    from mov3d.config import load_recipe
+
+    return GeoLink(GeoLinkConfig.from_recipe(load_recipe("pretrain_tiny"), **kw))

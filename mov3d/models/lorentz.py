@@ -95,6 +95,30 @@ def pairwise_dist(x: Tensor, y: Tensor | None = None, curv: float | Tensor = 1.0
     return _dist_from_pairs(x.unsqueeze(-2), y.unsqueeze(-3), curv, eps)
 
 
+def pairwise_dist_gram(x: Tensor, curv: float | Tensor = 1.0, eps: float = 1e-6) -> Tensor:
+    """All geodesic distances (..., P, P) between the rows of ``x`` (..., P, d), from one Gram matrix.
+
+    The same stable formula as ``pairwise_dist`` (``(2/sqrt(c)) asinh(sqrt(c) ||x - y||_L / 2)``), with its
+    two ingredients taken from norms and inner products instead of (..., P, P, d) differences:
+    ``||x_s - y_s||^2 = ||x_s||^2 + ||y_s||^2 - 2 <x_s, y_s>`` and, exactly,
+    ``x_t - y_t = (||x_s||^2 - ||y_s||^2) / (x_t + y_t)``. Memory is (..., P, P), as for a Euclidean cdist,
+    and so is the accuracy: the Gram form's absolute error in ``||x_s - y_s||^2`` is about float32's epsilon
+    times ``||x_s||^2`` (distances within 2e-3 of float64 for ||x_s|| <= 5, tested); use ``pairwise_dist``
+    where pairs far closer than that matter. Entries with ``||x - y||_L^2 <= eps^2`` (the diagonal) are 0 with
+    gradient 0 (masked before the square root); the diagonal is exactly 0.
+    """
+    sqrt_c = _sqrt(curv)
+    sq = (x * x).sum(-1)  # [..., P]
+    xt = torch.sqrt(1.0 / curv + sq)
+    d2 = (sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * x @ x.transpose(-1, -2)).clamp_min(0.0)  # [..., P, P]
+    dt = (sq.unsqueeze(-1) - sq.unsqueeze(-2)) / (xt.unsqueeze(-1) + xt.unsqueeze(-2))
+    lsq = d2 - dt * dt
+    eye = torch.eye(x.shape[-2], dtype=torch.bool, device=x.device)  # exact zeros (the Gram form rounds there)
+    ok = (lsq > eps * eps) & ~eye
+    norm = torch.sqrt(torch.where(ok, lsq, torch.ones_like(lsq)))
+    return torch.where(ok, 2.0 / sqrt_c * torch.asinh(sqrt_c * norm / 2.0), torch.zeros_like(lsq))
+
+
 def _dist_from_pairs(x: Tensor, y: Tensor, curv: float | Tensor, eps: float) -> Tensor:
     """Distances between broadcast-matched points x (..., d) and y (..., d) (the stable form above)."""
     sqrt_c = _sqrt(curv)

@@ -1,23 +1,31 @@
 """GeoLink's losses: the Top-K rank correlation L_corr (paper form and soft surrogate) and masked MSE.
 
 L_corr — does the hyperbolic embedding keep each patch's nearest neighbours in the same order as the
-Euclidean features? Per view, with visible-patch features ``f`` (P, D) and their lifted points ``x`` (P, D):
+Euclidean features? Per view, with visible-patch features ``f`` (P, D) (the tangent vectors that are lifted)
+and their lifted points ``x`` (P, D):
 
-1. ``D^E_mn = ||f_m - f_n||`` and, for every patch m, its Top-K Euclidean neighbours N_K(m) (m excluded).
-2. ``e_mk = D^E(m, N_K(m)_k)`` and ``h_mk = d_L(x_m, x_{N_K(m)_k})`` — K distances each.
-3. Ranks within the K: the paper applies argsort twice to e and to h; z-scores each row of ranks; the
-   correlation of row m is ``mean_k z(r^E)_mk z(r^H)_mk``.
+1. The full distance matrices ``D^E_mn = ||f_m - f_n||`` and ``D^H_mn = d_L(x_m, x_n)`` (P, P), and for every
+   patch m its Top-K Euclidean neighbours N_K(m) (m excluded).
+2. Ranks of *full rows*, as the paper defines them: argsort applied twice to the row ``D^E_m.`` and to the row
+   ``D^H_m.`` (the patch itself counts in both rows, at rank 0), then gathered at the Top-K (computed as "how many
+   entries of the row are smaller", the same numbers without a sort):
+   ``r^E_mk = rank of N_K(m)_k in D^E_m.`` (0..K-1 + 1 by construction) and
+   ``r^H_mk = rank of N_K(m)_k in D^H_m.`` (anywhere in 0..P-1).
+3. Z-score each row of gathered ranks; the correlation of row m is ``mean_k z(r^E)_mk z(r^H)_mk``.
 4. ``L_corr = 1 - mean over m (and views, batch) of the correlation``.
 
+Ranking within the K neighbours only (an earlier mov3d version) is a different quantity: it ignores a
+neighbour that the hyperbolic geometry pushed far down its row, as long as the K keep their mutual order.
+
 Argsort is piecewise constant, so the paper form passes no gradient: it is kept as a logged metric
-(``topk_rank_correlation``), and training uses the same computation with *soft* ranks (deviation from the
-paper, documented in docs/reproducing.md)::
+(``topk_rank_correlation``), and training uses the same computation with *soft* full-row ranks (deviation
+from the paper, documented in docs/reproducing.md)::
 
-    r_mk = 1/2 + sum_{n != k} sigmoid((D_mk - D_mn) / tau_m)      # ascending: how many are closer
+    r_mk = sum_n sigmoid((D_mk - D_mn) / tau_m)      # ascending: how many in the row are closer, + 1/2
 
-with ``tau_m = tau * mean_k D_mk`` (so the temperature follows the distance scale). The order
-``D_mk - D_mn`` matters: the reverse gives descending ranks and would flip the correlation's sign. As
-``tau -> 0`` the soft ranks tend to the hard ranks (+1/2), and the z-scored correlation to the paper's.
+over every n of row m, with ``tau_m = tau * mean_n D_mn`` (so the temperature follows the distance scale).
+The order ``D_mk - D_mn`` matters: the reverse gives descending ranks and would flip the correlation's sign.
+As ``tau -> 0`` the soft ranks tend to the hard ranks (+1/2), and the z-scored correlation to the paper's.
 The hard Top-K *selection* (step 1) stays as the paper says.
 """
 
@@ -30,19 +38,41 @@ from mov3d.models import lorentz as L
 
 
 def hard_ranks(d: Tensor) -> Tensor:
-    """Ascending ranks 0..K-1 along the last dim (argsort applied twice), as float."""
+    """Ascending ranks 0..n-1 along the last dim (argsort applied twice), as float."""
     return d.argsort(dim=-1).argsort(dim=-1).to(d.dtype)
 
 
-def soft_ranks(d: Tensor, tau: float) -> Tensor:
-    """Differentiable ascending ranks along the last dim: ``1/2 + sum_{n != k} sigmoid((d_k - d_n) / t)``.
+def _rank_differences(d: Tensor, idx: Tensor) -> Tensor:
+    """``d_m,idx_mk - d_mn`` for every n: (..., P, K, P), from rows ``d`` (..., P, P) and entries ``idx`` (..., P, K)."""
+    return torch.gather(d, -1, idx).unsqueeze(-1) - d.unsqueeze(-2)
 
-    ``t = tau * mean(d)`` per row, so the ranks do not change when a row's distances are scaled (the
-    gradient keeps that invariance: ``t`` is not detached). Summing over all n includes n = k, whose term is
-    sigmoid(0) = 1/2.
+
+def _temperature(d: Tensor, tau: float) -> Tensor:
+    """``t_m = tau * mean_n d_mn`` (..., P, 1, 1): not detached, so ranks do not change when a row is scaled."""
+    return (tau * d.mean(dim=-1, keepdim=True)).clamp_min(1e-12).unsqueeze(-1)
+
+
+def hard_ranks_at(d: Tensor, idx: Tensor) -> Tensor:
+    """Ascending full-row ranks of the entries ``idx`` (..., P, K) of rows ``d`` (..., P, P): how many entries of
+    the row are strictly smaller -> (..., P, K). Equal to argsort applied twice (then gathered) where the row has
+    no ties, without sorting."""
+    return (_rank_differences(d, idx) > 0).sum(-1).to(d.dtype)
+
+
+def soft_ranks_at(d: Tensor, idx: Tensor, tau: float) -> Tensor:
+    """Differentiable ascending full-row ranks of the entries ``idx`` (..., P, K) of rows ``d`` (..., P, P):
+    ``r_mk = sum_n sigmoid((d_m,idx_mk - d_mn) / t_m)`` with ``t_m = tau * mean_n d_mn`` -> (..., P, K).
+
+    Summing over all n includes n = idx_mk itself, whose term is sigmoid(0) = 1/2, so the soft rank tends to
+    the hard rank + 1/2 as tau -> 0.
     """
-    t = (tau * d.mean(dim=-1, keepdim=True)).clamp_min(1e-12)
-    return torch.sigmoid((d.unsqueeze(-1) - d.unsqueeze(-2)) / t.unsqueeze(-1)).sum(-1)
+    return torch.sigmoid(_rank_differences(d, idx) / _temperature(d, tau)).sum(-1)
+
+
+def soft_ranks(d: Tensor, tau: float) -> Tensor:
+    """Soft ascending ranks of every entry of each row of ``d`` (..., n) (``soft_ranks_at`` on all entries)."""
+    idx = torch.arange(d.shape[-1], device=d.device).expand_as(d)
+    return soft_ranks_at(d.unsqueeze(-2), idx.unsqueeze(-2), tau).squeeze(-2)
 
 
 def _zscore(r: Tensor, eps: float = 1e-6) -> Tensor:
@@ -55,56 +85,55 @@ def rank_correlation(r1: Tensor, r2: Tensor) -> Tensor:
     return (_zscore(r1) * _zscore(r2)).mean(dim=-1)
 
 
-def topk_neighbours(f: Tensor, k: int) -> Tensor:
-    """Indices (..., P, K) of each row's K nearest other rows of ``f`` (..., P, D) by Euclidean distance.
+def euclidean_cdist(f: Tensor, eps: float = 1e-6) -> Tensor:
+    """All Euclidean distances (..., P, P) between rows of ``f`` (..., P, D), from the Gram matrix; the diagonal
+    (and coincident rows) are 0 with gradient 0 (masked before the square root)."""
+    sq = (f * f).sum(-1)
+    d2 = (sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * f @ f.transpose(-1, -2)).clamp_min(0.0)
+    ok = (d2 > eps * eps) & ~torch.eye(f.shape[-2], dtype=torch.bool, device=f.device)
+    return torch.where(ok, torch.sqrt(torch.where(ok, d2, torch.ones_like(d2))), torch.zeros_like(d2))
 
-    Selection only (no gradient): squared distances from the Gram matrix are fine for ordering.
-    """
+
+def topk_neighbours(de: Tensor, k: int) -> Tensor:
+    """Indices (..., P, K) of each row's K nearest *other* rows, from Euclidean distances ``de`` (..., P, P)."""
     with torch.no_grad():
-        sq = (f * f).sum(-1)
-        d2 = sq.unsqueeze(-1) + sq.unsqueeze(-2) - 2.0 * f @ f.transpose(-1, -2)
-        eye = torch.eye(f.shape[-2], dtype=torch.bool, device=f.device)
-        d2 = d2.masked_fill(eye, float("inf"))
-        return d2.topk(min(k, f.shape[-2] - 1), dim=-1, largest=False).indices
+        eye = torch.eye(de.shape[-1], dtype=torch.bool, device=de.device)
+        return de.masked_fill(eye, float("inf")).topk(min(k, de.shape[-1] - 1), dim=-1, largest=False).indices
 
 
-def _gather_rows(x: Tensor, idx: Tensor) -> Tensor:
-    """x (..., P, D), idx (..., P, K) -> (..., P, K, D), by flat row indices (its backward is an index_add
-    into (N*P, D); gathering from an expanded (N, P, P, D) view would allocate that whole tensor)."""
-    *lead, p, d = x.shape
-    flat = x.reshape(-1, d)  # [N*P, D]
-    n = flat.shape[0] // p
-    rows = idx.reshape(n, p, -1) + (torch.arange(n, device=x.device) * p).view(n, 1, 1)
-    return flat[rows.reshape(-1)].reshape(*lead, p, idx.shape[-1], d)
-
-
-def neighbour_distances(f: Tensor, x: Tensor, k: int, curv: float | Tensor) -> tuple[Tensor, Tensor]:
-    """(e, h): Euclidean feature distances and hyperbolic distances (..., P, K) to each patch's Top-K."""
-    idx = topk_neighbours(f, k)
-    fn, xn = _gather_rows(f, idx), _gather_rows(x, idx)  # [..., P, K, D]
-    e = torch.sqrt((f.unsqueeze(-2) - fn).pow(2).sum(-1).clamp_min(1e-12))
-    h = L.paired_dist(x.unsqueeze(-2), xn, curv)  # the close-pair-stable form
-    return e, h
+def distance_matrices(f: Tensor, x: Tensor, curv: float | Tensor) -> tuple[Tensor, Tensor]:
+    """(D^E, D^H): Euclidean distances of the features ``f`` and hyperbolic distances of their lifts ``x``,
+    both (..., P, P), for f, x (..., P, D)."""
+    return euclidean_cdist(f), L.pairwise_dist_gram(x, curv)
 
 
 def topk_rank_correlation(f: Tensor, x: Tensor, k: int, curv: float | Tensor) -> Tensor:
-    """The paper's L_corr *metric*: mean correlation of hard ranks (no gradient)."""
+    """The paper's L_corr *metric*: mean correlation of hard full-row ranks gathered at the Top-K (no gradient)."""
     with torch.no_grad():
-        e, h = neighbour_distances(f, x, k, curv)
-        return rank_correlation(hard_ranks(e), hard_ranks(h)).mean()
+        de, dh = distance_matrices(f, x, curv)
+        idx = topk_neighbours(de, k)
+        return _paper_correlation(de, dh, idx)
+
+
+def _paper_correlation(de: Tensor, dh: Tensor, idx: Tensor) -> Tensor:
+    return rank_correlation(hard_ranks_at(de, idx), hard_ranks_at(dh, idx)).mean()
 
 
 def corr_loss(f: Tensor, x: Tensor, k: int, curv: float | Tensor, tau: float = 0.1,
               soft_euclidean: bool = True) -> tuple[Tensor, Tensor]:
     """(training loss ``1 - soft correlation``, paper-form correlation metric) for features ``f`` and points ``x``.
 
-    f, x: (..., P, D) visible-patch features and their hyperbolic lifts (space components).
+    f, x: (..., P, D) visible-patch tangent features and their hyperbolic lifts (space components). The metric
+    and the surrogate share the rank differences (..., P, K, P) of each side.
     """
-    e, h = neighbour_distances(f, x, k, curv)
-    re = soft_ranks(e, tau) if soft_euclidean else hard_ranks(e.detach())
-    loss = 1.0 - rank_correlation(re, soft_ranks(h, tau)).mean()
+    de, dh = distance_matrices(f, x, curv)  # [..., P, P] each
+    idx = topk_neighbours(de, k)  # [..., P, K]
+    diff_e, diff_h = _rank_differences(de, idx), _rank_differences(dh, idx)  # [..., P, K, P]
+    hard_e, hard_h = (diff_e.detach() > 0).sum(-1).to(de.dtype), (diff_h.detach() > 0).sum(-1).to(dh.dtype)
+    re = torch.sigmoid(diff_e / _temperature(de, tau)).sum(-1) if soft_euclidean else hard_e
+    loss = 1.0 - rank_correlation(re, torch.sigmoid(diff_h / _temperature(dh, tau)).sum(-1)).mean()
     with torch.no_grad():
-        metric = rank_correlation(hard_ranks(e), hard_ranks(h)).mean()
+        metric = rank_correlation(hard_e, hard_h).mean()
     return loss, metric
 
 

@@ -41,10 +41,13 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class ShardList:
-    """A split's shards with their sample counts (from the wids index written by ``mov3d render``)."""
+    """A split's shards with their sample counts (from the wids index written by ``mov3d render``) and, where
+    the build's manifests are beside the shards, the samples of each source per shard (so that a source filter
+    is counted before training, not discovered as an exhausted stream)."""
 
     urls: tuple[str, ...]
     samples: tuple[int, ...]
+    sources: tuple[dict, ...] | None = None  # per shard {source: samples}; None = not known (shard URLs)
 
     @classmethod
     def from_dir(cls, shards_dir: str | Path, split: str) -> "ShardList":
@@ -54,7 +57,14 @@ class ShardList:
             raise Mov3dError(f"no {index}: point --shards at a folder written by `mov3d render`")
         doc = json.loads(index.read_text())
         entries = [e for e in doc["shardlist"] if e["nsamples"] > 0]
-        return cls(tuple(str(folder / e["url"]) for e in entries), tuple(int(e["nsamples"]) for e in entries))
+        sources = _sources_per_shard(folder, [e["url"] for e in entries])
+        return cls(tuple(str(folder / e["url"]) for e in entries), tuple(int(e["nsamples"]) for e in entries), sources)
+
+    def count(self, i: int, exclude_sources: tuple[str, ...] = ()) -> int:
+        """Samples of shard ``i`` that pass the source filter (all of them where sources are not known)."""
+        if not exclude_sources or self.sources is None:
+            return self.samples[i]
+        return sum(n for src, n in self.sources[i].items() if src not in exclude_sources)
 
     @classmethod
     def from_urls(cls, urls: list[str], samples_per_shard: int) -> "ShardList":
@@ -63,6 +73,25 @@ class ShardList:
 
     def __len__(self) -> int:
         return len(self.urls)
+
+
+def _sources_per_shard(folder: Path, shard_names: list[str]) -> tuple[dict, ...] | None:
+    """{source: samples} per shard from the build's manifests (``WORK/manifests/splits.parquet`` joined with
+    ``clouds.parquet`` on sample_id), when ``folder`` is a work directory's ``shards/``; else None."""
+    manifests = folder.parent / "manifests"
+    splits, clouds = manifests / "splits.parquet", manifests / "clouds.parquet"
+    if not (splits.exists() and clouds.exists()):
+        return None
+    import pyarrow.parquet as pq
+
+    source_of = dict(zip(*pq.read_table(clouds, columns=["sample_id", "source"]).to_pydict().values()))
+    per: dict[str, dict] = {name: {} for name in shard_names}
+    t = pq.read_table(splits, columns=["sample_id", "shard"]).to_pydict()
+    for sid, shard in zip(t["sample_id"], t["shard"]):
+        if shard in per and sid in source_of:
+            d = per[shard]
+            d[source_of[sid]] = d.get(source_of[sid], 0) + 1
+    return tuple(per[name] for name in shard_names)
 
 
 def expand_urls(spec: str) -> list[str]:
@@ -80,18 +109,27 @@ def epoch_shards(shards: ShardList, epoch: int, seed: int, rank: int, world: int
     return [mine[w::workers] for w in range(workers)]
 
 
-def steps_per_epoch(shards: ShardList, epoch: int, seed: int, world: int, workers: int, batch: int) -> int:
-    """Full batches every rank can take this epoch (the minimum over ranks)."""
+def steps_per_epoch(shards: ShardList, epoch: int, seed: int, world: int, workers: int, batch: int,
+                    exclude_sources: tuple[str, ...] = ()) -> int:
+    """Full batches every rank can take this epoch (the minimum over ranks), counting only the samples that pass
+    the source filter where the shards' sources are known."""
     per_rank = []
     for r in range(world):
-        per_rank.append(sum(sum(shards.samples[i] for i in ws) // batch
+        per_rank.append(sum(sum(shards.count(i, exclude_sources) for i in ws) // batch
                             for ws in epoch_shards(shards, epoch, seed, r, world, workers)))
     n = min(per_rank) if per_rank else 0
     if n == 0:
-        raise Mov3dError(f"{len(shards)} shards are too few for {world} rank(s) x {workers} loader worker(s) at batch "
-                         f"{batch}: every worker needs at least one full batch (render with a smaller --shard-size, "
-                         f"or lower the batch size or loader workers)")
+        left = f" after excluding {', '.join(exclude_sources)}" if exclude_sources else ""
+        raise Mov3dError(f"{len(shards)} shards{left} are too few for {world} rank(s) x {workers} loader worker(s) at "
+                         f"batch {batch}: every worker needs at least one full batch (render with a smaller "
+                         f"--shard-size, or lower pretrain.batch_size or pretrain.loader_workers{_cpu_hint()})")
     return n
+
+
+def _cpu_hint() -> str:
+    if torch.cuda.is_available():
+        return ""
+    return "; on a machine without CUDA use a CPU recipe: --config pretrain_tiny"
 
 
 @dataclass

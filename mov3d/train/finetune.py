@@ -97,9 +97,9 @@ def build_encoder(spec: str | None, recipe: dict):
     if spec == "scratch":
         from mov3d.config import load_recipe
         from mov3d.models.io import Encoder
-        from mov3d.train.pretrain import model_config
+        from mov3d.models.geolink import GeoLinkConfig
 
-        cfg = model_config(load_recipe(recipe["finetune"]["scratch_encoder_recipe"]))
+        cfg = GeoLinkConfig.from_recipe(load_recipe(recipe["finetune"]["scratch_encoder_recipe"]))
         torch.manual_seed(int(recipe["finetune"]["seed"]) + 17)
         return Encoder(cfg), {"kind": "scratch", "recipe": recipe["finetune"]["scratch_encoder_recipe"]}
     from mov3d.models.io import load_encoder

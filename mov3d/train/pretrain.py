@@ -3,18 +3,29 @@
 A run directory holds::
 
     RUN/run.json                 resolved recipe, package versions, git commit, world size
-    RUN/checkpoints/last.pt      model, optimiser, step, RNG states, per-worker stream positions (atomic)
-    RUN/tb/                      TensorBoard scalars (every loss term, L_corr paper form, c, alpha, lr, samples/s,
-                                 validation terms and mean hyperbolic norms of CLS vs patches per source)
+    RUN/checkpoints/last.pt      model, optimiser, step (torch file, loaded with weights_only=True; atomic)
+    RUN/checkpoints/rank-R-step-N.pt  each rank's own masking generator, torch RNG and per-worker stream
+                                 positions at step N (written before last.pt names step N)
+    RUN/tb/                      TensorBoard scalars (every loss term, L_corr paper form ``train/corr_paper``,
+                                 ``train/curvature``, ``train/alpha``, entailment cone angles, each term's share
+                                 of the gradient on the encoder, lr, samples/s, validation terms and mean
+                                 hyperbolic norms of CLS vs patches per source)
     RUN/recon/step-NNNNNNN.png   validation reconstructions: input | masked | intra | inter (anchor view)
     RUN/encoder.safetensors      the encoder, + encoder.json (config, preprocessing, provenance)
 
-Resume (``--resume``) restores the model, optimiser, masking generator, torch RNG and, for the epoch in
-progress, how many samples each loader worker had taken from its shuffle buffer; the stream is replayed up
-to there, so N steps + resume + N steps equals 2N steps in one go.
+Resume (``--resume``) restores the model and optimiser and, on every rank, that rank's own masking
+generator, torch RNG and, for the epoch in progress, how many samples each of its loader workers had taken
+from its shuffle buffer; the stream is replayed up to there, so N steps + resume + N steps equals 2N steps in
+one go (tested with 2 gloo ranks, past warm-up and across an epoch boundary). The learning-rate schedule's
+length always comes from the recipe (``pretrain.max_steps``, else ``epochs``); ``--max-steps`` only stops
+early, so a run stopped and resumed follows the same schedule.
 
 DDP: run under ``torchrun --nproc-per-node N``; gloo on CPU, nccl on GPU. Every rank takes the same number of
-steps per epoch (``data.steps_per_epoch``), so an uneven split cannot hang.
+steps per epoch (``data.steps_per_epoch``, counted after the source filter), and a stream that runs dry early
+(corrupt samples) ends the epoch on every rank together, so an uneven split cannot hang.
+
+Watched: the trainer warns (once each, and in the summary) when the curvature sits at a bound of
+[c0/10, 10 c0] or alpha falls below a tenth of its initial value (a flat geometry).
 """
 
 from __future__ import annotations
@@ -43,18 +54,6 @@ log = logging.getLogger(__name__)
 
 
 # ---------------------------------------------------------------------------------------------- config
-
-
-def model_config(recipe: dict) -> GeoLinkConfig:
-    m, w = recipe["model"], recipe["loss"]
-    return GeoLinkConfig(
-        img_size=m["img_size"], patch_size=m["patch_size"], embed_dim=m["embed_dim"], depth=m["depth"],
-        num_heads=m["num_heads"], mlp_ratio=m["mlp_ratio"], decoder_dim=m["decoder_dim"],
-        decoder_depth=m["decoder_depth"], decoder_heads=m["decoder_heads"], cross_depth=m["cross_depth"],
-        mask_ratio=m["mask_ratio"], views=tuple(m["views"]), hyperbolic=m["hyperbolic"], curv_init=m["curv_init"],
-        learn_curv=m["learn_curv"], topk=m["topk"], corr_tau=m["corr_tau"],
-        corr_soft_euclidean=m["corr_soft_euclidean"], min_radius=m["min_radius"], norm_pix_loss=m["norm_pix_loss"],
-        w_corr=w["corr"], w_etl_patch=w["etl_patch"], w_etl_mask=w["etl_mask"], w_intra=w["intra"], w_inter=w["inter"])
 
 
 def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
@@ -152,12 +151,69 @@ def make_loader(shards: ShardList, epoch: int, cfg: dict, dist: Dist, batch: int
 # ---------------------------------------------------------------------------------------------- checkpoints
 
 
-def save_checkpoint(path: Path, model, opt, state: dict) -> None:
+def _save_torch(path: Path, obj: dict) -> None:
     import io
 
     buf = io.BytesIO()
-    torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), **state}, buf)
+    torch.save(obj, buf)
     atomic_write_bytes(path, buf.getvalue())
+
+
+def _load_torch(path: Path, device) -> dict:
+    """A checkpoint written by this module: tensors, numbers, strings and containers only (weights_only)."""
+    return torch.load(path, map_location=device, weights_only=True)
+
+
+def rank_state_path(ckpt_dir: Path, rank: int, step: int) -> Path:
+    return ckpt_dir / f"rank-{rank}-step-{step:07d}.pt"
+
+
+def save_checkpoint(ckpt_dir: Path, model, opt, step: int, dist: "Dist", rank_state: dict, recipe: dict) -> None:
+    """Every rank writes its own state at ``step``; after a barrier rank 0 writes ``last.pt`` naming ``step`` and
+    removes the older rank states. A kill at any point leaves a ``last.pt`` whose rank states all exist."""
+    ckpt_dir.mkdir(parents=True, exist_ok=True)
+    _save_torch(rank_state_path(ckpt_dir, dist.rank, step), {"step": step, "world": dist.world, **rank_state})
+    _barrier(dist)
+    if dist.main:
+        _save_torch(ckpt_dir / "last.pt", {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
+                                           "world": dist.world, "recipe": recipe})
+        for old in ckpt_dir.glob("rank-*-step-*.pt"):
+            if not old.name.endswith(f"-step-{step:07d}.pt"):
+                old.unlink(missing_ok=True)
+    _barrier(dist)
+
+
+def load_checkpoint(ckpt_dir: Path, model, opt, dist: "Dist", device) -> tuple[int, dict]:
+    """-> (step, this rank's state); refuses a checkpoint of another world size."""
+    st = _load_torch(ckpt_dir / "last.pt", device)
+    step = int(st["step"])
+    if int(st.get("world", 1)) != dist.world:
+        raise Mov3dError(f"--resume: the checkpoint was written by {st.get('world', 1)} rank(s), this run has "
+                         f"{dist.world}; resume with the same number of processes")
+    rank_file = rank_state_path(ckpt_dir, dist.rank, step)
+    if not rank_file.exists():
+        raise Mov3dError(f"--resume: {rank_file} is missing (the checkpoint at step {step} is incomplete)")
+    model.load_state_dict(st["model"])
+    opt.load_state_dict(st["optimizer"])
+    return step, _load_torch(rank_file, "cpu")
+
+
+def _barrier(dist: "Dist") -> None:
+    if dist.world > 1:
+        import torch.distributed as tdist
+
+        tdist.barrier()
+
+
+def _all_have_batch(have: bool, dist: "Dist", device) -> bool:
+    """True when every rank got a batch this step: a stream that ran dry ends the epoch on all ranks together."""
+    if dist.world == 1:
+        return have
+    import torch.distributed as tdist
+
+    flag = torch.tensor([1 if have else 0], device=device)
+    tdist.all_reduce(flag, op=tdist.ReduceOp.MIN)
+    return bool(flag.item())
 
 
 # ---------------------------------------------------------------------------------------------- training
@@ -167,6 +223,7 @@ def save_checkpoint(path: Path, model, opt, state: dict) -> None:
 class PretrainSummary:
     steps: int = 0
     start_step: int = 0
+    schedule_steps: int = 0  # the length of the lr schedule (from the recipe)
     losses: list = field(default_factory=list)  # (step, loss) of this run
     first_loss: float | None = None
     last_loss: float | None = None
@@ -174,11 +231,58 @@ class PretrainSummary:
     corrupt: int = 0
     run_dir: str = ""
     encoder: str | None = None
+    warnings: list = field(default_factory=list)  # what the trainer warned about (curvature at a bound, ...)
+
+
+#: alpha below this fraction of its initial value is reported as collapsing (a flat geometry)
+ALPHA_COLLAPSE = 0.1
+
+
+class HyperbolicWatch:
+    """Warn once when the curvature sits at a bound or alpha collapses (MERU: both tend to drift)."""
+
+    def __init__(self, model: GeoLink, summary: PretrainSummary):
+        self.model, self.summary, self.said = model, summary, set()
+        self.alpha0 = model.cfg.embed_dim ** -0.5
+
+    def check(self, step: int) -> None:
+        m = self.model
+        lo, hi = m.curv_bounds()
+        c, a = float(m.curv.detach()), float(m.alpha.detach())
+        if m.cfg.learn_curv and (c <= lo * 1.01 or c >= hi * 0.99):
+            self._warn("curvature", f"step {step}: the curvature c = {c:.4g} sits at its bound "
+                                    f"[{lo:.4g}, {hi:.4g}] (MERU's clamp); the geometry is pinned there")
+        if a < ALPHA_COLLAPSE * self.alpha0:
+            self._warn("alpha", f"step {step}: alpha = {a:.4g} fell below {ALPHA_COLLAPSE} x its initial "
+                                f"{self.alpha0:.4g}: the lifted embeddings collapse towards the origin (flat geometry)")
+
+    def _warn(self, key: str, msg: str) -> None:
+        if key not in self.said:
+            self.said.add(key)
+            self.summary.warnings.append(msg)
+            log.warning("pretrain: %s", msg)
+
+
+def gradient_shares(model: GeoLink, out: dict) -> dict[str, float]:
+    """Each weighted loss term's gradient norm on the encoder's blocks, as a share of their sum (a term whose
+    share sits at 0 does not move the model). Costs one extra backward per term, so it runs every
+    ``pretrain.grad_share_every`` steps, in single-process runs (under DDP the reducer owns the backward)."""
+    params = [p for n, p in model.named_parameters() if n.startswith(("patch_embed", "blocks")) and p.requires_grad]
+    norms = {}
+    for k, w in model.loss_weights().items():
+        if k in out and w > 0 and out[k].requires_grad:
+            gs = torch.autograd.grad(w * out[k], params, retain_graph=True, allow_unused=True)
+            norms[k] = float(torch.sqrt(sum((g.float() ** 2).sum() for g in gs if g is not None)))
+    total = sum(norms.values()) or 1.0
+    return {k: v / total for k, v in norms.items()}
 
 
 def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = False, progress=None,
                  max_steps: int | None = None) -> PretrainSummary:
-    """Pretrain GeoLink (or MAE*) as ``recipe`` says; see the module docstring for what ``out`` holds."""
+    """Pretrain GeoLink (or MAE*) as ``recipe`` says; see the module docstring for what ``out`` holds.
+
+    ``max_steps`` stops the run early (at that global step); the schedule's length stays the recipe's.
+    """
     cfg = recipe["pretrain"]
     run = Path(out)
     device = pick_device(cfg["device"])
@@ -188,33 +292,32 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
         torch.cuda.set_device(device)
     seed = int(cfg["seed"])
     batch = int(cfg["batch_size"])
+    exclude = tuple(cfg["exclude_sources"])
     train = resolve_shards(shards, "train", int(cfg["samples_per_shard"]))
     has_val = Path(shards).is_dir() and (Path(shards) / "val.wids.json").exists()
     val = ShardList.from_dir(shards, "val") if has_val else None
     workers = max(1, int(cfg["loader_workers"]))
     epochs = int(cfg["epochs"])
-    spe = [steps_per_epoch(train, e, seed, dist.world, workers, batch) for e in range(epochs)]
-    total = int(max_steps if max_steps is not None else (cfg["max_steps"] or sum(spe)))
+    spe = [steps_per_epoch(train, e, seed, dist.world, workers, batch, exclude) for e in range(epochs)]
+    total = int(cfg["max_steps"] or sum(spe))  # the schedule's length: the recipe's, never --max-steps
+    stop = min(total, int(max_steps)) if max_steps is not None else total
     warmup = int(cfg["warmup_steps"] or round(float(cfg["warmup_epochs"]) * spe[0]))
 
     torch.manual_seed(seed)
-    mcfg = model_config(recipe)
+    mcfg = GeoLinkConfig.from_recipe(recipe)
     model = GeoLink(mcfg).to(device)
     opt = torch.optim.AdamW(param_groups(model, float(cfg["weight_decay"])), lr=float(cfg["lr"]),
                             betas=tuple(cfg["betas"]))
     gen = torch.Generator().manual_seed(seed * 1000 + dist.rank)  # masking + anchors (CPU: same on any device)
     step, consumed = 0, {}
-    ckpt = run / "checkpoints" / "last.pt"
+    ckpt_dir = run / "checkpoints"
     if resume:
-        if not ckpt.exists():
-            raise Mov3dError(f"--resume: no checkpoint at {ckpt}")
-        st = torch.load(ckpt, map_location=device, weights_only=False)
-        model.load_state_dict(st["model"])
-        opt.load_state_dict(st["optimizer"])
-        step = int(st["step"])
-        gen.set_state(st["generator"])
-        torch.set_rng_state(st["torch_rng"])
-        consumed = {int(k): v for k, v in st["consumed"].items()}
+        if not (ckpt_dir / "last.pt").exists():
+            raise Mov3dError(f"--resume: no checkpoint at {ckpt_dir / 'last.pt'}")
+        step, mine = load_checkpoint(ckpt_dir, model, opt, dist, device)
+        gen.set_state(mine["generator"])
+        torch.set_rng_state(mine["torch_rng"])
+        consumed = {int(k): v for k, v in mine["consumed"].items()}
     ddp_model = model
     if dist.world > 1:
         ddp_model = torch.nn.parallel.DistributedDataParallel(
@@ -232,9 +335,10 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
         from torch.utils.tensorboard import SummaryWriter
 
         writer = SummaryWriter(str(run / "tb"), purge_step=step if resume else None)
-    summary = PretrainSummary(start_step=step, run_dir=str(run))
+    summary = PretrainSummary(start_step=step, run_dir=str(run), schedule_steps=total)
+    watch = HyperbolicWatch(model, summary) if mcfg.hyperbolic else None
     if progress is not None:
-        progress.set_total(total)
+        progress.set_total(stop)
         progress.update(step)
 
     # position in the epoch schedule
@@ -245,18 +349,24 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
             e += 1
         return e, s
 
-    t_log, n_log = time.perf_counter(), 0
+    t_log, n_log, t_start, step0 = time.perf_counter(), 0, time.perf_counter(), step
+    log_every = int(cfg["log_every"])
     ddp_model.train()
-    while step < total:
+    while step < stop:
         epoch, in_epoch = locate(step)
         skip = [int(consumed.get(w, 0)) for w in range(workers)] if in_epoch else None
         # torch's DataLoader takes batches round-robin from its workers starting at worker 0: rotate which
         # stream each worker serves so a resumed epoch continues with the stream that was next
         loader = make_loader(train, epoch, cfg, dist, batch, mcfg.img_size, skip, rotate=in_epoch % workers)
-        epoch_steps = min(spe[epoch] - in_epoch, total - step) if epoch < len(spe) else total - step
+        epoch_end = step + (spe[epoch] - in_epoch if epoch < len(spe) else stop - step)
         it = iter(loader)
-        for _ in range(epoch_steps):
-            b = next(it)
+        while step < min(epoch_end, stop):
+            b = next(it, None)
+            if not _all_have_batch(b is not None, dist, device):
+                log.warning("pretrain: a loader stream ran dry at step %d of epoch %d (corrupt or filtered samples); "
+                            "the epoch ends on every rank", step, epoch)
+                step = epoch_end  # the schedule's epoch boundaries stay where steps_per_epoch put them
+                break
             consumed[b["worker"]] = b["consumed"]
             summary.corrupt = max(summary.corrupt, b["corrupt"])
             imgs = normalise(b["imgs"].to(device, non_blocking=True))
@@ -267,6 +377,10 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
             loss = out["loss"]
             if not torch.isfinite(loss):
                 raise Mov3dError(f"loss is {loss.item()} at step {step}: lower pretrain.lr or check the data")
+            logging_step = writer is not None and ((step + 1) % log_every == 0 or step + 1 == stop)
+            share_every = int(cfg["grad_share_every"])
+            shares = (gradient_shares(model, out) if writer is not None and dist.world == 1 and share_every > 0
+                      and (step + 1) % share_every == 0 else {})
             opt.zero_grad(set_to_none=True)
             loss.backward()
             if cfg["clip_grad"] > 0:
@@ -281,24 +395,29 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
             if progress is not None:
                 progress.update(1)
                 progress.set_postfix_str(f"loss={lv:.4f}")
-            if writer is not None and (step % int(cfg["log_every"]) == 0 or step == total):
+            for k, v in shares.items():
+                writer.add_scalar(f"train/grad_share/{k}", v, step)
+            if logging_step:
                 dt = time.perf_counter() - t_log
+                rate = n_log / max(dt, 1e-9)
                 _log_scalars(writer, "train", out, step)
                 writer.add_scalar("train/lr", opt.param_groups[0]["lr"], step)
-                writer.add_scalar("train/samples_per_s", n_log / max(dt, 1e-9), step)
+                writer.add_scalar("train/samples_per_s", rate, step)
                 if mcfg.hyperbolic:
                     writer.add_scalar("train/curvature", float(model.curv.detach()), step)
                     writer.add_scalar("train/alpha", float(model.alpha.detach()), step)
-                summary.samples_per_s = n_log / max(dt, 1e-9)
+                    watch.check(step)
+                summary.samples_per_s = rate
+                eta = (time.perf_counter() - t_start) / max(1, step - step0) * (stop - step)
+                log.info("pretrain step %d/%d  loss %.4f  %.1f samples/s  ETA %s", step, stop, lv, rate,
+                         datetime.timedelta(seconds=round(eta)))
                 t_log, n_log = time.perf_counter(), 0
-            if dist.main and val is not None and (step % int(cfg["val_every"]) == 0 or step == total):
+            if dist.main and val is not None and (step % int(cfg["val_every"]) == 0 or step == stop):
                 validate(model, val, cfg, mcfg, device, writer, run, step)
-            if step % int(cfg["ckpt_every"]) == 0 or step == total:
-                if dist.main:
-                    save_checkpoint(ckpt, model, opt, {"step": step, "generator": gen.get_state(),
-                                                       "torch_rng": torch.get_rng_state(),
-                                                       "consumed": consumed if locate(step)[0] == epoch else {},
-                                                       "recipe": recipe})
+            if step % int(cfg["ckpt_every"]) == 0 or step == stop:
+                save_checkpoint(ckpt_dir, model, opt, step, dist,
+                                {"generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
+                                 "consumed": consumed if locate(step)[0] == epoch else {}}, recipe)
         del it, loader
         if locate(step)[0] != epoch:
             consumed = {}
@@ -318,8 +437,11 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
     return summary
 
 
+LOGGED = (*LOSS_TERMS, "loss", "corr_paper", "etl_aperture", "etl_patch_angle", "etl_mask_angle")
+
+
 def _log_scalars(writer, prefix: str, out: dict, step: int) -> None:
-    for k in (*LOSS_TERMS, "loss", "corr_paper"):
+    for k in LOGGED:
         if k in out:
             writer.add_scalar(f"{prefix}/{k}", float(torch.as_tensor(out[k]).detach()), step)
 
@@ -340,7 +462,7 @@ def validate(model: GeoLink, val: ShardList, cfg: dict, mcfg: GeoLinkConfig, dev
             break
         imgs = normalise(b["imgs"].to(device))
         out = model(imgs, b["views"], generator=gen, anchor=0)
-        for k in (*LOSS_TERMS, "loss", "corr_paper"):
+        for k in LOGGED:
             if k in out:
                 sums[k] = sums.get(k, 0.0) + float(out[k])
         if mcfg.hyperbolic:
