@@ -33,6 +33,9 @@ ingest_cli = typer.Typer(help="Turn real 3D sources into the cloud store and its
 cli.add_typer(ingest_cli, name="ingest")
 train_cli = typer.Typer(help="Pretrain GeoLink on shards; finetune a policy on demonstrations.", no_args_is_help=True)
 cli.add_typer(train_cli, name="train")
+fetch_cli = typer.Typer(help="Download a source's files (the only commands that use the network; optional).",
+                        no_args_is_help=True)
+cli.add_typer(fetch_cli, name="fetch")
 demos_cli = typer.Typer(help="Demonstrations: generate them in Meta-World, or inspect a folder (mov3d's or RLBench's).",
                         no_args_is_help=True)
 cli.add_typer(demos_cli, name="demos")
@@ -190,8 +193,8 @@ def _run_ingest(source: str, work: Path | None, config, sets, root, workers, lim
     from mov3d.store import WorkDir
 
     recipe = _recipe(config, sets, extra)
-    root = resolve_root(source, root, recipe)  # a missing root fails before anything is created
     wd = WorkDir.at(work)
+    root = resolve_root(source, root, recipe, wd)  # a missing root fails before anything is created
     _log_to_work(wd, f"ingest-{source}")
     ex = _executor(executor, workers, ray_address, int(recipe["ingest"]["workers"]))
     with _Bar(f"ingest {source}") as bar:
@@ -266,6 +269,49 @@ def ingest_objaverse(
         "sources.objaverse.licenses": licenses,
         "sources.objaverse.up_axis_override": up_axis,
     }, executor, ray_address)
+
+
+def _csv(values: list[str] | None) -> list[str] | None:
+    return [x.strip() for item in (values or []) for x in item.split(",") if x.strip()] or None
+
+
+@fetch_cli.command("objaverse")
+@guarded
+def fetch_objaverse_cmd(
+    root: Annotated[Optional[Path], typer.Option("--root", help="Objaverse root to fill [default: $MOV3D_OBJAVERSE_ROOT, else WORK/sources/objaverse].", show_default=False)] = None,
+    work: WorkOpt = None,
+    annotations: Annotated[Optional[Path], typer.Option("--annotations", help="Annotations table (.parquet/.csv/.json with fileIdentifier, source, license, fileType, sha256) [default: objaverse.xl.get_annotations(), cached in ~/.objaverse].", show_default=False)] = None,
+    n: Annotated[Optional[int], typer.Option("--n", min=1, help="Select this many objects (a deterministic draw by --seed) [default: all that pass the filters].", show_default=False)] = None,
+    seed: Annotated[Optional[int], typer.Option("--seed", help="Seed of the draw; a larger --n keeps a smaller one's objects [default: 0].", show_default=False)] = None,
+    sources: Annotated[Optional[list[str]], typer.Option("--sources", help="Only these sources: github, thingiverse, smithsonian, sketchfab (comma-separated) [default: all].", show_default=False)] = None,
+    licenses: Annotated[Optional[list[str]], typer.Option("--licenses", help="Only these licences, as the annotations spell them (comma-separated) [default: all].", show_default=False)] = None,
+    file_types: Annotated[Optional[list[str]], typer.Option("--file-types", help="Only these file types [default: glb,obj,stl,ply,off: what ingest reads from one file].", show_default=False)] = None,
+    ids: Annotated[Optional[Path], typer.Option("--ids", help="Text file of sha256 or fileIdentifier values, one per line: reproduce a given selection.", show_default=False)] = None,
+    retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Try again the objects that failed in an earlier run.")] = False,
+    processes: Annotated[Optional[int], typer.Option("--processes", "-j", min=1, help="Download processes (objaverse.xl's pool) [default: 4].", show_default=False)] = None,
+    batch_size: Annotated[Optional[int], typer.Option("--batch-size", min=1, help="Objects per objaverse.xl.download_objects call, whole GitHub repositories [default: 64].", show_default=False)] = None,
+    strict: StrictOpt = False,
+) -> None:
+    """Select Objaverse-XL objects from the annotations and download them (resumable) into ROOT/objects/,
+    writing the selection as ROOT/annotations.parquet for `mov3d ingest objaverse`."""
+    from mov3d.fetch import fetch_objaverse
+    from mov3d.fetch.objaverse import summary_lines
+    from mov3d.store import WorkDir
+
+    wd = WorkDir.at(work)
+    _log_to_work(wd, "fetch-objaverse")
+    given = {"seed": seed, "file_types": _csv(file_types), "processes": processes, "batch_size": batch_size}
+    with _Bar("fetch objaverse", "object") as bar:
+        s = fetch_objaverse(wd, root=root, annotations=annotations, n=n, sources=_csv(sources), licenses=_csv(licenses),
+                            ids=ids, retry_failed=retry_failed, progress=bar,
+                            **{k: v for k, v in given.items() if v is not None})
+    for line in summary_lines(s):
+        console.print(line)
+    if s.failures:
+        console.print(f"{sum(s.failures.values())} failures are listed in {wd.failures_manifest}")
+    console.print(f"next: mov3d ingest objaverse --work {wd.root}" + (f" --root {s.root}" if root else ""))
+    if strict and s.failures:
+        raise typer.Exit(1)
 
 
 @ingest_cli.command("demo")
