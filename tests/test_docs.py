@@ -35,3 +35,22 @@ def test_every_experiment_command_in_results_md_is_a_make_target_with_real_recip
         assert out.returncode == 0, (t, out.stderr)
         for name in re.findall(r"--config (\S+)", out.stdout):
             assert (ROOT / "pipelines" / f"{name}.toml").exists(), (t, name)
+
+
+def test_readme_cli_table_lists_every_command():
+    import typer.main
+
+    from mov3d.cli import app
+
+    table = (ROOT / "README.md").read_text().split("## The CLI at a glance", 1)[1].split("\n## ", 1)[0]
+
+    def names(group, prefix):
+        for cmd in group.registered_commands:
+            yield f"{prefix}{cmd.name or cmd.callback.__name__}"
+        for sub in group.registered_groups:
+            yield from names(sub.typer_instance, f"{prefix}{sub.name} ")
+
+    found = list(names(app, "mov3d "))
+    assert "mov3d fetch objaverse" in found and "mov3d render" in found
+    missing = [n for n in found if f"`{n}" not in table]
+    assert not missing, f"README's CLI table lacks {missing}"
