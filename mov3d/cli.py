@@ -286,7 +286,7 @@ def fetch_objaverse_cmd(
     sources: Annotated[Optional[list[str]], typer.Option("--sources", help="Only these sources: github, thingiverse, smithsonian, sketchfab (comma-separated) [default: all].", show_default=False)] = None,
     licenses: Annotated[Optional[list[str]], typer.Option("--licenses", help="Only these licences, as the annotations spell them (comma-separated) [default: all].", show_default=False)] = None,
     file_types: Annotated[Optional[list[str]], typer.Option("--file-types", help="Only these file types [default: glb,obj,stl,ply,off: what ingest reads from one file].", show_default=False)] = None,
-    ids: Annotated[Optional[Path], typer.Option("--ids", help="Text file of sha256 or fileIdentifier values, one per line: reproduce a given selection.", show_default=False)] = None,
+    ids: Annotated[Optional[Path], typer.Option("--ids", help="Reproduce a given selection: a text file of sha256 or fileIdentifier values (one per line), or another build's annotations.parquet.", show_default=False)] = None,
     retry_failed: Annotated[bool, typer.Option("--retry-failed", help="Try again the objects that failed in an earlier run.")] = False,
     processes: Annotated[Optional[int], typer.Option("--processes", "-j", min=1, help="Download processes (objaverse.xl's pool) [default: 4].", show_default=False)] = None,
     batch_size: Annotated[Optional[int], typer.Option("--batch-size", min=1, help="Objects per objaverse.xl.download_objects call, whole GitHub repositories [default: 64].", show_default=False)] = None,

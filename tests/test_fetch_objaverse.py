@@ -21,6 +21,7 @@ from typer.testing import CliRunner
 
 from mov3d.cli import app
 from mov3d.fetch import fetch_objaverse, select_objects
+from mov3d.fetch.objaverse import read_ids
 from mov3d.store import WorkDir
 
 REPO = Path(__file__).resolve().parents[1]
@@ -148,7 +149,7 @@ def test_fetch_keeps_found_files_and_records_missing_and_modified(tmp_path, sour
     assert len(_failures(work)) == 4
 
 
-def test_selection_is_deterministic_nested_and_order_free():
+def test_selection_is_deterministic_nested_and_order_free(tmp_path):
     rows = [{"fileIdentifier": f"https://x/{i}.glb", "source": "smithsonian", "license": "CC0" if i % 3 else "MIT",
              "fileType": "glb", "sha256": sha256_bytes(str(i).encode())} for i in range(200)]
     df = pd.DataFrame(rows)
@@ -163,6 +164,11 @@ def test_selection_is_deterministic_nested_and_order_free():
     got = select_objects(df, ids=ids)
     assert {r["fileIdentifier"] for r in got.rows} == {rows[5]["fileIdentifier"], rows[7]["fileIdentifier"]}
     assert got.ids_not_found == 1
+    pd.DataFrame({"sha256": [rows[5]["sha256"], rows[9]["sha256"]]}).to_parquet(tmp_path / "other.parquet")
+    assert {r["sha256"] for r in select_objects(df, ids=read_ids(tmp_path / "other.parquet")).rows} == \
+        {rows[5]["sha256"], rows[9]["sha256"]}
+    (tmp_path / "ids.txt").write_text(f"# ours\n{rows[5]['sha256'].upper()}\n\n{rows[7]['fileIdentifier']}\n")
+    assert read_ids(tmp_path / "ids.txt") == {rows[5]["sha256"], rows[7]["fileIdentifier"]}
     dup = pd.concat([df, df.assign(fileIdentifier=df["fileIdentifier"] + "?copy")])
     assert select_objects(dup).duplicates == 200 and pick(dup, 10) == ten
 

@@ -34,7 +34,8 @@ Process-wide settings while downloading (restored afterwards): ``GIT_TERMINAL_PR
 private repository fails at once instead of asking for a password), ``GIT_LFS_SKIP_SMUDGE=1`` (the clone does
 not fetch LFS files; the package's own ``git lfs pull`` does, and a failure there is caught per repository),
 git-lfs's filter configuration through ``GIT_CONFIG_COUNT`` (so ``git lfs pull`` checks files out even where
-``git lfs install`` was never run), and temporary files (the clones) under ``ROOT/.fetch/tmp/``.
+``git lfs install`` was never run), temporary files (the clones) under ``ROOT/.fetch/tmp/``, and the package's
+own loguru messages and tqdm bars silenced (the failure rows and the caller's progress bar say the same).
 """
 
 from __future__ import annotations
@@ -166,10 +167,15 @@ def _norm_list(values: Iterable[str] | None) -> list[str]:
 
 
 def read_ids(path: str | os.PathLike) -> set[str]:
-    """An id list: one sha256 or fileIdentifier per line (blank lines and ``#`` comments ignored)."""
+    """An id list: one sha256 or fileIdentifier per line (blank lines and ``#`` comments ignored), or another
+    build's ``annotations.parquet`` (its sha256 column)."""
     path = Path(path).expanduser()
     if not path.is_file():
         raise Mov3dError(f"--ids file {path} does not exist")
+    if path.suffix.lower() == ".parquet":
+        import pyarrow.parquet as pq
+
+        return {str(h).lower() for h in pq.read_table(path, columns=["sha256"])["sha256"].to_pylist() if h}
     ids = set()
     for line in path.read_text().splitlines():
         line = line.strip()
@@ -353,8 +359,7 @@ def _download_env(root: Path) -> Iterator[None]:
     """Environment for objaverse.xl's git and HTTP calls (and their worker processes); restored on exit."""
     clones = _state(root) / "tmp" / "clones"
     clones.mkdir(parents=True, exist_ok=True)
-    env = {"GIT_TERMINAL_PROMPT": "0", "GCM_INTERACTIVE": "never", "GIT_LFS_SKIP_SMUDGE": "1",
-           "TMPDIR": str(clones), "TQDM_DISABLE": "1"}
+    env = {"GIT_TERMINAL_PROMPT": "0", "GCM_INTERACTIVE": "never", "GIT_LFS_SKIP_SMUDGE": "1", "TMPDIR": str(clones)}
     n = int(os.environ.get("GIT_CONFIG_COUNT") or 0)
     for i, (k, v) in enumerate((("filter.lfs.process", "git-lfs filter-process"),
                                 ("filter.lfs.smudge", "git-lfs smudge -- %f"),
@@ -366,12 +371,22 @@ def _download_env(root: Path) -> Iterator[None]:
     saved_tempdir = tempfile.tempdir
     os.environ.update(env)
     tempfile.tempdir = str(clones)
+    import importlib
+
     from loguru import logger
+    from tqdm import tqdm
 
     logger.disable("objaverse")  # its messages duplicate our failure rows (and go straight to stderr)
+    # its per-call progress bars would interleave with ours: each source module's `tqdm` name, silenced
+    modules = [importlib.import_module(f"objaverse.xl.{m}") for m in SOURCES]
+    bars = [m.tqdm for m in modules]
+    for m in modules:
+        m.tqdm = functools.partial(tqdm, disable=True)
     try:
         yield
     finally:
+        for m, bar in zip(modules, bars):
+            m.tqdm = bar
         logger.enable("objaverse")
         tempfile.tempdir = saved_tempdir
         for k, v in saved.items():
