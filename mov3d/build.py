@@ -23,7 +23,7 @@ class BuildReport:
     stages: list = field(default_factory=list)  # (stage, summary object)
 
 
-def check_build(recipe: dict) -> None:
+def check_build(recipe: dict, work: WorkDir | None = None) -> None:
     """Fail before any work: unknown stages/sources, missing roots (option, env var or recipe)."""
     from mov3d.ingest.api import resolve_root
 
@@ -36,7 +36,7 @@ def check_build(recipe: dict) -> None:
         raise ConfigError(f"build.sources: unknown source(s) {', '.join(bad)}")
     if "ingest" in b["stages"] and not b["demo"]:
         for s in b["sources"]:
-            resolve_root(s, None, recipe)
+            resolve_root(s, None, recipe, work)
     if "pretrain" in b["stages"]:
         from mov3d.config import load_recipe
 
@@ -45,7 +45,7 @@ def check_build(recipe: dict) -> None:
 
 def run_build(recipe: dict, work: WorkDir, progress_factory=None, on_stage=None, executor=None) -> BuildReport:
     """Run the stages; ``executor`` (local or Ray) runs ingest's and render's per-item work (default: local)."""
-    check_build(recipe)
+    check_build(recipe, work)
     b = recipe["build"]
     rep = BuildReport()
     bar = progress_factory or (lambda name: None)

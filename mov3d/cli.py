@@ -681,8 +681,8 @@ def build_cmd(
     from mov3d.store import WorkDir
 
     r = _recipe(recipe, sets)
-    check_build(r)  # a wrong key or a missing root fails here, before any work
     wd = WorkDir.at(work)
+    check_build(r, wd)  # a wrong key or a missing root fails here, before any work
     _log_to_work(wd, "build")
     bars: list[_Bar] = []
 
