@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 from mov3d.cli import app
 from mov3d.fetch import fetch_objaverse, select_objects
-from mov3d.fetch.objaverse import read_ids
+from mov3d.fetch.objaverse import DEFAULT_FILE_TYPES, read_ids
 from mov3d.store import WorkDir
 
 REPO = Path(__file__).resolve().parents[1]
@@ -169,6 +169,11 @@ def test_selection_is_deterministic_nested_and_order_free(tmp_path):
         {rows[5]["sha256"], rows[9]["sha256"]}
     (tmp_path / "ids.txt").write_text(f"# ours\n{rows[5]['sha256'].upper()}\n\n{rows[7]['fileIdentifier']}\n")
     assert read_ids(tmp_path / "ids.txt") == {rows[5]["sha256"], rows[7]["fileIdentifier"]}
+    from mov3d.ingest.objaverse import SUPPORTED
+
+    assert set(DEFAULT_FILE_TYPES) == set(SUPPORTED) - {"gltf"}  # what ingest reads from one file
+    no_ext = df.assign(fileIdentifier=df["fileIdentifier"].str.removesuffix(".glb"), fileType="FBX")
+    assert select_objects(no_ext).rows == [] and len(select_objects(no_ext, file_types=["fbx"]).rows) == 200
     dup = pd.concat([df, df.assign(fileIdentifier=df["fileIdentifier"] + "?copy")])
     assert select_objects(dup).duplicates == 200 and pick(dup, 10) == ten
 
