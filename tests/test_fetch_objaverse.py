@@ -169,6 +169,13 @@ def test_selection_is_deterministic_nested_and_order_free(tmp_path):
         {rows[5]["sha256"], rows[9]["sha256"]}
     (tmp_path / "ids.txt").write_text(f"# ours\n{rows[5]['sha256'].upper()}\n\n{rows[7]['fileIdentifier']}\n")
     assert read_ids(tmp_path / "ids.txt") == {rows[5]["sha256"], rows[7]["fileIdentifier"]}
+    holes = pd.DataFrame({"fileIdentifier": ["https://x/a.glb", "https://x/b.stl", None, "https://x/d.glb"],
+                          "source": ["smithsonian"] * 4, "license": [None, float("nan"), "MIT", pd.NA],
+                          "sha256": ["A" * 64, "b" * 64, "c" * 64, None]}).astype({"license": "object"})
+    got = select_objects(holes)  # no fileType column: from the identifier's extension
+    assert [(r["license"], r["fileType"], r["sha256"]) for r in got.rows] == [("unknown", "glb", "a" * 64),
+                                                                              ("unknown", "stl", "b" * 64)]
+    assert got.no_sha256 == 2
     from mov3d.ingest.objaverse import SUPPORTED
 
     assert set(DEFAULT_FILE_TYPES) == set(SUPPORTED) - {"gltf"}  # what ingest reads from one file
@@ -245,3 +252,20 @@ def test_cli_fetch_then_ingest_reads_the_selection_with_its_licences(tmp_path, m
     for c in clouds:
         assert c["license"] == sel[c["src_sha256"]]["license"] and c["file_identifier"] == sel[c["src_sha256"]]["fileIdentifier"]
         assert c["annotation_source"] == "smithsonian"
+
+
+def test_a_second_fetch_on_the_same_root_is_refused(tmp_path):
+    import fcntl
+
+    from mov3d.errors import Mov3dError
+
+    pd.DataFrame({"fileIdentifier": ["http://127.0.0.1:9/x.glb"], "source": ["smithsonian"], "license": ["CC0"],
+                  "fileType": ["glb"], "sha256": ["a" * 64]}).to_csv(tmp_path / "ann.csv", index=False)
+    work = WorkDir(tmp_path / "work")
+    state = work.root / "sources" / "objaverse" / ".fetch"
+    state.mkdir(parents=True)
+    with open(state / "lock", "w") as f:
+        fcntl.flock(f, fcntl.LOCK_EX)
+        with pytest.raises(Mov3dError, match="another `mov3d fetch objaverse` is running"):
+            fetch_objaverse(work, annotations=tmp_path / "ann.csv")
+    assert not (state.parent / "annotations.parquet").exists()

@@ -146,12 +146,20 @@ def load_annotations(path: str | os.PathLike | None, cache_dir: str | os.PathLik
     return df
 
 
-def _file_type(file_identifier: str, file_type: str | None) -> str:
-    last = file_identifier.split("?")[0].rstrip("/").rsplit("/", 1)[-1]
-    ext = last.rsplit(".", 1)[-1].lower() if "." in last else ""
-    if ext in KNOWN_TYPES:
-        return ext
-    return str(file_type or "").lower().lstrip(".")
+def _text_column(df, name: str, default: str = ""):
+    """Column ``name`` as plain strings, missing values (absent column, None, NaN, NA) as ``default``."""
+    import pandas as pd
+
+    if name not in df.columns:
+        return pd.Series([default] * len(df), index=df.index, dtype=object)
+    col = df[name]
+    return col.where(col.notna(), default).astype(str).str.strip()
+
+
+def _file_types(fid, declared):
+    """The extension of each fileIdentifier's last path part when objaverse.xl knows it, else ``declared``."""
+    ext = fid.str.extract(r"\.([^./?]+)/?(?:\?.*)?$", expand=False).fillna("").str.lower()
+    return ext.where(ext.isin(KNOWN_TYPES), declared.str.lower().str.lstrip("."))
 
 
 def _metadata_text(value) -> str | None:
@@ -159,7 +167,12 @@ def _metadata_text(value) -> str | None:
         return None
     if isinstance(value, str):
         return value
-    return json.dumps(value, sort_keys=True, default=str)
+    if hasattr(value, "tolist"):  # a numpy array from Parquet
+        value = value.tolist()
+    try:
+        return json.dumps(value, sort_keys=True, default=str)
+    except (TypeError, ValueError):
+        return str(value)
 
 
 def _norm_list(values: Iterable[str] | None) -> list[str]:
@@ -207,48 +220,51 @@ def select_objects(
     file_types: Iterable[str] | None = DEFAULT_FILE_TYPES,
     ids: set[str] | None = None,
 ) -> Selection:
-    """The selection rule of the module docstring, on an annotations DataFrame."""
+    """The selection rule of the module docstring, on an annotations DataFrame.
+
+    Filters run column-wise (Objaverse-XL has ~10M rows); Python objects are made only for the rows that pass
+    them, and dictionaries only for the selected ones.
+    """
     sources, licenses, file_types = _norm_list(sources), _norm_list(licenses), _norm_list(file_types)
     bad = sorted(set(sources) - set(SOURCES))
     if bad:
         raise Mov3dError(f"unknown source(s) {', '.join(bad)}: choose from {', '.join(SOURCES)}")
-    cols = {c: df[c].tolist() if c in df.columns else [None] * len(df)
-            for c in ("fileIdentifier", "source", "sha256", "license", "fileType", "metadata")}
     sel = Selection(rows=[], annotations=len(df))
-    by_sha: dict[str, dict] = {}
-    matched_ids: set[str] = set()
-    kept = 0
-    for fid, src, sha, lic, ftype, meta in zip(*cols.values()):
-        sha = str(sha or "").strip().lower()
-        if not sha or sha == "nan":
-            sel.no_sha256 += 1
-            continue
-        fid = str(fid)
-        src = str(src or "").lower()
-        ftype = _file_type(fid, ftype)
-        lic = "unknown" if lic is None or (isinstance(lic, float) and lic != lic) or lic == "" else str(lic)
-        if (sources and src not in sources) or (licenses and lic.lower() not in licenses) \
-                or (file_types and ftype not in file_types):
-            sel.filtered += 1
-            continue
-        if ids is not None:
-            hit = sha if sha in ids else fid if fid in ids else None
-            if hit is None:
-                sel.filtered += 1
-                continue
-            matched_ids.add(hit)
-        kept += 1
-        row = {"fileIdentifier": fid, "source": src, "license": lic, "fileType": ftype, "sha256": sha,
-               "metadata": _metadata_text(meta), "local_path": f"objects/{sha}.{ftype}"}
-        old = by_sha.get(sha)
-        if old is None or fid < old["fileIdentifier"]:
-            by_sha[sha] = row
-    sel.duplicates = kept - len(by_sha)
+    df = df.reset_index(drop=True)
+    fid = _text_column(df, "fileIdentifier")
+    sha = _text_column(df, "sha256").str.lower()
+    src = _text_column(df, "source").str.lower()
+    lic = _text_column(df, "license", "unknown").replace("", "unknown")
+    ftype = _file_types(fid, _text_column(df, "fileType"))
+    keyed = (sha != "") & (fid != "")
+    sel.no_sha256 = int((~keyed).sum())
+    mask = keyed.copy()
+    if sources:
+        mask &= src.isin(sources)
+    if licenses:
+        mask &= lic.str.lower().isin(licenses)
+    if file_types:
+        mask &= ftype.isin(file_types)
     if ids is not None:
-        sel.ids_not_found = len(ids - matched_ids)
-    rows = list(by_sha.values())
-    if n is not None and n < len(rows):
-        rows = sorted(rows, key=lambda r: _rank(seed, r["sha256"]))[:n]
+        by_sha, by_fid = mask & sha.isin(ids), mask & fid.isin(ids)
+        mask = by_sha | by_fid
+        sel.ids_not_found = len(ids - set(sha[by_sha]) - set(fid[by_fid]))
+    sel.filtered = int(keyed.sum() - mask.sum())
+    # one row per sha256: the smallest fileIdentifier (independent of the row order)
+    import pandas as pd
+
+    kept = pd.DataFrame({"sha": sha[mask], "fid": fid[mask]}).sort_values(["sha", "fid"], kind="stable")
+    first = kept.drop_duplicates("sha")
+    sel.duplicates = len(kept) - len(first)
+    chosen = list(zip(first["sha"].tolist(), first.index.tolist()))
+    if n is not None and n < len(chosen):
+        chosen = sorted(chosen, key=lambda hi: _rank(seed, hi[0]))[:n]
+    idx = [i for _, i in chosen]
+    meta = df["metadata"].iloc[idx].tolist() if "metadata" in df.columns else [None] * len(idx)
+    rows = [{"fileIdentifier": f, "source": so, "license": li, "fileType": ft, "sha256": h,
+             "metadata": _metadata_text(m), "local_path": f"objects/{h}.{ft}"}
+            for (h, _), f, so, li, ft, m in zip(chosen, fid.iloc[idx].tolist(), src.iloc[idx].tolist(),
+                                                lic.iloc[idx].tolist(), ftype.iloc[idx].tolist(), meta)]
     sel.rows = sorted(rows, key=lambda r: (r["source"], r["fileIdentifier"], r["sha256"]))
     return sel
 
@@ -525,6 +541,25 @@ def fetch_objaverse(
     del df
     for d in (_objects(root_path), _state(root_path) / "failures"):
         d.mkdir(parents=True, exist_ok=True)
+    with _exclusive(root_path):
+        return _fetch_locked(work, root_path, sel, retry_failed, processes, batch_size, progress)
+
+
+@contextlib.contextmanager
+def _exclusive(root: Path) -> Iterator[None]:
+    """One fetch per root at a time (the second would delete the first's temporary files)."""
+    import fcntl
+
+    with open(_state(root) / "lock", "w") as f:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise Mov3dError(f"another `mov3d fetch objaverse` is running on {root}") from None
+        yield
+
+
+def _fetch_locked(work: WorkDir, root_path: Path, sel: Selection, retry_failed: bool, processes: int,
+                  batch_size: int, progress) -> FetchSummary:
     shutil.rmtree(_state(root_path) / "tmp", ignore_errors=True)  # a killed run's clones and partial copies
     (_state(root_path) / "tmp").mkdir(parents=True)
     write_selection(root_path, sel.rows)
