@@ -269,3 +269,28 @@ def test_a_second_fetch_on_the_same_root_is_refused(tmp_path):
         with pytest.raises(Mov3dError, match="another `mov3d fetch objaverse` is running"):
             fetch_objaverse(work, annotations=tmp_path / "ann.csv")
     assert not (state.parent / "annotations.parquet").exists()
+
+
+def test_download_env_appends_git_config_and_restores_the_process(tmp_path, monkeypatch):
+    import tempfile
+
+    from mov3d.fetch.objaverse import _download_env
+
+    monkeypatch.setenv("GIT_CONFIG_COUNT", "1")
+    monkeypatch.setenv("GIT_CONFIG_KEY_0", "url.file:///elsewhere/.insteadOf")
+    monkeypatch.setenv("GIT_CONFIG_VALUE_0", "https://github.com/")
+    monkeypatch.setenv("GIT_TERMINAL_PROMPT", "1")
+    monkeypatch.setenv("GIT_CONFIG_NOSYSTEM", "1")
+    monkeypatch.setenv("GIT_CONFIG_GLOBAL", str(tmp_path / "empty"))
+    saved = dict(os.environ), tempfile.tempdir
+
+    def get(key):
+        return subprocess.run(["git", "config", "--get", key], capture_output=True, text=True).stdout.strip()
+
+    with _download_env(tmp_path):
+        assert os.environ["GIT_TERMINAL_PROMPT"] == "0" and os.environ["GIT_LFS_SKIP_SMUDGE"] == "1"
+        assert get("url.file:///elsewhere/.insteadOf") == "https://github.com/"  # the caller's entry is kept
+        assert get("filter.lfs.process") == "git-lfs filter-process" and get("filter.lfs.required") == "true"
+        assert tempfile.gettempdir().startswith(str(tmp_path / ".fetch" / "tmp"))
+    assert (dict(os.environ), tempfile.tempdir) == saved
+    assert get("filter.lfs.process") == ""

@@ -286,6 +286,7 @@ class _Ctx:
     root: str
     token: str  # identifies the batch: a record without it predates the batch
     wanted: dict  # sha256 -> extension, for the objects of this batch
+    source: str  # the batch's Objaverse-XL source
 
 
 def _keep(ctx: _Ctx, local_path: str, sha256: str) -> None:
@@ -330,6 +331,8 @@ def _on_missing(ctx: _Ctx, file_identifier: str, sha256: str, metadata: dict) ->
         repo = f"{metadata['github_organization']}/{metadata['github_repo']}"
         why = (f"not in github.com/{repo} at the annotated commit, or the repository cannot be cloned "
                "(deleted, renamed or private)")
+    elif ctx.source == "sketchfab":
+        why = "not in Objaverse 1.0's object-paths list on Hugging Face"
     else:
         why = "the server has no such file (HTTP 404)"
     _record(ctx, sha256, file_identifier, "missing", why)
@@ -461,7 +464,7 @@ def _error_of(e: BaseException, unit: str) -> tuple[str, str]:
 
 def _run_batch(batch: list[list[dict]], root: Path, processes: int) -> None:
     rows = [r for unit in batch for r in unit]
-    ctx = _Ctx(str(root), uuid.uuid4().hex, {r["sha256"]: r["fileType"] for r in rows})
+    ctx = _Ctx(str(root), uuid.uuid4().hex, {r["sha256"]: r["fileType"] for r in rows}, rows[0]["source"])
 
     def settled(unit: list[dict]) -> bool:
         return all((_objects(root) / f"{r['sha256']}.{r['fileType']}").exists()
