@@ -156,3 +156,18 @@ def test_inter_decoder_is_separate_and_attends_to_visible_patches_only():
     assert all(p.grad is None for p in m.decoder_blocks.parameters())  # the intra decoder takes no part
     assert all(p.grad is None for p in m.decoder_pred.parameters())
     assert m.inter_pred.weight.grad is not None and m.inter_pred.weight.grad.abs().sum() > 0
+
+
+def test_an_encoder_file_without_the_lift_projection_is_refused_clearly(tmp_path):
+    from safetensors.torch import load_file, save_file
+
+    from mov3d.errors import Mov3dError
+    from mov3d.models import load_encoder, save_encoder
+
+    m = geolink_tiny()
+    path = save_encoder(m, tmp_path / "encoder.safetensors")
+    assert torch.equal(load_encoder(path).lift_proj.weight, m.lift_proj.weight)
+    old = {k: v for k, v in load_file(str(path)).items() if not k.startswith("lift_proj")}
+    save_file(old, str(path))
+    with pytest.raises(Mov3dError, match="older mov3d"):
+        load_encoder(path)

@@ -73,6 +73,13 @@ def load_encoder(path: str | Path, map_location: str | torch.device = "cpu") -> 
     cfg = GeoLinkConfig.from_dict(meta["config"])
     cfg.views = tuple(meta.get("view_names", cfg.views))
     enc = Encoder(cfg)
-    enc.load_state_dict(load_file(str(path), device=str(map_location)), strict=True)
+    state = load_file(str(path), device=str(map_location))
+    missing = sorted(set(enc.state_dict()) - set(state))
+    if missing:
+        from mov3d.errors import Mov3dError
+
+        raise Mov3dError(f"{path} lacks {', '.join(missing[:3])}{' ...' if len(missing) > 3 else ''}: it was written "
+                         f"by an older mov3d (before the lift projection of the hyperbolic encoder); pretrain it again")
+    enc.load_state_dict(state, strict=True)
     enc.meta = meta
     return enc.eval()
