@@ -550,26 +550,46 @@ def eval_cmd(
     blank: Annotated[bool, typer.Option("--blank", help="Feed the policy blank images (control: must fall to no-op).")] = False,
     baselines: Annotated[bool, typer.Option("--baselines/--no-baselines", help="Also evaluate the expert and no-op.")] = True,
     video: Annotated[int, typer.Option("--video", min=0, help="Write videos of the policy views for this many episodes per task.")] = 0,
+    perturb: Annotated[str, typer.Option("--perturb", help="COLOSSEUM factors, comma-separated, evaluated one at a time: none, mo_color, mo_texture, mo_size, ro_color, ro_texture, table_color, table_texture, light_color, distractor, background_texture, camera_pose, all (every factor at once).")] = "none",
+    textures: Annotated[Optional[Path], typer.Option("--textures", help="A folder of images for the texture factors [default: procedural textures].", show_default=False)] = None,
 ) -> None:
     """Success rates with 95% Wilson intervals, per task and on average, beside the expert's and no-op's."""
     if sim != "metaworld":
         raise Mov3dError(f"--sim {sim}: only metaworld is available")
-    from mov3d.sim.evaluate import evaluate, write_tables
+    import time
 
+    from mov3d.sim.evaluate import evaluate, write_perturbation_figure, write_tables
+    from mov3d.sim.perturb import load_user_textures, parse_conditions
+
+    conditions = parse_conditions(perturb)
+    images = load_user_textures(textures)
     task_list = [t.strip() for t in tasks.split(",") if t.strip()]
     specs = [p.strip() for p in policy.split(",") if p.strip()]
     if baselines:
         specs += [b for b in ("expert", "noop") if b not in specs]
-    results = {}
+    results, timing, cfg = {}, {}, None
     with _Bar("eval", "episode") as bar:
-        bar.set_total(len(specs) * len(task_list) * episodes)
+        bar.set_total(len(specs) * len(conditions) * len(task_list) * episodes)
         for spec in specs:
             fixed = spec in ("expert", "noop") or spec.startswith("open-loop:")
             label = spec.split(":")[0] if fixed else (Path(spec).name + (" [blank]" if blank else ""))
-            results[label] = evaluate(spec, task_list, episodes, seed, blank=blank and not fixed,
-                                      progress=bar, video=video, video_dir=out / "videos")
+            t0, results[label] = time.perf_counter(), []
+            for cond in conditions:
+                results[label] += evaluate(spec, task_list, episodes, seed, blank=blank and not fixed, progress=bar,
+                                           video=video, video_dir=out / "videos", perturbation=cond, textures=images)
+            n = sum(r.episodes for r in results[label])
+            timing[label] = (time.perf_counter() - t0) / max(n, 1)
+            if not fixed and cfg is None:
+                cfg = spec
     csv_path, md_path = write_tables(results, out)
     console.print(md_path.read_text())
+    console.print("seconds per evaluated episode: " + ", ".join(f"{k} {v:.2f} s" for k, v in timing.items()))
+    if any(c != "none" for c in conditions):
+        from mov3d.train.finetune import load_policy
+
+        pcfg = load_policy(Path(cfg)).cfg if cfg else None
+        fig = write_perturbation_figure(out / "perturbations.png", task_list, conditions, seed, pcfg, images)
+        console.print(f"figure: {fig}")
     console.print(f"tables: {csv_path}, {md_path}")
 
 

@@ -42,6 +42,8 @@ class TaskResult:
     successes: int = 0
     episodes: int = 0
     steps: list = field(default_factory=list)
+    perturbation: str = "none"  # the condition: none, a factor of mov3d.sim.perturb, or all
+    applicable: bool = True  # False: the factor has nothing to change in this task (reported as n/a)
 
     @property
     def rate(self) -> float:
@@ -181,10 +183,14 @@ def run_open_loop(sim, episode: int, plan: list[tuple[np.ndarray, float]], **con
 
 
 def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank: bool = False, progress=None,
-             video: int = 0, video_dir: Path | None = None) -> list[TaskResult]:
+             video: int = 0, video_dir: Path | None = None, perturbation: str = "none",
+             textures: list | None = None) -> list[TaskResult]:
     """Success per task for ``policy_spec``: a policy run folder / policy.pt, ``expert``, ``noop`` or
-    ``open-loop:DEMOS`` (the average demonstration of each task in DEMOS, executed blind)."""
+    ``open-loop:DEMOS`` (the average demonstration of each task in DEMOS, executed blind). ``perturbation``:
+    ``none`` or one condition of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode; a task it does
+    not apply to gets a result with ``applicable=False`` and no episodes."""
     from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim.perturb import CLEAN, Perturbation
 
     policy, name = None, policy_spec
     open_loop = policy_spec.startswith("open-loop:")
@@ -195,8 +201,16 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
         name = str(policy_spec) + (" (blank images)" if blank else "")
     results = []
     for task in tasks:
-        sim = MetaWorldTask(task, seed)
-        r = TaskResult(task, name)
+        pert = None if perturbation == CLEAN else Perturbation(perturbation, textures)
+        sim = MetaWorldTask(task, seed, perturbation=pert)
+        r = TaskResult(task, name, perturbation=perturbation)
+        if pert is not None and not pert.applicable:
+            r.applicable = False
+            sim.close()
+            results.append(r)
+            if progress is not None:
+                progress.update(episodes)
+            continue
         plan = mean_keyframe_plan(Path(policy_spec.split(":", 1)[1]), task) if open_loop else None
         for e in range(episodes):
             if open_loop:
@@ -213,7 +227,8 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
                 frames = [] if e < video else None
                 ok = run_policy(sim, e, policy, list(policy.cfg.tasks).index(task), blank=blank, frames_out=frames)
                 if frames and video_dir is not None:
-                    write_video(video_dir / f"{task}-episode{e}.mp4", frames)
+                    tag = "" if perturbation == CLEAN else f"-{perturbation}"
+                    write_video(video_dir / f"{task}{tag}-episode{e}.mp4", frames)
             r.successes += int(ok)
             r.episodes += 1
             if progress is not None:
@@ -234,35 +249,123 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 2) -> None:
     vw.release()
 
 
+def write_perturbation_figure(path: Path, tasks: list[str], conditions: list[str], seed: int, cfg=None,
+                              textures: list | None = None, episode: int = 0, view_px: int = 112) -> Path:
+    """perturbations.png: for episode ``episode`` of each task (columns), the policy's input views (the merged
+    cloud re-rendered into ``cfg.views``) in the clean scene (first row) and under each condition (rows)."""
+    from PIL import Image, ImageDraw
+
+    from mov3d.policy.rvt import PolicyConfig
+    from mov3d.policy.views import frames_to_cloud, render_policy_views
+    from mov3d.sim.metaworld import MetaWorldTask, camera_dicts
+    from mov3d.sim.perturb import CLEAN, Perturbation
+
+    cfg = cfg or PolicyConfig()
+    conds = [CLEAN] + [c for c in conditions if c != CLEAN]
+    label_w, head_h, nv = 150, 20, len(cfg.views)
+    canvas = Image.new("RGB", (label_w + len(tasks) * nv * view_px, head_h + len(conds) * view_px), "white")
+    draw = ImageDraw.Draw(canvas)
+    for j, task in enumerate(tasks):
+        draw.text((label_w + j * nv * view_px + 4, 4), task, fill="black")
+        for i, cond in enumerate(conds):
+            y, x = head_h + i * view_px, label_w + j * nv * view_px
+            if j == 0:
+                draw.text((4, y + view_px // 2), cond, fill="black")
+            pert = None if cond == CLEAN else Perturbation(cond, textures)
+            sim = MetaWorldTask(task, seed, perturbation=pert)
+            if pert is not None and not pert.applicable:
+                draw.rectangle([x, y, x + nv * view_px - 1, y + view_px - 1], fill=(200, 200, 200))
+                draw.text((x + nv * view_px // 2 - 8, y + view_px // 2), "n/a", fill="black")
+                sim.close()
+                continue
+            sim.reset(EVAL_SEED_OFFSET + episode)
+            xyz, rgb = frames_to_cloud(camera_dicts(sim.observe()), cfg.bounds)
+            views, _, _ = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size)
+            sim.close()
+            for v in range(nv):
+                im = Image.fromarray(views[v]).resize((view_px, view_px), Image.BILINEAR)
+                canvas.paste(im, (x + v * view_px, y))
+    buf = io.BytesIO()
+    canvas.save(buf, format="PNG")
+    atomic_write_bytes(path, buf.getvalue())
+    return path
+
+
 def write_tables(results_by_policy: dict[str, list[TaskResult]], out: Path) -> tuple[Path, Path]:
-    """results.csv and results.md (per task and average, 95% Wilson intervals)."""
+    """results.csv and results.md: per policy and perturbation, success per task and on average with 95% Wilson
+    intervals (a factor that does not apply to a task: ``n/a``, left out of the average). With more than one
+    condition, results.md also gets the summary of COLOSSEUM's Fig. 1b: rows = policies, columns = conditions,
+    cells = average success [interval] and its change from the clean setting over the same tasks."""
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     for pol, results in results_by_policy.items():
-        for r in results:
-            lo, hi = wilson(r.successes, r.episodes)
-            rows.append({"policy": pol, "task": r.task, "successes": r.successes, "episodes": r.episodes,
-                         "rate": round(r.rate, 4), "ci95_low": round(lo, 4), "ci95_high": round(hi, 4)})
-        k, n = sum(r.successes for r in results), sum(r.episodes for r in results)
-        lo, hi = wilson(k, n)
-        rows.append({"policy": pol, "task": "average", "successes": k, "episodes": n,
-                     "rate": round(k / n if n else 0, 4), "ci95_low": round(lo, 4), "ci95_high": round(hi, 4)})
+        for cond in dict.fromkeys(r.perturbation for r in results):
+            rs = [r for r in results if r.perturbation == cond]
+            for r in rs:
+                if not r.applicable:
+                    rows.append({"policy": pol, "perturbation": cond, "task": r.task, "successes": "", "episodes": 0,
+                                 "rate": "n/a", "ci95_low": "", "ci95_high": ""})
+                    continue
+                lo, hi = wilson(r.successes, r.episodes)
+                rows.append({"policy": pol, "perturbation": cond, "task": r.task, "successes": r.successes,
+                             "episodes": r.episodes, "rate": round(r.rate, 4), "ci95_low": round(lo, 4),
+                             "ci95_high": round(hi, 4)})
+            k, n = sum(r.successes for r in rs if r.applicable), sum(r.episodes for r in rs if r.applicable)
+            lo, hi = wilson(k, n)
+            rows.append({"policy": pol, "perturbation": cond, "task": "average", "successes": k, "episodes": n,
+                         "rate": round(k / n if n else 0, 4) if n else "n/a", "ci95_low": round(lo, 4) if n else "",
+                         "ci95_high": round(hi, 4) if n else ""})
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=list(rows[0]))
     w.writeheader()
     w.writerows(rows)
     atomic_write_bytes(out / "results.csv", buf.getvalue().encode())
-    tasks = [r.task for r in next(iter(results_by_policy.values()))] + ["average"]
-    lines = ["| policy | " + " | ".join(tasks) + " |", "|---|" + "---|" * len(tasks)]
+
+    def cell(row):
+        if row["rate"] == "n/a":
+            return "n/a"
+        return f"{100 * row['rate']:.0f}% [{100 * row['ci95_low']:.0f}, {100 * row['ci95_high']:.0f}]"
+
+    tasks = list(dict.fromkeys(r.task for rs in results_by_policy.values() for r in rs)) + ["average"]
+    conds = list(dict.fromkeys(r["perturbation"] for r in rows))
+    lines = ["| policy | perturbation | " + " | ".join(tasks) + " |", "|---|---|" + "---|" * len(tasks)]
     for pol in results_by_policy:
-        cells = []
-        for t in tasks:
-            row = next(x for x in rows if x["policy"] == pol and x["task"] == t)
-            cells.append(f"{100 * row['rate']:.0f}% [{100 * row['ci95_low']:.0f}, {100 * row['ci95_high']:.0f}]")
-        lines.append(f"| {pol} | " + " | ".join(cells) + " |")
-    n_ep = next(iter(results_by_policy.values()))[0].episodes
+        for cond in conds:
+            got = {x["task"]: x for x in rows if x["policy"] == pol and x["perturbation"] == cond}
+            if got:
+                lines.append(f"| {pol} | {cond} | " + " | ".join(cell(got[t]) if t in got else "–" for t in tasks) + " |")
+    n_ep = max(r.episodes for rs in results_by_policy.values() for r in rs)
     lines.append("")
-    lines.append(f"Success rate per task over {n_ep} seeded episodes, [95% Wilson interval]. "
-                 f"With {n_ep} episodes an interval spans roughly ±{100 * 1.96 * math.sqrt(0.25 / max(n_ep, 1)):.0f} points.")
+    lines.append(f"Success rate per task over {n_ep} seeded episodes, [95% Wilson interval]; n/a: the factor has "
+                 f"nothing to change in that task (left out of the average). With {n_ep} episodes an interval spans "
+                 f"roughly ±{100 * 1.96 * math.sqrt(0.25 / max(n_ep, 1)):.0f} points.")
+    if len(conds) > 1:
+        lines += ["", perturbation_summary(results_by_policy, conds)]
     atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
     return out / "results.csv", out / "results.md"
+
+
+def perturbation_summary(results_by_policy: dict[str, list[TaskResult]], conds: list[str]) -> str:
+    """COLOSSEUM's Fig. 1b as a table: per policy and condition, the success pooled over the tasks the condition
+    applies to, [95% Wilson interval], and its change (points) from the clean setting on the same tasks."""
+    head = "| policy | " + " | ".join(conds) + " |"
+    lines = ["Success under each perturbation (pooled over the tasks it applies to; in parentheses: change from "
+             "`none` on the same tasks, in points):", "", head, "|---|" + "---|" * len(conds)]
+    for pol, results in results_by_policy.items():
+        clean = {r.task: r for r in results if r.perturbation == "none"}
+        cells = []
+        for cond in conds:
+            rs = [r for r in results if r.perturbation == cond and r.applicable]
+            k, n = sum(r.successes for r in rs), sum(r.episodes for r in rs)
+            if not n:
+                cells.append("n/a" if any(r.perturbation == cond for r in results) else "–")
+                continue
+            lo, hi = wilson(k, n)
+            c = f"{100 * k / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
+            base = [clean[r.task] for r in rs if r.task in clean]
+            if cond != "none" and len(base) == len(rs):
+                kb, nb = sum(b.successes for b in base), sum(b.episodes for b in base)
+                c += f" ({100 * (k / n - kb / nb):+.0f})"
+            cells.append(c)
+        lines.append(f"| {pol} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)

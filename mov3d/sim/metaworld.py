@@ -62,7 +62,9 @@ def merge_cloud(frames: list[CameraFrame], bounds=WORKSPACE) -> tuple[np.ndarray
 class MetaWorldTask:
     """One Meta-World task with seeded episodes and RGB-D cameras."""
 
-    def __init__(self, name: str, seed: int = 0, cameras=DEFAULT_CAMERAS, size: int = 224):
+    def __init__(self, name: str, seed: int = 0, cameras=DEFAULT_CAMERAS, size: int = 224, perturbation=None):
+        """``perturbation``: a ``mov3d.sim.perturb.Perturbation`` applied after every reset (None: the clean
+        scene, Meta-World's own model)."""
         require_metaworld()
         import metaworld
         import mujoco
@@ -74,7 +76,12 @@ class MetaWorldTask:
             from mov3d.errors import Mov3dError
 
             raise Mov3dError(f"unknown Meta-World task {name!r} ({e})") from None
-        self.env = self._ml1.train_classes[name]()
+        env_cls = self._ml1.train_classes[name]
+        if perturbation is not None:
+            from mov3d.sim.perturb import env_class
+
+            env_cls = env_class(env_cls)  # the same env, its model compiled with the factors' extra assets
+        self.env = env_cls()
         self.max_steps = int(self.env.unwrapped.max_path_length)
         m = self.env.unwrapped.model
         m.vis.quality.offsamples = 0
@@ -90,12 +97,15 @@ class MetaWorldTask:
         self._cam_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in self.cameras]
         if min(self._cam_ids) < 0:
             raise ValueError(f"unknown camera among {self.cameras}")
+        self.perturbation = perturbation.bind(self) if perturbation is not None else None
 
     def reset(self, episode: int) -> np.ndarray:
         """Start episode ``episode`` (deterministic); returns Meta-World's state vector (for experts only)."""
         tasks = self._ml1.train_tasks
         self.env.set_task(tasks[episode % len(tasks)])
         obs, _ = self.env.reset(seed=self.seed * 100003 + episode)
+        if self.perturbation is not None:
+            self.perturbation.apply(episode)  # after the layout: colours, sizes, distractors, light, cameras
         self.last_obs = obs
         return obs
 

@@ -1,0 +1,557 @@
+"""COLOSSEUM's perturbation factors for Meta-World: one factor (or all) changed per episode, after its reset.
+
+COLOSSEUM (Pumacay et al., 2024) evaluates a policy trained on clean scenes with one factor of the scene changed
+at a time, and with all of them at once. It needs CoppeliaSim; this module rebuilds the factors on the MuJoCo
+model of a Meta-World task, so anyone with ``pip install metaworld`` can run them.
+
+Factors (COLOSSEUM's names, lower case) and what each changes, drawn per episode:
+
+- ``mo_color`` / ``mo_texture`` / ``mo_size``: the manipulated object (``MANIPULATED``: button, drawer, puck).
+  Colour: one of COLOSSEUM's 20 palette colours, shown plain (the geom's material and its texture are dropped);
+  texture: a procedural (or user) image on the object's own material; size: one uniform scale ``s`` per
+  episode about the object's body origin (geoms, collision geoms and meshes: ``p -> s p``), within
+  ``SIZE_RANGE`` where the scripted expert still succeeds.
+- ``ro_color`` / ``ro_texture``: the receiver / target region: the task's ``goal`` site (drawn as a sphere
+  by ``MetaWorldTask``); ``n/a`` for tasks without one (button-press).
+- ``table_color`` (uniform RGB in [0.25, 1]^3, plain) / ``table_texture``: the table top's visible geoms.
+- ``light_color``: each scene light's diffuse colour uniform in [0, 0.5]^3 (COLOSSEUM's range) and the
+  headlight's intensity scaled by a factor in ``HEADLIGHT_SCALE``.
+- ``distractor``: 1-3 static primitive objects (box, cylinder, sphere, capsule, ellipsoid; palette colours)
+  on the table, >= ``DISTRACTOR_GAP`` apart and at least ``PATH_CLEARANCE`` (xy) from the expert's path
+  (hand -> object -> goal) and from every task object's footprint. They collide with the robot.
+- ``background_texture``: the floor's material and the skybox ("walls") get a procedural image.
+- ``camera_pose``: every observed fixed camera moved by U(+-``CAM_SHIFT``) m per axis and rotated by
+  U(+-``CAM_TILT``) rad per Euler axis (COLOSSEUM: 0.1 m, 0.05 rad; here a few cm, as the issue asks). The
+  extrinsics ``MetaWorldTask.observe`` reports are read from the moved camera, so back-projection stays right.
+- ``all``: every factor that applies to the task at once (COLOSSEUM's all_mixed).
+
+Mechanics. Colour, texture, size, light and camera are runtime edits of the compiled ``mjModel``
+(``geom_rgba``/``geom_matid``/``geom_size``/``mesh_vert``, ``tex_data`` re-uploaded with ``mjr_uploadTexture``,
+``light_diffuse``, ``cam_pos``/``cam_quat`` then ``mj_forward``). What a compiled model cannot grow — a
+material and texture per role, and the distractor bodies — is added once, before compiling, by
+``build_model`` through ``mujoco.MjSpec``; unused distractors sit invisible and collision-free below the
+floor. A clean (``none``) episode never touches this module: ``MetaWorldTask`` without a perturbation loads
+Meta-World's model as before.
+
+Determinism: each factor's draw comes from ``default_rng([SALT, task seed, episode, crc32(task), crc32(factor)])``, so a
+factor draws the same values alone or inside ``all``, in any process, independent of how the layout is drawn.
+"""
+
+from __future__ import annotations
+
+import logging
+import zlib
+from pathlib import Path
+
+import numpy as np
+
+from mov3d.errors import Mov3dError
+
+log = logging.getLogger(__name__)
+
+FACTORS = ("mo_color", "mo_texture", "mo_size", "ro_color", "ro_texture", "table_color", "table_texture",
+           "light_color", "distractor", "background_texture", "camera_pose")
+CLEAN = "none"
+ALL = "all"
+SALT = 0x6D6F7633  # "mov3" — separates these draws from every other seeded stream
+
+#: COLOSSEUM's 20 object colours (sRGB, 0..1).
+PALETTE = {
+    "red": (1.0, 0.0, 0.0), "maroon": (0.5, 0.0, 0.0), "lime": (0.0, 1.0, 0.0), "green": (0.0, 0.5, 0.0),
+    "blue": (0.0, 0.0, 1.0), "navy": (0.0, 0.0, 0.5), "yellow": (1.0, 1.0, 0.0), "cyan": (0.0, 1.0, 1.0),
+    "magenta": (1.0, 0.0, 1.0), "silver": (0.75, 0.75, 0.75), "gray": (0.5, 0.5, 0.5),
+    "orange": (1.0, 0.5, 0.0), "olive": (0.5, 0.5, 0.0), "purple": (0.5, 0.0, 0.5), "teal": (0.0, 0.5, 0.5),
+    "azure": (0.0, 0.5, 1.0), "violet": (0.5, 0.0, 1.0), "rose": (1.0, 0.0, 0.5), "black": (0.0, 0.0, 0.0),
+    "white": (1.0, 1.0, 1.0),
+}
+#: The manipulated object's bodies per task (the geoms of these bodies are recoloured / retextured / scaled).
+#: Reach has none: the gripper itself is what moves to the goal, so mo_* are n/a there.
+MANIPULATED = {"button-press-v3": ("button",), "drawer-open-v3": ("drawer_link",), "pick-place-v3": ("obj",),
+               "reach-v3": ()}
+#: mo_size ranges within which the scripted expert still succeeds (tests/test_perturb.py checks >= 90 %).
+SIZE_RANGE = {"pick-place-v3": (0.8, 1.2), "button-press-v3": (0.8, 1.2), "drawer-open-v3": (0.8, 1.2)}
+DEFAULT_SIZE_RANGE = (0.85, 1.15)
+TABLE_COLOR_RANGE = (0.25, 1.0)
+LIGHT_COLOR_RANGE = (0.0, 0.5)
+HEADLIGHT_SCALE = (0.5, 1.5)
+CAM_SHIFT = 0.03  # metres per axis
+CAM_TILT = 0.05  # radians per Euler axis (~2.9 degrees)
+MAX_DISTRACTORS = 3
+DISTRACTOR_GAP = 0.05  # metres between distractors (COLOSSEUM: >= 5 cm)
+PATH_CLEARANCE = 0.08  # metres (xy) between a distractor's footprint and the expert's path / task objects
+DISTRACTOR_REGION = (-0.4, 0.4, 0.45, 0.9)  # x min/max, y min/max on the table top (z = TABLE_Z)
+TABLE_Z = 0.0
+TEX_SIZE = 128
+ROLES = ("mo", "ro", "table", "background")
+SCENE_ROOTS = ("world", "tablelink", "RetainingWall")
+ROBOT_ROOTS = ("base", "mocap")
+_PRIMITIVES = ("box", "cylinder", "sphere", "capsule", "ellipsoid")
+
+
+def parse_conditions(spec: str) -> list[str]:
+    """``--perturb`` value -> the list of conditions to evaluate (``none``, factor names, ``all``), in order.
+    An unknown name is a ``Mov3dError`` naming the valid ones."""
+    names = [s.strip().lower() for s in str(spec).split(",") if s.strip()] or [CLEAN]
+    valid = (CLEAN, *FACTORS, ALL)
+    bad = [n for n in names if n not in valid]
+    if bad:
+        raise Mov3dError(f"--perturb: unknown factor {', '.join(map(repr, bad))} (choose from {', '.join(valid)})")
+    return list(dict.fromkeys(names))
+
+
+# ------------------------------------------------------------------------------------------ textures
+
+def procedural_texture(rng: np.random.Generator, size: int = TEX_SIZE) -> np.ndarray:
+    """One procedural texture [size, size, 3] uint8: checker, stripes, dots, grid, noise, marble or waves,
+    in two distinct palette colours, at a random scale and orientation."""
+    cols = list(PALETTE.values())
+    i, j = rng.choice(len(cols), 2, replace=False)
+    c1, c2 = np.array(cols[i]), np.array(cols[j])
+    kind = ("checker", "stripes", "dots", "grid", "noise", "marble", "waves")[int(rng.integers(7))]
+    yy, xx = np.mgrid[0:size, 0:size].astype(np.float64) / size  # [S, S] in [0, 1)
+    a = rng.uniform(0, np.pi)
+    u, v = xx * np.cos(a) + yy * np.sin(a), -xx * np.sin(a) + yy * np.cos(a)
+    f = float(rng.integers(3, 12))  # cycles across the image
+    if kind == "checker":
+        w = ((np.floor(u * f) + np.floor(v * f)) % 2).astype(np.float64)
+    elif kind == "stripes":
+        w = (np.floor(u * 2 * f) % 2).astype(np.float64)
+    elif kind == "dots":
+        w = (np.hypot((u * f) % 1 - 0.5, (v * f) % 1 - 0.5) < rng.uniform(0.2, 0.4)).astype(np.float64)
+    elif kind == "grid":
+        t = rng.uniform(0.08, 0.25)
+        w = (((u * f) % 1 < t) | ((v * f) % 1 < t)).astype(np.float64)
+    else:
+        n = _value_noise(rng, size, int(f))
+        if kind == "noise":
+            w = n
+        elif kind == "marble":
+            w = 0.5 + 0.5 * np.sin(2 * np.pi * (u * f + 3.0 * n))
+        else:  # waves
+            w = 0.5 + 0.5 * np.sin(2 * np.pi * (u * f + 0.5 * np.sin(2 * np.pi * v * f / 2)))
+    img = w[..., None] * c1 + (1 - w[..., None]) * c2
+    return np.clip(np.round(img * 255), 0, 255).astype(np.uint8)
+
+
+def _value_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:
+    """Smooth value noise in [0, 1]: a random ``cells+1`` grid, bilinearly (smoothstep) interpolated."""
+    g = rng.uniform(0, 1, (cells + 1, cells + 1))
+    t = np.linspace(0, cells, size, endpoint=False)
+    i = t.astype(int)
+    f = t - i
+    f = f * f * (3 - 2 * f)
+    r0 = g[i][:, i] * (1 - f)[None, :] + g[i][:, i + 1] * f[None, :]
+    r1 = g[i + 1][:, i] * (1 - f)[None, :] + g[i + 1][:, i + 1] * f[None, :]
+    return r0 * (1 - f)[:, None] + r1 * f[:, None]
+
+
+def load_user_textures(folder: Path | None, size: int = TEX_SIZE) -> list[np.ndarray]:
+    """The images of a user's folder (png/jpg/jpeg/bmp, sorted by name) as [size, size, 3] uint8 textures.
+    An unreadable image is skipped with a warning; a folder without any readable image is an error."""
+    if folder is None:
+        return []
+    from PIL import Image
+
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise Mov3dError(f"--textures {folder}: not a folder")
+    out = []
+    for p in sorted(folder.iterdir()):
+        if p.suffix.lower() not in (".png", ".jpg", ".jpeg", ".bmp"):
+            continue
+        try:
+            with Image.open(p) as im:
+                out.append(np.asarray(im.convert("RGB").resize((size, size), Image.BILINEAR), np.uint8))
+        except Exception as e:  # noqa: BLE001 - a bad image must not stop an evaluation
+            log.warning("texture %s skipped: %s", p, e)
+    if not out:
+        raise Mov3dError(f"--textures {folder}: no readable png/jpg image")
+    return out
+
+
+# ------------------------------------------------------------------------------------------ model
+
+def build_model(xml_path: str):
+    """Meta-World's XML compiled through ``MjSpec`` with what the factors need and a compiled model cannot
+    grow: a 2D texture + material per role (``mov3d_tex_<role>`` / ``mov3d_mat_<role>``) and
+    ``MAX_DISTRACTORS`` static bodies (``mov3d_distractor<k>``), parked invisible below the floor."""
+    import mujoco
+
+    spec = mujoco.MjSpec.from_file(xml_path)
+    for role in ROLES:
+        spec.add_texture(name=f"mov3d_tex_{role}", type=mujoco.mjtTexture.mjTEXTURE_2D,
+                         builtin=mujoco.mjtBuiltin.mjBUILTIN_CHECKER, width=TEX_SIZE, height=TEX_SIZE,
+                         rgb1=[1, 1, 1], rgb2=[0, 0, 0])
+        mat = spec.add_material(name=f"mov3d_mat_{role}")
+        mat.textures[mujoco.mjtTextureRole.mjTEXROLE_RGB] = f"mov3d_tex_{role}"
+        if role == "background":
+            mat.texrepeat = [4, 4]
+    for k in range(MAX_DISTRACTORS):
+        b = spec.worldbody.add_body(name=f"mov3d_distractor{k}", pos=[0, 0, -5.0])
+        b.add_geom(name=f"mov3d_distractor{k}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02, 0.02, 0.02],
+                   rgba=[0.5, 0.5, 0.5, 0.0], contype=0, conaffinity=0, group=0)
+    return spec.compile()
+
+
+def env_class(base):
+    """A subclass of a Meta-World env class that compiles its model with ``build_model`` (same class name,
+    so Meta-World's task checks still pass)."""
+    import mujoco
+
+    def _initialize_simulation(self):
+        model = build_model(self.fullpath)
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, self.width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, self.height)
+        return model, mujoco.MjData(model)
+
+    return type(base.__name__, (base,), {"_initialize_simulation": _initialize_simulation,
+                                         "__module__": base.__module__})
+
+
+def _quat_from_euler(e: np.ndarray) -> np.ndarray:
+    import mujoco
+
+    q = np.zeros(4)
+    mujoco.mju_euler2Quat(q, np.asarray(e, np.float64), "xyz")
+    return q
+
+
+class Perturbation:
+    """The factors of one condition (``"mo_color"``, ..., or ``"all"``), applied to a ``MetaWorldTask`` after
+    each reset. ``MetaWorldTask(name, seed, perturbation=Perturbation("all"))`` builds the extended model,
+    calls ``bind`` once and ``apply(episode)`` after every reset."""
+
+    def __init__(self, condition: str, textures: list[np.ndarray] | None = None):
+        if condition not in (*FACTORS, ALL):
+            raise Mov3dError(f"unknown perturbation {condition!r} (choose from {', '.join((*FACTORS, ALL))})")
+        self.condition = condition
+        self.factors = FACTORS if condition == ALL else (condition,)
+        self.textures = list(textures or [])
+        self.sim = None
+        self.last_draw: dict = {}
+
+    # -------------------------------------------------------------------------------- setup
+
+    def bind(self, sim) -> "Perturbation":
+        """Find each role's geoms in ``sim``'s model and keep the original values every episode restores."""
+        import mujoco
+
+        self.sim = sim
+        m = sim.env.unwrapped.model
+        self._m = m
+        root = [m.body(int(m.body_rootid[b])).name for b in range(m.nbody)]
+        bname = [m.body(b).name for b in range(m.nbody)]
+        visible = [g for g in range(m.ngeom) if m.geom_group[g] < 3 and self._alpha(g) > 0]
+        mo_bodies = MANIPULATED.get(sim.name, ("obj",) if "obj" in bname else ())
+        self.mo_geoms = [g for g in range(m.ngeom) if bname[m.geom_bodyid[g]] in mo_bodies]
+        self.mo_visible = [g for g in self.mo_geoms if g in visible]
+        self.table_geoms = [g for g in visible if bname[m.geom_bodyid[g]] == "tablelink"]
+        self.floor_geoms = [g for g in visible if m.geom_bodyid[g] == 0 and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE]
+        self.goal_sites = list(sim._goal_sites)
+        self.cams = list(sim._cam_ids)
+        self.distractors = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"mov3d_distractor{k}")
+                            for k in range(MAX_DISTRACTORS)]
+        if min(self.distractors) < 0:
+            raise RuntimeError("the model was not built by perturb.build_model")
+        self.mat = {r: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MATERIAL, f"mov3d_mat_{r}") for r in ROLES}
+        self.tex = {r: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXTURE, f"mov3d_tex_{r}") for r in ROLES}
+        self.skybox = [t for t in range(m.ntex) if m.tex_type[t] == mujoco.mjtTexture.mjTEXTURE_SKYBOX]
+        # task objects (not robot, not table / floor / walls, not distractors): distractors keep clear of them
+        self.object_geoms = [g for g in range(m.ngeom) if root[m.geom_bodyid[g]] not in SCENE_ROOTS + ROBOT_ROOTS
+                             and g not in self.distractors]
+        # meshes scaled by mo_size: only those no other geom uses
+        mesh_users: dict[int, set] = {}
+        for g in range(m.ngeom):
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:
+                mesh_users.setdefault(int(m.geom_dataid[g]), set()).add(g)
+        self.mo_meshes = sorted({int(m.geom_dataid[g]) for g in self.mo_geoms if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
+                                 and mesh_users[int(m.geom_dataid[g])] <= set(self.mo_geoms)})
+        self._orig = {k: getattr(m, k).copy() for k in (
+            "geom_rgba", "geom_matid", "geom_size", "geom_pos", "geom_rbound", "geom_aabb", "geom_type",
+            "geom_contype", "geom_conaffinity", "body_pos", "site_rgba", "site_matid", "light_diffuse",
+            "cam_pos", "cam_quat", "tex_data", "mesh_vert")}  # tex_data / mesh_vert: a few MB
+        self._orig_head = (m.vis.headlight.diffuse.copy(), m.vis.headlight.ambient.copy())
+        self._changed_tex: set[int] = set()  # differ from the clean model (on the GPU too)
+        self._changed_mesh: set[int] = set()
+        return self
+
+    def applies(self, factor: str) -> bool:
+        """Whether ``factor`` has something to change in this task (else it is reported as n/a)."""
+        if factor.startswith("mo_"):
+            return bool(self.mo_visible)
+        if factor.startswith("ro_"):
+            return bool(self.goal_sites)
+        return factor in FACTORS
+
+    @property
+    def applicable(self) -> bool:
+        return any(self.applies(f) for f in self.factors)
+
+    def _alpha(self, g: int) -> float:
+        m = self._m
+        return float(m.mat_rgba[m.geom_matid[g], 3] if m.geom_matid[g] >= 0 and np.allclose(m.geom_rgba[g], 0.5)
+                     else m.geom_rgba[g, 3])
+
+    # -------------------------------------------------------------------------------- per episode
+
+    def rng(self, episode: int, factor: str) -> np.random.Generator:
+        return np.random.default_rng([SALT, int(self.sim.seed), int(episode), zlib.crc32(self.sim.name.encode()),
+                                      zlib.crc32(factor.encode())])
+
+    def apply(self, episode: int, factors: tuple | None = None) -> None:
+        """Restore the clean model, then draw and apply each factor of the condition (or of ``factors``) for
+        ``episode``."""
+        import mujoco
+
+        m, d = self._m, self.sim.env.unwrapped.data
+        self._restore()
+        stale_tex, stale_mesh = self._changed_tex, self._changed_mesh
+        self._changed_tex, self._changed_mesh = set(), set()
+        self.last_draw = {}
+        for f in self.factors if factors is None else factors:
+            if self.applies(f):
+                self.last_draw[f] = getattr(self, f"_{f}")(self.rng(episode, f))
+        mujoco.mj_forward(m, d)
+        self._upload(stale_tex, stale_mesh)
+        log.debug("%s episode %d: %s", self.condition, episode, self.last_draw)
+
+    def clear(self) -> None:
+        """Back to the clean scene (the state before any ``apply``), on the GPU too."""
+        import mujoco
+
+        self._restore()
+        stale_tex, stale_mesh = self._changed_tex, self._changed_mesh
+        self._changed_tex, self._changed_mesh = set(), set()
+        self.last_draw = {}
+        mujoco.mj_forward(self._m, self.sim.env.unwrapped.data)
+        self._upload(stale_tex, stale_mesh)
+
+    def _restore(self) -> None:
+        """The clean model back (textures and meshes only where an earlier episode changed them)."""
+        m = self._m
+        for k, v in self._orig.items():
+            if k not in ("tex_data", "mesh_vert"):
+                getattr(m, k)[:] = v
+        for t in self._changed_tex:
+            m.tex_data[self._tex_slice(t)] = self._orig["tex_data"][self._tex_slice(t)]
+        for k in self._changed_mesh:
+            m.mesh_vert[self._vert_slice(k)] = self._orig["mesh_vert"][self._vert_slice(k)]
+        m.vis.headlight.diffuse[:], m.vis.headlight.ambient[:] = self._orig_head
+
+    def _upload(self, stale_tex: set, stale_mesh: set) -> None:
+        """Send the textures and meshes changed this episode or the last to the renderer's GL context
+        (geoms, lights and cameras are read from the model at every frame; texture and mesh data live on
+        the GPU)."""
+        import mujoco
+
+        r = self.sim._renderer
+        todo_tex, todo_mesh = stale_tex | self._changed_tex, stale_mesh | self._changed_mesh
+        if not (todo_tex or todo_mesh):
+            return
+        r._gl_context.make_current()
+        for t in sorted(todo_tex):
+            mujoco.mjr_uploadTexture(self._m, r._mjr_context, t)
+        for k in sorted(todo_mesh):
+            mujoco.mjr_uploadMesh(self._m, r._mjr_context, k)
+
+    def _tex_slice(self, t: int) -> slice:
+        m = self._m
+        a = int(m.tex_adr[t])
+        return slice(a, a + int(m.tex_width[t] * m.tex_height[t] * m.tex_nchannel[t]))
+
+    def _vert_slice(self, k: int) -> slice:
+        a = int(self._m.mesh_vertadr[k])
+        return slice(a, a + int(self._m.mesh_vertnum[k]))
+
+    def _draw_texture(self, rng) -> np.ndarray:
+        if self.textures:
+            return self.textures[int(rng.integers(len(self.textures)))]
+        return procedural_texture(rng)
+
+    def _set_texture(self, t: int, img: np.ndarray) -> None:
+        m = self._m
+        w, h, c = int(m.tex_width[t]), int(m.tex_height[t]), int(m.tex_nchannel[t])
+        if img.shape[:2] != (h, w):  # skybox: the image tiled over its faces
+            img = np.tile(img, (-(-h // img.shape[0]), -(-w // img.shape[1]), 1))[:h, :w]
+        if c == 4:
+            img = np.concatenate([img, np.full(img.shape[:2] + (1,), 255, np.uint8)], axis=-1)
+        m.tex_data[self._tex_slice(t)] = img[:, :, :c].reshape(-1)
+        self._changed_tex.add(t)
+
+    def _paint(self, geoms, rgb) -> None:
+        """Plain colour: the geom's material (and texture) dropped."""
+        for g in geoms:
+            self._m.geom_matid[g] = -1
+            self._m.geom_rgba[g] = [*rgb, 1.0]
+
+    def _texture(self, geoms, role: str, rng) -> None:
+        """The role's texture on ``geoms``; a geom painted by a colour factor in the same episode (``all``)
+        keeps its colour as the texture's tint."""
+        img = self._draw_texture(rng)
+        self._set_texture(self.tex[role], img)
+        for g in geoms:
+            painted = (self._m.geom_matid[g] != self._orig["geom_matid"][g]
+                       or not np.array_equal(self._m.geom_rgba[g], self._orig["geom_rgba"][g]))
+            self._m.geom_matid[g] = self.mat[role]
+            if not painted:
+                self._m.geom_rgba[g] = [0.5, 0.5, 0.5, 1.0]  # the default: the material's colour and texture show
+
+    @staticmethod
+    def _palette(rng, exclude=None) -> tuple[str, tuple]:
+        """A palette colour, never ``exclude`` (the object's clean colour: a draw must change it)."""
+        names = [n for n, c in PALETTE.items() if exclude is None or not np.allclose(c, exclude[:3], atol=0.02)]
+        name = names[int(rng.integers(len(names)))]
+        return name, PALETTE[name]
+
+    # -------------------------------------------------------------------------------- the factors
+
+    def _mo_color(self, rng):
+        g = self.mo_visible[0]
+        m = self._m
+        clean = m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 and np.allclose(m.geom_rgba[g], 0.5) else m.geom_rgba[g]
+        name, rgb = self._palette(rng, exclude=clean)
+        self._paint(self.mo_visible, rgb)
+        return name
+
+    def _mo_texture(self, rng):
+        self._texture(self.mo_visible, "mo", rng)
+        return "texture"
+
+    def _mo_size(self, rng):
+        """Uniform scale ``s`` about the body origin: primitive sizes and geom offsets times ``s``, mesh
+        vertices (in the mesh frame, placed by ``geom_pos``) times ``s``, bounding radii and boxes times ``s``."""
+        import mujoco
+
+        m = self._m
+        lo, hi = SIZE_RANGE.get(self.sim.name, DEFAULT_SIZE_RANGE)
+        s = float(rng.uniform(lo, hi))
+        for g in self.mo_geoms:
+            if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and int(m.geom_dataid[g]) not in self.mo_meshes:
+                continue  # a mesh shared with other geoms keeps its size
+            m.geom_pos[g] *= s
+            m.geom_size[g] *= s
+            m.geom_rbound[g] *= s
+            m.geom_aabb[g] *= s
+        for k in self.mo_meshes:
+            m.mesh_vert[self._vert_slice(k)] *= s
+            self._changed_mesh.add(k)
+        return round(s, 4)
+
+    def _ro_color(self, rng):
+        name, rgb = self._palette(rng, exclude=self._orig["site_rgba"][self.goal_sites[0]])
+        for i in self.goal_sites:
+            self._m.site_matid[i] = -1
+            self._m.site_rgba[i] = [*rgb, 1.0]
+        return name
+
+    def _ro_texture(self, rng):
+        self._set_texture(self.tex["ro"], self._draw_texture(rng))
+        for i in self.goal_sites:
+            self._m.site_matid[i] = self.mat["ro"]
+            self._m.site_rgba[i] = [1.0, 1.0, 1.0, 1.0]
+        return "texture"
+
+    def _table_color(self, rng):
+        rgb = rng.uniform(*TABLE_COLOR_RANGE, 3)
+        self._paint(self.table_geoms, rgb)
+        return [round(float(x), 3) for x in rgb]
+
+    def _table_texture(self, rng):
+        self._texture(self.table_geoms, "table", rng)
+        return "texture"
+
+    def _background_texture(self, rng):
+        self._texture(self.floor_geoms, "background", rng)
+        img = self._draw_texture(rng)
+        for t in self.skybox:
+            self._set_texture(t, img)
+        return "texture"
+
+    def _light_color(self, rng):
+        m = self._m
+        m.light_diffuse[:] = rng.uniform(*LIGHT_COLOR_RANGE, (m.nlight, 3))
+        k = float(rng.uniform(*HEADLIGHT_SCALE))
+        m.vis.headlight.diffuse[:] = self._orig_head[0] * k
+        m.vis.headlight.ambient[:] = self._orig_head[1] * k
+        return round(k, 3)
+
+    def _camera_pose(self, rng):
+        import mujoco
+
+        m = self._m
+        out = []
+        for c in self.cams:
+            dp = rng.uniform(-CAM_SHIFT, CAM_SHIFT, 3)
+            q = np.zeros(4)
+            mujoco.mju_mulQuat(q, self._orig["cam_quat"][c], _quat_from_euler(rng.uniform(-CAM_TILT, CAM_TILT, 3)))
+            m.cam_pos[c] = self._orig["cam_pos"][c] + dp
+            m.cam_quat[c] = q
+            out.append([round(float(x), 4) for x in dp])
+        return out
+
+    def _distractor(self, rng):
+        """1-3 static primitives on the table, placed by rejection sampling clear of the expert's path."""
+        import mujoco
+
+        m, d = self._m, self.sim.env.unwrapped.data
+        u = self.sim.env.unwrapped
+        hand, goal = self.sim.ee_pos[:2], self.sim.goal_pos[:2]
+        obj = np.asarray(u._get_pos_objects(), np.float64)[:2]
+        path = [hand, obj, goal]
+        boxes = []  # task objects' xy footprints (centre, half extent), from their world AABBs
+        for g in self.object_geoms:
+            R = d.geom_xmat[g].reshape(3, 3)
+            c = d.geom_xpos[g] + R @ m.geom_aabb[g, :3]
+            h = np.abs(R) @ m.geom_aabb[g, 3:]
+            boxes.append((c[:2], h[:2]))
+        n = int(rng.integers(1, MAX_DISTRACTORS + 1))
+        placed = []
+        x0, x1, y0, y1 = DISTRACTOR_REGION
+        for k in range(n):
+            shape = _PRIMITIVES[int(rng.integers(len(_PRIMITIVES)))]
+            r = float(rng.uniform(0.015, 0.035))
+            hz = float(rng.uniform(0.015, 0.04))
+            name, rgb = self._palette(rng)
+            for _ in range(200):
+                p = np.array([rng.uniform(x0, x1), rng.uniform(y0, y1)])
+                if min(_seg_dist(p, a, b) for a, b in zip(path[:-1], path[1:])) < PATH_CLEARANCE + r:
+                    continue
+                if any(np.all(np.abs(p - c) < h + r + PATH_CLEARANCE) for c, h in boxes):
+                    continue
+                if any(np.hypot(*(p - q)) < r + rq + DISTRACTOR_GAP for q, rq in placed):
+                    continue
+                break
+            else:
+                continue  # no free spot for this one
+            g = self.distractors[k]
+            size, half_z, aabb = _primitive(shape, r, hz)
+            m.geom_type[g] = getattr(mujoco.mjtGeom, f"mjGEOM_{shape.upper()}")
+            m.geom_size[g] = size
+            m.geom_rbound[g] = float(np.linalg.norm(aabb))
+            m.geom_aabb[g] = [0, 0, 0, *aabb]
+            m.geom_rgba[g] = [*rgb, 1.0]
+            m.geom_contype[g] = m.geom_conaffinity[g] = 1
+            m.body_pos[m.geom_bodyid[g]] = [p[0], p[1], TABLE_Z + half_z]
+            placed.append((p, r))
+            self.last_draw.setdefault("distractor_names", []).append(f"{name} {shape}")
+        return len(placed)
+
+
+def _primitive(shape: str, r: float, hz: float) -> tuple[list, float, list]:
+    """MuJoCo size vector, half height and local AABB half extents of an upright primitive."""
+    if shape == "box":
+        return [r, r, hz], hz, [r, r, hz]
+    if shape == "cylinder":
+        return [r, hz, 0], hz, [r, r, hz]
+    if shape == "sphere":
+        return [r, 0, 0], r, [r, r, r]
+    if shape == "capsule":
+        return [r, hz, 0], hz + r, [r, r, hz + r]
+    return [r, r * 0.8, hz], hz, [r, r * 0.8, hz]  # ellipsoid
+
+
+def _seg_dist(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Distance from point ``p`` to the segment ``a``-``b`` (2D)."""
+    ab = b - a
+    t = 0.0 if not ab.any() else float(np.clip(np.dot(p - a, ab) / np.dot(ab, ab), 0, 1))
+    return float(np.linalg.norm(p - (a + t * ab)))
