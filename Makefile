@@ -103,3 +103,30 @@ exp-row-de: install  # (d) the scripted expert, (e) no-op and the blind average 
 exp-row-f: install  # (f) the best policy fed blank images: EXP_BEST=<row>-s<seed>, e.g. geolink-in-s0
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines --blank \
 	    --policy $(EXP)/runs/ft-$(EXP_BEST) --out $(EXP)/eval/blank-$(EXP_BEST)
+
+# ---------------------------------------------------------------------------------------------------------
+# Generalisation under perturbation (COLOSSEUM's factors; docs/policy.md "Perturbations", docs/results.md).
+# `make exp-perturb-expert`: the scripted expert under every factor (the table in docs/policy.md).
+# `OMP_NUM_THREADS=1 make -j2 exp-perturb`: every condition's training seeds under each factor
+# (EXP_PERT_EPISODES per task and factor) and under `all` and the clean setting (EXP_EPISODES), then the pooled
+# Fig. 1b table. Each part is skipped once its results.csv exists (rerun = continue).
+EXP_FACTORS       = mo_color,mo_texture,mo_size,ro_color,ro_texture,table_color,table_texture,light_color,distractor,background_texture,camera_pose
+EXP_PERT_EPISODES = 10
+EXP_PERT_ROWS     = scratch geolink-in geolink-out mae-in
+.PHONY: exp-perturb exp-perturb-expert $(addprefix exp-perturb-,$(EXP_PERT_ROWS))
+
+exp-perturb-expert: install
+	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_PERT_EPISODES) --seed 0 --no-baselines \
+	    --policy expert --perturb none,$(EXP_FACTORS),all --out $(EXP)/eval-perturb/expert
+
+$(addprefix exp-perturb-,$(EXP_PERT_ROWS)): exp-perturb-%: install
+	test -f $(EXP)/eval-perturb/$*/clean-all/results.csv || $(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) \
+	    --episodes $(EXP_EPISODES) --seed 0 --no-baselines --perturb none,all --policy $(call exp_runs,$*) \
+	    --out $(EXP)/eval-perturb/$*/clean-all
+	test -f $(EXP)/eval-perturb/$*/factors/results.csv || $(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) \
+	    --episodes $(EXP_PERT_EPISODES) --seed 0 --no-baselines --perturb $(EXP_FACTORS) --policy $(call exp_runs,$*) \
+	    --out $(EXP)/eval-perturb/$*/factors
+
+exp-perturb: $(addprefix exp-perturb-,$(EXP_PERT_ROWS))
+	$(BIN)/mov3d eval-table $(foreach r,$(EXP_PERT_ROWS),$(EXP)/eval-perturb/$(r)/clean-all $(EXP)/eval-perturb/$(r)/factors) \
+	    --out $(EXP)/eval-perturb/table.md

@@ -558,7 +558,8 @@ def eval_cmd(
         raise Mov3dError(f"--sim {sim}: only metaworld is available")
     import time
 
-    from mov3d.sim.evaluate import evaluate, write_perturbation_figure, write_tables
+    from mov3d.sim.evaluate import evaluate, write_tables
+    from mov3d.sim.perturb_report import write_perturbation_figure
     from mov3d.sim.perturb import load_user_textures, parse_conditions
 
     conditions = parse_conditions(perturb)
@@ -591,6 +592,27 @@ def eval_cmd(
         fig = write_perturbation_figure(out / "perturbations.png", task_list, conditions, seed, pcfg, images)
         console.print(f"figure: {fig}")
     console.print(f"tables: {csv_path}, {md_path}")
+
+
+@cli.command("eval-table")
+@guarded
+def eval_table_cmd(
+    results: Annotated[list[Path], typer.Argument(help="results.csv files (or folders holding one) of `mov3d eval --perturb`.")],
+    out: Annotated[Optional[Path], typer.Option("--out", help="Also write the table to this markdown file.", show_default=False)] = None,
+) -> None:
+    """COLOSSEUM's Fig. 1b: success per condition and perturbation, training seeds (policies named <condition>-s<seed>) pooled."""
+    from mov3d.sim.perturb_report import pooled_perturbation_table
+    from mov3d.store.atomic import atomic_write_bytes
+
+    paths = [p / "results.csv" if p.is_dir() else p for p in results]
+    missing = [str(p) for p in paths if not p.is_file()]
+    if missing:
+        raise Mov3dError(f"no results.csv at {', '.join(missing)}: run `mov3d eval --perturb ...` first")
+    table = pooled_perturbation_table(paths)
+    console.print(table)
+    if out is not None:
+        atomic_write_bytes(out, table.encode())
+        console.print(f"table: {out}")
 
 
 # ------------------------------------------------------------------------------------------ stats

@@ -16,8 +16,8 @@ VISUAL = ("mo_color", "mo_texture", "ro_color", "ro_texture", "table_color", "ta
           "background_texture", "camera_pose")
 
 
-def _images(sim):
-    return [f.rgb.copy() for f in sim.observe()]
+def _images(sim, depth=False):
+    return [f.rgb.copy() for f in sim.observe()] + ([f.depth.copy() for f in sim.observe()] if depth else [])
 
 
 def _digest(images) -> str:
@@ -59,14 +59,15 @@ def test_each_factor_changes_the_camera_pixels_and_clean_episodes_are_unchanged(
     perturbed episode, restored) renders byte-identically to Meta-World's own model; draws are per episode."""
     from mov3d.sim.metaworld import MetaWorldTask
 
-    clean = MetaWorldTask("pick-place-v3", seed=0)
+    clean = MetaWorldTask("drawer-open-v3", seed=0)  # has every factor; its reset moves model.body_pos itself
     clean.reset(EP)
     ref = _images(clean)
-    sim = MetaWorldTask("pick-place-v3", seed=0, perturbation=Perturbation("all"))
+    ref_depth = _digest(_images(clean, depth=True))
+    sim = MetaWorldTask("drawer-open-v3", seed=0, perturbation=Perturbation("all"))
     p = sim.perturbation
     sim.reset(EP)
     p.clear()
-    assert _digest(_images(sim)) == _digest(ref)  # the extra assets and parked distractors are invisible
+    assert _digest(_images(sim, depth=True)) == ref_depth  # the extra assets and parked distractors are invisible
     for f in FACTORS:
         assert p.applies(f), f
         sim.reset(EP)
@@ -82,7 +83,7 @@ def test_each_factor_changes_the_camera_pixels_and_clean_episodes_are_unchanged(
     assert len(tables) == 6 and len(colours) >= 3 and colours <= set(PALETTE)  # a new draw every episode
     sim.reset(EP)  # "all", after perturbed episodes of other factors
     p.clear()
-    assert _digest(_images(sim)) == _digest(ref)  # restored: textures and meshes re-uploaded too
+    assert _digest(_images(sim, depth=True)) == ref_depth  # restored: textures and meshes re-uploaded too
     clean.close()
     sim.close()
 
@@ -156,14 +157,16 @@ def test_expert_succeeds_under_the_physical_factors_and_visual_ones_leave_physic
             obs, _ = sim.step(np.clip(pol.get_action(obs), -1, 1))
         return sim.env.unwrapped.data.qpos.copy()
 
-    clean = MetaWorldTask("pick-place-v3", seed=0)
-    want = trajectory(clean, 0)
-    clean.close()
-    sim = MetaWorldTask("pick-place-v3", seed=0, perturbation=Perturbation("all"))
-    for f in VISUAL:
-        sim.perturbation.factors = (f,)
-        assert np.array_equal(trajectory(sim, 0), want), f
-    sim.close()
+    for task in ("drawer-open-v3", "pick-place-v3"):
+        clean = MetaWorldTask(task, seed=0)
+        want = trajectory(clean, 2)
+        clean.close()
+        sim = MetaWorldTask(task, seed=0, perturbation=Perturbation("all"))
+        for f in VISUAL:
+            sim.perturbation.factors = (f,)
+            trajectory(sim, 1)  # a perturbed episode before: its changes must not leak into the next
+            assert np.array_equal(trajectory(sim, 2), want), (task, f)
+        sim.close()
 
 
 def test_eval_cli_perturbation_column_na_and_figure(tmp_path):
@@ -191,3 +194,21 @@ def test_eval_cli_perturbation_column_na_and_figure(tmp_path):
     row = lambda i: a[20 + i * 112: 20 + (i + 1) * 112, 150:]  # noqa: E731
     assert (row(1) == 200).all(axis=-1).mean() > 0.9  # n/a: the grey block
     assert np.any(row(2) != row(0))  # the goal's colour changed in the policy's views
+
+
+def test_pooled_table_pools_training_seeds_and_reports_paired_drops(tmp_path):
+    from mov3d.sim.evaluate import TaskResult, write_tables
+    from mov3d.sim.perturb_report import pooled_perturbation_table
+
+    def res(task, cond, k, n, ok=True):
+        return TaskResult(task, "x", successes=k, episodes=n, perturbation=cond, applicable=ok)
+
+    write_tables({"ft-a-s0": [res("reach-v3", "none", 8, 10), res("reach-v3", "all", 4, 10),
+                              res("reach-v3", "mo_color", 0, 0, ok=False)]}, tmp_path / "s0")
+    write_tables({"ft-a-s1": [res("reach-v3", "none", 6, 10), res("reach-v3", "all", 5, 10),
+                              res("reach-v3", "mo_color", 0, 0, ok=False)]}, tmp_path / "s1")
+    table = pooled_perturbation_table([tmp_path / "s0" / "results.csv", tmp_path / "s1" / "results.csv"])
+    row = next(line for line in table.splitlines() if line.startswith("| ft-a |"))
+    # pooled: none 14/20, all 9/20 (-25 points); per seed: 4/10 - 8/10 = -40, 5/10 - 6/10 = -10
+    assert row == "| ft-a | 2 | 70% [48, 85] | 45% [26, 66] -25 (-40…-10) |"
+    assert "mo_color" not in table  # n/a everywhere: no column

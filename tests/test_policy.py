@@ -278,9 +278,10 @@ def test_generate_finetune_eval_end_to_end(tmp_path):
                          "--episodes", "2", "--seed", "0", "--out", str(ev)])
     assert res.exit_code == 0, res.output
     table = (ev / "results.md").read_text()
-    assert "| expert | 100%" in table and "| noop |" in table and "| ft |" in table and "| open-loop |" in table
+    assert "| expert | none | 100%" in table and "| noop | none |" in table and "| ft | none |" in table
+    assert "| open-loop | none |" in table
     rows = (ev / "results.csv").read_text().splitlines()
-    assert rows[0] == "policy,task,successes,episodes,rate,ci95_low,ci95_high" and len(rows) == 1 + 4 * 2
+    assert rows[0] == "policy,perturbation,task,successes,episodes,rate,ci95_low,ci95_high" and len(rows) == 1 + 4 * 2
 
     from mov3d.sim.evaluate import mean_keyframe_plan
 

@@ -249,48 +249,6 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 2) -> None:
     vw.release()
 
 
-def write_perturbation_figure(path: Path, tasks: list[str], conditions: list[str], seed: int, cfg=None,
-                              textures: list | None = None, episode: int = 0, view_px: int = 112) -> Path:
-    """perturbations.png: for episode ``episode`` of each task (columns), the policy's input views (the merged
-    cloud re-rendered into ``cfg.views``) in the clean scene (first row) and under each condition (rows)."""
-    from PIL import Image, ImageDraw
-
-    from mov3d.policy.rvt import PolicyConfig
-    from mov3d.policy.views import frames_to_cloud, render_policy_views
-    from mov3d.sim.metaworld import MetaWorldTask, camera_dicts
-    from mov3d.sim.perturb import CLEAN, Perturbation
-
-    cfg = cfg or PolicyConfig()
-    conds = [CLEAN] + [c for c in conditions if c != CLEAN]
-    label_w, head_h, nv = 150, 20, len(cfg.views)
-    canvas = Image.new("RGB", (label_w + len(tasks) * nv * view_px, head_h + len(conds) * view_px), "white")
-    draw = ImageDraw.Draw(canvas)
-    for j, task in enumerate(tasks):
-        draw.text((label_w + j * nv * view_px + 4, 4), task, fill="black")
-        for i, cond in enumerate(conds):
-            y, x = head_h + i * view_px, label_w + j * nv * view_px
-            if j == 0:
-                draw.text((4, y + view_px // 2), cond, fill="black")
-            pert = None if cond == CLEAN else Perturbation(cond, textures)
-            sim = MetaWorldTask(task, seed, perturbation=pert)
-            if pert is not None and not pert.applicable:
-                draw.rectangle([x, y, x + nv * view_px - 1, y + view_px - 1], fill=(200, 200, 200))
-                draw.text((x + nv * view_px // 2 - 8, y + view_px // 2), "n/a", fill="black")
-                sim.close()
-                continue
-            sim.reset(EVAL_SEED_OFFSET + episode)
-            xyz, rgb = frames_to_cloud(camera_dicts(sim.observe()), cfg.bounds)
-            views, _, _ = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size)
-            sim.close()
-            for v in range(nv):
-                im = Image.fromarray(views[v]).resize((view_px, view_px), Image.BILINEAR)
-                canvas.paste(im, (x + v * view_px, y))
-    buf = io.BytesIO()
-    canvas.save(buf, format="PNG")
-    atomic_write_bytes(path, buf.getvalue())
-    return path
-
-
 def write_tables(results_by_policy: dict[str, list[TaskResult]], out: Path) -> tuple[Path, Path]:
     """results.csv and results.md: per policy and perturbation, success per task and on average with 95% Wilson
     intervals (a factor that does not apply to a task: ``n/a``, left out of the average). With more than one
@@ -340,32 +298,8 @@ def write_tables(results_by_policy: dict[str, list[TaskResult]], out: Path) -> t
                  f"nothing to change in that task (left out of the average). With {n_ep} episodes an interval spans "
                  f"roughly ±{100 * 1.96 * math.sqrt(0.25 / max(n_ep, 1)):.0f} points.")
     if len(conds) > 1:
+        from mov3d.sim.perturb_report import perturbation_summary
+
         lines += ["", perturbation_summary(results_by_policy, conds)]
     atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
     return out / "results.csv", out / "results.md"
-
-
-def perturbation_summary(results_by_policy: dict[str, list[TaskResult]], conds: list[str]) -> str:
-    """COLOSSEUM's Fig. 1b as a table: per policy and condition, the success pooled over the tasks the condition
-    applies to, [95% Wilson interval], and its change (points) from the clean setting on the same tasks."""
-    head = "| policy | " + " | ".join(conds) + " |"
-    lines = ["Success under each perturbation (pooled over the tasks it applies to; in parentheses: change from "
-             "`none` on the same tasks, in points):", "", head, "|---|" + "---|" * len(conds)]
-    for pol, results in results_by_policy.items():
-        clean = {r.task: r for r in results if r.perturbation == "none"}
-        cells = []
-        for cond in conds:
-            rs = [r for r in results if r.perturbation == cond and r.applicable]
-            k, n = sum(r.successes for r in rs), sum(r.episodes for r in rs)
-            if not n:
-                cells.append("n/a" if any(r.perturbation == cond for r in results) else "–")
-                continue
-            lo, hi = wilson(k, n)
-            c = f"{100 * k / n:.0f}% [{100 * lo:.0f}, {100 * hi:.0f}]"
-            base = [clean[r.task] for r in rs if r.task in clean]
-            if cond != "none" and len(base) == len(rs):
-                kb, nb = sum(b.successes for b in base), sum(b.episodes for b in base)
-                c += f" ({100 * (k / n - kb / nb):+.0f})"
-            cells.append(c)
-        lines.append(f"| {pol} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)

@@ -10,7 +10,7 @@ Factors (COLOSSEUM's names, lower case) and what each changes, drawn per episode
   Colour: one of COLOSSEUM's 20 palette colours, shown plain (the geom's material and its texture are dropped);
   texture: a procedural (or user) image on the object's own material; size: one uniform scale ``s`` per
   episode about the object's body origin (geoms, collision geoms and meshes: ``p -> s p``), within
-  ``SIZE_RANGE`` where the scripted expert still succeeds.
+  ``SIZE_RANGE`` where the scripted expert still succeeds (a larger drawer fails: the expert no longer opens it).
 - ``ro_color`` / ``ro_texture``: the receiver / target region: the task's ``goal`` site (drawn as a sphere
   by ``MetaWorldTask``); ``n/a`` for tasks without one (button-press).
 - ``table_color`` (uniform RGB in [0.25, 1]^3, plain) / ``table_texture``: the table top's visible geoms.
@@ -29,8 +29,7 @@ Mechanics. Colour, texture, size, light and camera are runtime edits of the comp
 (``geom_rgba``/``geom_matid``/``geom_size``/``mesh_vert``, ``tex_data`` re-uploaded with ``mjr_uploadTexture``,
 ``light_diffuse``, ``cam_pos``/``cam_quat`` then ``mj_forward``). What a compiled model cannot grow — a
 material and texture per role, and the distractor bodies — is added once, before compiling, by
-``build_model`` through ``mujoco.MjSpec``; unused distractors sit invisible and collision-free below the
-floor. A clean (``none``) episode never touches this module: ``MetaWorldTask`` without a perturbation loads
+``build_model`` through ``mujoco.MjSpec``; unused distractors sit below the floor, unrendered and collision-free. A clean (``none``) episode never touches this module: ``MetaWorldTask`` without a perturbation loads
 Meta-World's model as before.
 
 Determinism: each factor's draw comes from ``default_rng([SALT, task seed, episode, crc32(task), crc32(factor)])``, so a
@@ -69,8 +68,10 @@ PALETTE = {
 MANIPULATED = {"button-press-v3": ("button",), "drawer-open-v3": ("drawer_link",), "pick-place-v3": ("obj",),
                "reach-v3": ()}
 #: mo_size ranges within which the scripted expert still succeeds (tests/test_perturb.py checks >= 90 %).
-SIZE_RANGE = {"pick-place-v3": (0.8, 1.2), "button-press-v3": (0.8, 1.2), "drawer-open-v3": (0.8, 1.2)}
+SIZE_RANGE = {"pick-place-v3": (0.8, 1.2), "button-press-v3": (0.8, 1.2), "drawer-open-v3": (0.8, 1.0)}
 DEFAULT_SIZE_RANGE = (0.85, 1.15)
+#: mo_size's centre per task: "reported" (the point ``_get_pos_objects`` gives the expert) or the body origin.
+SIZE_CENTRE = {"button-press-v3": "reported", "drawer-open-v3": "reported"}
 TABLE_COLOR_RANGE = (0.25, 1.0)
 LIGHT_COLOR_RANGE = (0.0, 0.5)
 HEADLIGHT_SCALE = (0.5, 1.5)
@@ -81,6 +82,7 @@ DISTRACTOR_GAP = 0.05  # metres between distractors (COLOSSEUM: >= 5 cm)
 PATH_CLEARANCE = 0.08  # metres (xy) between a distractor's footprint and the expert's path / task objects
 DISTRACTOR_REGION = (-0.4, 0.4, 0.45, 0.9)  # x min/max, y min/max on the table top (z = TABLE_Z)
 TABLE_Z = 0.0
+HIDDEN_GROUP = 3  # a geom group MetaWorldTask's cameras do not render (MjvOption's default shows 0-2)
 TEX_SIZE = 128
 ROLES = ("mo", "ro", "table", "background")
 SCENE_ROOTS = ("world", "tablelink", "RetainingWall")
@@ -174,7 +176,7 @@ def load_user_textures(folder: Path | None, size: int = TEX_SIZE) -> list[np.nda
 def build_model(xml_path: str):
     """Meta-World's XML compiled through ``MjSpec`` with what the factors need and a compiled model cannot
     grow: a 2D texture + material per role (``mov3d_tex_<role>`` / ``mov3d_mat_<role>``) and
-    ``MAX_DISTRACTORS`` static bodies (``mov3d_distractor<k>``), parked invisible below the floor."""
+    ``MAX_DISTRACTORS`` static bodies (``mov3d_distractor<k>``), parked below the floor in a geom group the cameras do not render, without collisions."""
     import mujoco
 
     spec = mujoco.MjSpec.from_file(xml_path)
@@ -189,8 +191,15 @@ def build_model(xml_path: str):
     for k in range(MAX_DISTRACTORS):
         b = spec.worldbody.add_body(name=f"mov3d_distractor{k}", pos=[0, 0, -5.0])
         b.add_geom(name=f"mov3d_distractor{k}", type=mujoco.mjtGeom.mjGEOM_BOX, size=[0.02, 0.02, 0.02],
-                   rgba=[0.5, 0.5, 0.5, 0.0], contype=0, conaffinity=0, group=0)
-    return spec.compile()
+                   rgba=[0.5, 0.5, 0.5, 0.0], contype=0, conaffinity=0, group=HIDDEN_GROUP)
+    model = spec.compile()
+    # The extra bodies would change the model's statistics (the extent sets the cameras' clipping planes, the
+    # mean inertia scales the solver): keep Meta-World's own, so the extended model renders and steps alike.
+    plain = mujoco.MjSpec.from_file(xml_path).compile()
+    for k in ("meaninertia", "meanmass", "meansize", "extent"):
+        setattr(model.stat, k, getattr(plain.stat, k))
+    model.stat.center[:] = plain.stat.center
+    return model
 
 
 def env_class(base):
@@ -251,7 +260,7 @@ class Perturbation:
         self.cams = list(sim._cam_ids)
         self.distractors = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"mov3d_distractor{k}")
                             for k in range(MAX_DISTRACTORS)]
-        if min(self.distractors) < 0:
+        if min(self.distractors) < 0 or any(m.body_parentid[m.geom_bodyid[g]] != 0 for g in self.distractors):
             raise RuntimeError("the model was not built by perturb.build_model")
         self.mat = {r: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_MATERIAL, f"mov3d_mat_{r}") for r in ROLES}
         self.tex = {r: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_TEXTURE, f"mov3d_tex_{r}") for r in ROLES}
@@ -266,10 +275,16 @@ class Perturbation:
                 mesh_users.setdefault(int(m.geom_dataid[g]), set()).add(g)
         self.mo_meshes = sorted({int(m.geom_dataid[g]) for g in self.mo_geoms if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH
                                  and mesh_users[int(m.geom_dataid[g])] <= set(self.mo_geoms)})
-        self._orig = {k: getattr(m, k).copy() for k in (
-            "geom_rgba", "geom_matid", "geom_size", "geom_pos", "geom_rbound", "geom_aabb", "geom_type",
-            "geom_contype", "geom_conaffinity", "body_pos", "site_rgba", "site_matid", "light_diffuse",
-            "cam_pos", "cam_quat", "tex_data", "mesh_vert")}  # tex_data / mesh_vert: a few MB
+        # The rows the factors may change, and their clean values. Only these are restored: Meta-World's reset
+        # moves bodies and sites itself (e.g. the drawer's body_pos), which must stay as the layout put them.
+        geoms = sorted(set(self.mo_geoms + self.table_geoms + self.floor_geoms + self.distractors))
+        bodies = sorted({int(m.geom_bodyid[g]) for g in self.distractors})
+        self._own = {**{k: geoms for k in ("geom_rgba", "geom_matid", "geom_size", "geom_pos", "geom_rbound",
+                                             "geom_aabb", "geom_type", "geom_contype", "geom_conaffinity",
+                                             "geom_group")},
+                     "body_pos": bodies, "site_rgba": self.goal_sites, "site_matid": self.goal_sites,
+                     "light_diffuse": list(range(m.nlight)), "cam_pos": self.cams, "cam_quat": self.cams}
+        self._orig = {k: getattr(m, k).copy() for k in (*self._own, "tex_data", "mesh_vert")}  # a few MB
         self._orig_head = (m.vis.headlight.diffuse.copy(), m.vis.headlight.ambient.copy())
         self._changed_tex: set[int] = set()  # differ from the clean model (on the GPU too)
         self._changed_mesh: set[int] = set()
@@ -311,7 +326,7 @@ class Perturbation:
         for f in self.factors if factors is None else factors:
             if self.applies(f):
                 self.last_draw[f] = getattr(self, f"_{f}")(self.rng(episode, f))
-        mujoco.mj_forward(m, d)
+        self._refresh()
         self._upload(stale_tex, stale_mesh)
         log.debug("%s episode %d: %s", self.condition, episode, self.last_draw)
 
@@ -323,15 +338,36 @@ class Perturbation:
         stale_tex, stale_mesh = self._changed_tex, self._changed_mesh
         self._changed_tex, self._changed_mesh = set(), set()
         self.last_draw = {}
-        mujoco.mj_forward(self._m, self.sim.env.unwrapped.data)
+        self._refresh()
         self._upload(stale_tex, stale_mesh)
+
+    def _refresh(self) -> None:
+        """Bring the rendered state up to date with the edited model without touching anything else: the
+        distractors' (static) body poses, the world poses of every geom this module moves or resizes, and the
+        cameras (``mj_camlight``, from the bodies' current poses). No ``mj_forward``: Meta-World's reset leaves
+        the bodies' poses one step behind ``qpos``, and a clean episode's first frame shows exactly that; the
+        next ``mj_step`` recomputes everything from ``qpos`` anyway."""
+        import mujoco
+
+        m, d = self._m, self.sim.env.unwrapped.data
+        for b in sorted({int(m.geom_bodyid[g]) for g in self.distractors}):
+            d.xpos[b] = m.body_pos[b]  # a child of the world body, no joint
+            d.xquat[b] = m.body_quat[b]
+            mujoco.mju_quat2Mat(d.xmat[b], d.xquat[b])
+        rg = np.zeros(9)
+        for g in sorted(set(self.mo_geoms) | set(self.distractors)):
+            b = int(m.geom_bodyid[g])
+            R = d.xmat[b].reshape(3, 3)
+            d.geom_xpos[g] = d.xpos[b] + R @ m.geom_pos[g]
+            mujoco.mju_quat2Mat(rg, m.geom_quat[g])
+            d.geom_xmat[g] = (R @ rg.reshape(3, 3)).ravel()
+        mujoco.mj_camlight(m, d)
 
     def _restore(self) -> None:
         """The clean model back (textures and meshes only where an earlier episode changed them)."""
         m = self._m
-        for k, v in self._orig.items():
-            if k not in ("tex_data", "mesh_vert"):
-                getattr(m, k)[:] = v
+        for k, rows in self._own.items():
+            getattr(m, k)[rows] = self._orig[k][rows]
         for t in self._changed_tex:
             m.tex_data[self._tex_slice(t)] = self._orig["tex_data"][self._tex_slice(t)]
         for k in self._changed_mesh:
@@ -418,17 +454,26 @@ class Perturbation:
         return "texture"
 
     def _mo_size(self, rng):
-        """Uniform scale ``s`` about the body origin: primitive sizes and geom offsets times ``s``, mesh
-        vertices (in the mesh frame, placed by ``geom_pos``) times ``s``, bounding radii and boxes times ``s``."""
+        """Uniform scale ``s`` about a centre ``c`` in each object body's frame, ``p -> c + s (p - c)``: geom
+        offsets, primitive sizes, mesh vertices (in the mesh frame; ``geom_pos`` places it), bounding radii and
+        boxes. ``c`` (``SIZE_CENTRE``): the body's origin (the puck's base stays on the table), or the point the
+        task reports as the object's position (``_get_pos_objects``: the drawer's handle, the button's face),
+        which Meta-World computes as the body's centre of mass plus a fixed offset — the part the expert
+        aims at stays where it is, the object grows or shrinks around it."""
         import mujoco
 
-        m = self._m
+        m, d = self._m, self.sim.env.unwrapped.data
         lo, hi = SIZE_RANGE.get(self.sim.name, DEFAULT_SIZE_RANGE)
         s = float(rng.uniform(lo, hi))
+        reported = np.asarray(self.sim.env.unwrapped._get_pos_objects(), np.float64)[:3]
         for g in self.mo_geoms:
             if m.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH and int(m.geom_dataid[g]) not in self.mo_meshes:
                 continue  # a mesh shared with other geoms keeps its size
-            m.geom_pos[g] *= s
+            b = int(m.geom_bodyid[g])
+            c = np.zeros(3)
+            if SIZE_CENTRE.get(self.sim.name) == "reported":
+                c = d.xmat[b].reshape(3, 3).T @ (reported - d.xpos[b])
+            m.geom_pos[g] = c + s * (m.geom_pos[g] - c)
             m.geom_size[g] *= s
             m.geom_rbound[g] *= s
             m.geom_aabb[g] *= s
@@ -498,12 +543,17 @@ class Perturbation:
         hand, goal = self.sim.ee_pos[:2], self.sim.goal_pos[:2]
         obj = np.asarray(u._get_pos_objects(), np.float64)[:2]
         path = [hand, obj, goal]
-        boxes = []  # task objects' xy footprints (centre, half extent), from their world AABBs
+        boxes = []  # task objects' xy footprints (centre, half extent), from their world AABBs; the manipulated
+        # object's footprint is swept from where it starts to where the task takes it (a drawer slides out)
+        sweep = goal - obj
         for g in self.object_geoms:
             R = d.geom_xmat[g].reshape(3, 3)
             c = d.geom_xpos[g] + R @ m.geom_aabb[g, :3]
             h = np.abs(R) @ m.geom_aabb[g, 3:]
-            boxes.append((c[:2], h[:2]))
+            if g in self.mo_geoms:
+                boxes.append((c[:2] + sweep / 2, h[:2] + np.abs(sweep) / 2))
+            else:
+                boxes.append((c[:2], h[:2]))
         n = int(rng.integers(1, MAX_DISTRACTORS + 1))
         placed = []
         x0, x1, y0, y1 = DISTRACTOR_REGION
@@ -531,6 +581,7 @@ class Perturbation:
             m.geom_aabb[g] = [0, 0, 0, *aabb]
             m.geom_rgba[g] = [*rgb, 1.0]
             m.geom_contype[g] = m.geom_conaffinity[g] = 1
+            m.geom_group[g] = 0
             m.body_pos[m.geom_bodyid[g]] = [p[0], p[1], TABLE_Z + half_z]
             placed.append((p, r))
             self.last_draw.setdefault("distractor_names", []).append(f"{name} {shape}")
