@@ -75,6 +75,8 @@ def test_each_factor_changes_the_camera_pixels_and_clean_episodes_are_unchanged(
         got = _images(sim)
         changed = max(float(np.mean(np.any(a != b, -1))) for a, b in zip(got, ref))
         assert changed > 2e-4, f"{f} left the camera images unchanged"
+        p.apply(EP + 1, factors=(f,))  # the same scene, the next episode's draw (textures reach the GPU)
+        assert _digest(_images(sim)) != _digest(got), f"{f}: the same images for two draws"
     colours, tables = set(), set()
     for e in range(EP, EP + 6):
         p.apply(e, factors=("mo_color", "table_color"))
@@ -117,12 +119,12 @@ def test_camera_pose_moves_the_cameras_and_backprojection_stays_right():
     for e in (3, 4):
         sim.reset(e)
         frames = sim.observe()
-        moved = [np.linalg.norm(f.extrinsics[:3, 3] - E[:3, 3]) for f, E in zip(frames, E0)]
-        assert min(moved) > 0.005 and max(moved) < 0.06  # each camera moved by a few cm
         xyz, rgb = merge_cloud(frames)
         magenta = (rgb[:, 0] > 200) & (rgb[:, 1] < 80) & (rgb[:, 2] > 200)
         assert magenta.sum() > 20
         assert np.linalg.norm(xyz[magenta].mean(0) - sim.goal_pos) < 0.02  # the goal's surface, within 2 cm
+        moved = [np.linalg.norm(f.extrinsics[:3, 3] - E[:3, 3]) for f, E in zip(frames, E0)]
+        assert min(moved) > 0.005 and max(moved) < 0.06  # each camera moved by a few cm
     sim.close()
 
 
