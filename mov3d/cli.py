@@ -584,7 +584,7 @@ def eval_cmd(
                 cfg = spec
     csv_path, md_path = write_tables(results, out)
     console.print(md_path.read_text())
-    console.print("seconds per evaluated episode: " + ", ".join(f"{k} {v:.2f} s" for k, v in timing.items()))
+    console.print("wall seconds per evaluated episode (task setup included): " + ", ".join(f"{k} {v:.2f} s" for k, v in timing.items()))
     if any(c != "none" for c in conditions):
         from mov3d.train.finetune import load_policy
 
