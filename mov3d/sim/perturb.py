@@ -6,11 +6,12 @@ model of a Meta-World task, so anyone with ``pip install metaworld`` can run the
 
 Factors (COLOSSEUM's names, lower case) and what each changes, drawn per episode:
 
-- ``mo_color`` / ``mo_texture`` / ``mo_size``: the manipulated object (``MANIPULATED``: button, drawer, puck).
-  Colour: one of COLOSSEUM's 20 palette colours, shown plain (the geom's material and its texture are dropped);
-  texture: a procedural (or user) image on the object's own material; size: one uniform scale ``s`` per
-  episode about the object's body origin (geoms, collision geoms and meshes: ``p -> s p``), within
-  ``SIZE_RANGE`` where the scripted expert still succeeds (a larger drawer fails: the expert no longer opens it).
+- ``mo_color`` / ``mo_texture`` / ``mo_size``: the manipulated object (``MANIPULATED``: button, drawer, puck;
+  reach has none: ``n/a``). Colour: one of COLOSSEUM's 20 palette colours, shown plain (the geom's material and
+  its texture are dropped); texture: a procedural (or user) image on the object's own material; size: one
+  uniform scale ``s`` per episode, ``p -> c + s (p - c)`` for geoms, collision geoms and meshes, about the
+  body origin or the point the expert aims at (``SIZE_CENTRE``), within ``SIZE_RANGE`` where the scripted
+  expert still succeeds (a larger drawer fails: the expert no longer opens it).
 - ``ro_color`` / ``ro_texture``: the receiver / target region: the task's ``goal`` site (drawn as a sphere
   by ``MetaWorldTask``); ``n/a`` for tasks without one (button-press).
 - ``table_color`` (uniform RGB in [0.25, 1]^3, plain) / ``table_texture``: the table top's visible geoms.
@@ -26,14 +27,18 @@ Factors (COLOSSEUM's names, lower case) and what each changes, drawn per episode
 - ``all``: every factor that applies to the task at once (COLOSSEUM's all_mixed).
 
 Mechanics. Colour, texture, size, light and camera are runtime edits of the compiled ``mjModel``
-(``geom_rgba``/``geom_matid``/``geom_size``/``mesh_vert``, ``tex_data`` re-uploaded with ``mjr_uploadTexture``,
-``light_diffuse``, ``cam_pos``/``cam_quat`` then ``mj_forward``). What a compiled model cannot grow — a
-material and texture per role, and the distractor bodies — is added once, before compiling, by
-``build_model`` through ``mujoco.MjSpec``; unused distractors sit below the floor, unrendered and collision-free. A clean (``none``) episode never touches this module: ``MetaWorldTask`` without a perturbation loads
-Meta-World's model as before.
+(``geom_rgba``/``geom_matid``/``geom_size``/``geom_pos``/``mesh_vert``, ``tex_data`` re-uploaded with
+``mjr_uploadTexture``, meshes with ``mjr_uploadMesh``, ``light_diffuse``, ``cam_pos``/``cam_quat``), restored row
+by row before each episode (only the rows a factor may change: Meta-World's reset moves some bodies itself).
+The rendered state follows without ``mj_forward`` (``Perturbation._refresh``). What a compiled model cannot grow
+— a material and texture per role, and the distractor bodies — is added once, before compiling, by
+``build_model`` through ``mujoco.MjSpec``; unused distractors sit below the floor, unrendered and
+collision-free, and the model keeps Meta-World's statistics, so with no factor applied it renders exactly like
+Meta-World's model. A clean (``none``) episode never touches this module: ``MetaWorldTask`` without a
+perturbation loads Meta-World's model as before.
 
-Determinism: each factor's draw comes from ``default_rng([SALT, task seed, episode, crc32(task), crc32(factor)])``, so a
-factor draws the same values alone or inside ``all``, in any process, independent of how the layout is drawn.
+Determinism: each factor's draw comes from ``default_rng([SALT, task seed, episode, crc32(task), crc32(factor)])``,
+so a factor draws the same values alone or inside ``all``, in any process, independent of how the layout is drawn.
 """
 
 from __future__ import annotations
@@ -82,6 +87,7 @@ DISTRACTOR_GAP = 0.05  # metres between distractors (COLOSSEUM: >= 5 cm)
 PATH_CLEARANCE = 0.08  # metres (xy) between a distractor's footprint and the expert's path / task objects
 DISTRACTOR_REGION = (-0.4, 0.4, 0.45, 0.9)  # x min/max, y min/max on the table top (z = TABLE_Z)
 TABLE_Z = 0.0
+DEFAULT_RGBA = (0.5, 0.5, 0.5, 1.0)  # MuJoCo's geom rgba default: a geom with it shows its material's colour
 HIDDEN_GROUP = 3  # a geom group MetaWorldTask's cameras do not render (MjvOption's default shows 0-2)
 TEX_SIZE = 128
 ROLES = ("mo", "ro", "table", "background")
@@ -302,10 +308,15 @@ class Perturbation:
     def applicable(self) -> bool:
         return any(self.applies(f) for f in self.factors)
 
-    def _alpha(self, g: int) -> float:
+    def _rgba(self, g: int) -> np.ndarray:
+        """The colour a geom shows: its material's when it has one and its own rgba is MuJoCo's default."""
         m = self._m
-        return float(m.mat_rgba[m.geom_matid[g], 3] if m.geom_matid[g] >= 0 and np.allclose(m.geom_rgba[g], 0.5)
-                     else m.geom_rgba[g, 3])
+        if m.geom_matid[g] >= 0 and np.allclose(m.geom_rgba[g], DEFAULT_RGBA):
+            return m.mat_rgba[m.geom_matid[g]]
+        return m.geom_rgba[g]
+
+    def _alpha(self, g: int) -> float:
+        return float(self._rgba(g)[3])
 
     # -------------------------------------------------------------------------------- per episode
 
@@ -430,7 +441,7 @@ class Perturbation:
                        or not np.array_equal(self._m.geom_rgba[g], self._orig["geom_rgba"][g]))
             self._m.geom_matid[g] = self.mat[role]
             if not painted:
-                self._m.geom_rgba[g] = [0.5, 0.5, 0.5, 1.0]  # the default: the material's colour and texture show
+                self._m.geom_rgba[g] = DEFAULT_RGBA  # the material's colour and texture show
 
     @staticmethod
     def _palette(rng, exclude=None) -> tuple[str, tuple]:
@@ -442,10 +453,7 @@ class Perturbation:
     # -------------------------------------------------------------------------------- the factors
 
     def _mo_color(self, rng):
-        g = self.mo_visible[0]
-        m = self._m
-        clean = m.mat_rgba[m.geom_matid[g]] if m.geom_matid[g] >= 0 and np.allclose(m.geom_rgba[g], 0.5) else m.geom_rgba[g]
-        name, rgb = self._palette(rng, exclude=clean)
+        name, rgb = self._palette(rng, exclude=self._rgba(self.mo_visible[0]))
         self._paint(self.mo_visible, rgb)
         return name
 
