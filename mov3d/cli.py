@@ -559,8 +559,8 @@ def eval_cmd(
     import time
 
     from mov3d.sim.evaluate import evaluate, write_tables
-    from mov3d.sim.perturb_report import write_perturbation_figure
     from mov3d.sim.perturb import load_user_textures, parse_conditions
+    from mov3d.sim.perturb_report import write_perturbation_figure
 
     conditions = parse_conditions(perturb)
     images = load_user_textures(textures)
@@ -568,7 +568,7 @@ def eval_cmd(
     specs = [p.strip() for p in policy.split(",") if p.strip()]
     if baselines:
         specs += [b for b in ("expert", "noop") if b not in specs]
-    results, timing, cfg = {}, {}, None
+    results, timing, figure_policy = {}, {}, None
     with _Bar("eval", "episode") as bar:
         bar.set_total(len(specs) * len(conditions) * len(task_list) * episodes)
         for spec in specs:
@@ -580,16 +580,13 @@ def eval_cmd(
                                            video=video, video_dir=out / "videos", perturbation=cond, textures=images)
             n = sum(r.episodes for r in results[label])
             timing[label] = (time.perf_counter() - t0) / max(n, 1)
-            if not fixed and cfg is None:
-                cfg = spec
+            if not fixed and figure_policy is None:
+                figure_policy = spec  # the figure shows the first learned policy's views
     csv_path, md_path = write_tables(results, out)
     console.print(md_path.read_text())
     console.print("wall seconds per evaluated episode (task setup included): " + ", ".join(f"{k} {v:.2f} s" for k, v in timing.items()))
     if any(c != "none" for c in conditions):
-        from mov3d.train.finetune import load_policy
-
-        pcfg = load_policy(Path(cfg)).cfg if cfg else None
-        fig = write_perturbation_figure(out / "perturbations.png", task_list, conditions, seed, pcfg, images)
+        fig = write_perturbation_figure(out / "perturbations.png", task_list, conditions, seed, figure_policy, images)
         console.print(f"figure: {fig}")
     console.print(f"tables: {csv_path}, {md_path}")
 

@@ -16,10 +16,11 @@ from mov3d.sim.evaluate import EVAL_SEED_OFFSET, TaskResult, wilson
 from mov3d.store.atomic import atomic_write_bytes
 
 
-def write_perturbation_figure(path: Path, tasks: list[str], conditions: list[str], seed: int, cfg=None,
+def write_perturbation_figure(path: Path, tasks: list[str], conditions: list[str], seed: int, policy=None,
                               textures: list | None = None, episode: int = 0, view_px: int = 112) -> Path:
     """perturbations.png: for episode ``episode`` of each task (columns), the policy's input views (the merged
-    cloud re-rendered into ``cfg.views``) in the clean scene (first row) and under each condition (rows)."""
+    cloud re-rendered into the views of ``policy``'s config — a run folder or policy.pt; None: the default
+    ``PolicyConfig``) in the clean scene (first row) and under each condition (rows)."""
     from PIL import Image, ImageDraw
 
     from mov3d.policy.rvt import PolicyConfig
@@ -27,7 +28,12 @@ def write_perturbation_figure(path: Path, tasks: list[str], conditions: list[str
     from mov3d.sim.metaworld import MetaWorldTask, camera_dicts
     from mov3d.sim.perturb import CLEAN, Perturbation
 
-    cfg = cfg or PolicyConfig()
+    if policy is not None:
+        from mov3d.train.finetune import load_policy
+
+        cfg = load_policy(Path(policy)).cfg
+    else:
+        cfg = PolicyConfig()
     conds = [CLEAN] + [c for c in conditions if c != CLEAN]
     label_w, head_h, nv = 150, 20, len(cfg.views)
     canvas = Image.new("RGB", (label_w + len(tasks) * nv * view_px, head_h + len(conds) * view_px), "white")
