@@ -86,6 +86,8 @@ def test_each_factor_changes_the_camera_pixels_and_clean_episodes_are_unchanged(
     sim.reset(EP)  # "all", after perturbed episodes of other factors
     p.clear()
     assert _digest(_images(sim, depth=True)) == ref_depth  # restored: textures and meshes re-uploaded too
+    clean.reset(EP)
+    assert _digest(_images(clean, depth=True)) == ref_depth  # a clean task beside a perturbed one: untouched
     clean.close()
     sim.close()
 
