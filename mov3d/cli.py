@@ -444,7 +444,7 @@ def train_pretrain(
 @guarded
 def train_finetune(
     demos: Annotated[Path, typer.Option("--demos", help="Demonstrations folder (mov3d demos generate, or RLBench episodes).")],
-    encoder: Annotated[str, typer.Option("--encoder", help="RUN/encoder.safetensors, scratch (random GeoLink), or none.")] = "none",
+    encoder: Annotated[str, typer.Option("--encoder", help="RUN/encoder.safetensors, scratch (random-init GeoLink), or none (RVT alone).")] = "none",
     work: WorkOpt = None,
     config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe [default: finetune_metaworld; finetune_tiny on a CPU].", show_default=False)] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder [default: WORK/runs/finetune-<encoder>].", show_default=False)] = None,
@@ -458,9 +458,11 @@ def train_finetune(
 
     recipe = _recipe(config or "finetune_metaworld", sets)
     wd = WorkDir.at(work)
-    tag = "pretrained" if encoder not in ("none", "scratch") else encoder
+    tag = encoder.split(":")[0] if encoder in ("none", "scratch") or encoder.startswith("scratch:") else "pretrained"
     run = out or wd.root / "runs" / f"finetune-{tag}"
-    if (run / "checkpoints" / "last.pt").exists() and not resume:
+    from mov3d.policy.io import CHECKPOINT, OLD_CHECKPOINT
+
+    if ((run / CHECKPOINT).exists() or (run / OLD_CHECKPOINT).exists()) and not resume:
         raise Mov3dError(f"{run} already holds a run: pass --resume to continue it, or --out for a new one")
     with _Bar("finetune", "step") as bar:
         s = run_finetune(demos, run, recipe, encoder, resume=resume, progress=bar, max_steps=max_steps)
@@ -469,7 +471,7 @@ def train_finetune(
     if s.offline:
         console.print(f"held-out demos: translation error {100 * s.offline['translation_error_m']:.1f} cm, "
                       f"gripper accuracy {100 * s.offline['gripper_accuracy']:.0f}% ({s.offline['samples']} keyframes)")
-    console.print(f"policy: {run / 'policy.pt'}")
+    console.print(f"policy: {run / 'policy.safetensors'} (+ policy.json)")
 
 
 @demos_cli.command("generate")
@@ -527,21 +529,28 @@ def demos_info(root: Annotated[Path, typer.Argument(help="A demonstrations folde
 
     from mov3d.demos.format import episode_folders, read_episode
 
-    eps, keys = Counter(), Counter()
+    import numpy as np
+
+    from mov3d.demos.format import target_extent
+
+    eps, keys, extent = Counter(), Counter(), {}
     for folder in episode_folders(root):
         ep = read_episode(folder)
         eps[ep.task] += 1
         keys[ep.task] += len(ep.keyframes)
+        for t, e in target_extent([ep]).items():
+            extent[t] = e if t not in extent else np.stack([np.minimum(extent[t][0], e[0]), np.maximum(extent[t][1], e[1])])
     if not eps:
         raise Mov3dError(f"no episodes under {root}")
     for t in sorted(eps):
-        console.print(f"{t}: {eps[t]} episodes, {keys[t] / eps[t]:.1f} keyframes each")
+        span = ", ".join(f"{a} {extent[t][0][i]:.2f}..{extent[t][1][i]:.2f}" for i, a in enumerate("xyz")) if t in extent else "-"
+        console.print(f"{t}: {eps[t]} episodes, {keys[t] / eps[t]:.1f} keyframes each; keyframe targets {span} m")
 
 
 @cli.command("eval")
 @guarded
 def eval_cmd(
-    policy: Annotated[str, typer.Option("--policy", help="A finetune run folder (or policy.pt), expert, noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated.")],
+    policy: Annotated[str, typer.Option("--policy", help="A finetune run folder, expert, noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated.")],
     out: Annotated[Path, typer.Option("--out", help="Folder for results.csv / results.md (and videos).")],
     sim: Annotated[str, typer.Option("--sim", help="Simulator (metaworld).")] = "metaworld",
     tasks: TasksOpt = DEFAULT_TASKS,
@@ -552,6 +561,7 @@ def eval_cmd(
     video: Annotated[int, typer.Option("--video", min=0, help="Write videos of the policy views for this many episodes per task.")] = 0,
     perturb: Annotated[str, typer.Option("--perturb", help="COLOSSEUM factors, comma-separated, evaluated one at a time: none, mo_color, mo_texture, mo_size, ro_color, ro_texture, table_color, table_texture, light_color, distractor, background_texture, camera_pose, all (every factor at once).")] = "none",
     textures: Annotated[Optional[Path], typer.Option("--textures", help="A folder of images for the texture factors [default: procedural textures].", show_default=False)] = None,
+    first_episode: Annotated[int, typer.Option("--first-episode", help="Index of the first episode (episode e resets with seed 1,000,000 + e; a policy's demonstration layouts are refused).")] = 0,
 ) -> None:
     """Success rates with 95% Wilson intervals, per task and on average, beside the expert's and no-op's."""
     if sim != "metaworld":
@@ -561,6 +571,7 @@ def eval_cmd(
     from mov3d.sim.evaluate import evaluate, write_tables
     from mov3d.sim.perturb import load_user_textures, parse_conditions
     from mov3d.sim.perturb_report import write_perturbation_figure
+    from mov3d.sim.results import policy_identity, write_results_json
 
     conditions = parse_conditions(perturb)
     images = load_user_textures(textures)
@@ -568,22 +579,26 @@ def eval_cmd(
     specs = [p.strip() for p in policy.split(",") if p.strip()]
     if baselines:
         specs += [b for b in ("expert", "noop") if b not in specs]
-    results, timing, figure_policy = {}, {}, None
+    results, timing, figure_policy, idents = {}, {}, None, []
     with _Bar("eval", "episode") as bar:
         bar.set_total(len(specs) * len(conditions) * len(task_list) * episodes)
         for spec in specs:
             fixed = spec in ("expert", "noop") or spec.startswith("open-loop:")
-            label = spec.split(":")[0] if fixed else (Path(spec).name + (" [blank]" if blank else ""))
+            ident = policy_identity(spec, blank and not fixed)
+            label = ident["label"]
             t0, results[label] = time.perf_counter(), []
             for cond in conditions:
                 results[label] += evaluate(spec, task_list, episodes, seed, blank=blank and not fixed, progress=bar,
-                                           video=video, video_dir=out / "videos", perturbation=cond, textures=images)
+                                           video=video, video_dir=out / "videos", perturbation=cond, textures=images,
+                                           first_episode=first_episode)
+            idents.append(ident)
             n = sum(r.episodes for r in results[label])
             timing[label] = (time.perf_counter() - t0) / max(n, 1)
             if not fixed and figure_policy is None:
                 figure_policy = spec  # the figure shows the first learned policy's views
     csv_path, md_path = write_tables(results, out)
-    console.print(md_path.read_text())
+    write_results_json(out, idents, list(results.values()), seed, first_episode, episodes, task_list)
+    console.print(md_path.read_text(), markup=False, highlight=False)  # labels such as "RUN [blank]" are not markup
     console.print("wall seconds per evaluated episode (task setup included): " + ", ".join(f"{k} {v:.2f} s" for k, v in timing.items()))
     if any(c != "none" for c in conditions):
         fig = write_perturbation_figure(out / "perturbations.png", task_list, conditions, seed, figure_policy, images)
@@ -610,6 +625,21 @@ def eval_table_cmd(
     if out is not None:
         atomic_write_bytes(out, table.encode())
         console.print(f"table: {out}")
+
+
+@cli.command("results")
+@guarded
+def results_cmd(
+    evals: Annotated[list[Path], typer.Argument(help="mov3d eval output folders (each holds results.json).")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for results.md, results.csv and paired.csv.")],
+) -> None:
+    """The experiment's tables from several eval outputs: per-task success with Wilson intervals, per-seed
+    averages, paired differences over training seeds (t-interval, p, minimal detectable difference)."""
+    from mov3d.sim.results import write_results
+
+    md, conds = write_results(evals, out)
+    console.print(md.read_text(), markup=False, highlight=False)
+    console.print(f"{len(conds)} conditions; tables: {md}, {out / 'results.csv'}, {out / 'paired.csv'}")
 
 
 # ------------------------------------------------------------------------------------------ stats

@@ -138,12 +138,18 @@ def test_policy_with_geolink_encoder_fuses_and_freezes():
     from mov3d.models.io import Encoder
     from mov3d.models.geolink import GeoLinkConfig
 
-    enc = Encoder(GeoLinkConfig(img_size=112, embed_dim=32, depth=1, num_heads=2))
-    m = MultiviewPolicy(PolicyConfig(dim=32, heads=2, tasks=("a",)), enc)
-    o = m(torch.randint(0, 255, (1, 5, 3, 224, 224), dtype=torch.uint8), torch.zeros(1, 5, 224, 224, dtype=torch.int32),
-          torch.tensor([0]), ("top", "front", "back", "left", "right"))
-    o["heatmap"].sum().backward()
-    assert all(p.grad is None for p in enc.parameters()) and m.fuse.weight.grad.abs().sum() > 0
+    for mode in ("frozen", "finetune"):
+        enc = Encoder(GeoLinkConfig(img_size=112, embed_dim=32, depth=1, num_heads=2))
+        m = MultiviewPolicy(PolicyConfig(dim=32, heads=2, tasks=("a",), encoder_mode=mode), enc)
+        o = m(torch.randint(0, 255, (1, 5, 3, 224, 224), dtype=torch.uint8), torch.zeros(1, 5, 224, 224, dtype=torch.int32),
+              torch.tensor([0]), ("top", "front", "back", "left", "right"))
+        o["heatmap"].sum().backward()
+        assert m.fuse.weight.grad.abs().sum() > 0
+        if mode == "frozen":
+            assert all(p.grad is None for p in enc.parameters())
+        else:  # joint finetuning (the default): the policy's loss reaches the encoder
+            assert PolicyConfig().encoder_mode == "finetune"
+            assert any(p.grad is not None and p.grad.abs().sum() > 0 for p in enc.parameters())
 
 
 def test_translation_head_argmax_round_trips_a_known_point():
@@ -269,7 +275,7 @@ def test_generate_finetune_eval_end_to_end(tmp_path):
     res = r.invoke(cli, ["train", "finetune", "--demos", str(demos), "--encoder", "scratch", "--config", "finetune_tiny",
                          "--out", str(run), "--max-steps", "4"])
     assert res.exit_code == 0, res.output
-    assert (run / "policy.pt").exists() and "translation error" in res.output
+    assert (run / "policy.safetensors").exists() and (run / "policy.json").exists() and "translation error" in res.output
     res = r.invoke(cli, ["train", "finetune", "--demos", str(demos), "--encoder", "scratch", "--config", "finetune_tiny",
                          "--out", str(run), "--max-steps", "6", "--resume"])
     assert res.exit_code == 0, res.output
@@ -282,6 +288,9 @@ def test_generate_finetune_eval_end_to_end(tmp_path):
     assert "| open-loop | none |" in table
     rows = (ev / "results.csv").read_text().splitlines()
     assert rows[0] == "policy,perturbation,task,successes,episodes,rate,ci95_low,ci95_high" and len(rows) == 1 + 4 * 2
+    res = r.invoke(cli, ["results", str(ev), "--out", str(tmp_path / "tables")])  # the tables over eval outputs
+    assert res.exit_code == 0, res.output
+    assert "| ft | 0 | " in (tmp_path / "tables" / "results.md").read_text()  # condition ft, training seed 0
 
     from mov3d.sim.evaluate import mean_keyframe_plan
 

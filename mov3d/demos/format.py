@@ -148,9 +148,33 @@ def episode_folders(root: Path) -> Iterator[Path]:
     yield from sorted(found, key=key)
 
 
-def iter_episodes(root: Path, tasks=None) -> Iterator[Episode]:
-    """The episodes under ``root`` (of ``tasks`` only, when given: other folders are not read)."""
+def iter_episodes(root: Path, tasks=None, cameras=None) -> Iterator[Episode]:
+    """The episodes under ``root`` (of ``tasks`` only, when given: other folders are not read; of ``cameras``
+    only, when given)."""
     for folder in episode_folders(root):
         if tasks and folder.parents[2].name not in tasks:  # <task>/{all_variations,variationN}/episodes/episodeN
             continue
-        yield read_episode(folder)
+        yield read_episode(folder, cameras)
+
+
+def demo_seeds(root: Path, tasks=None) -> dict[str, list]:
+    """Per task, the [seed, episode seed] of every episode under ``root`` (from ``meta.json``, no image read):
+    the layouts a policy trained on these demonstrations has seen. RLBench episodes have none ([None, None])."""
+    out: dict[str, list] = {}
+    for folder in episode_folders(root):
+        task = folder.parents[2].name
+        if tasks and task not in tasks:
+            continue
+        meta_path = folder / "meta.json"
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        task = meta.get("task", task)
+        out.setdefault(task, []).append([meta.get("seed"), meta.get("episode_seed")])
+    return out
+
+
+def target_extent(episodes) -> dict[str, np.ndarray]:
+    """Per task, the [min, max] (2 x 3, metres) of every keyframe's gripper position: the targets a policy learns."""
+    out: dict[str, list] = {}
+    for ep in episodes:
+        out.setdefault(ep.task, []).extend(np.asarray(ep.frames[k].gripper_pose[:3], float) for k in ep.keyframes)
+    return {t: np.stack([np.min(p, axis=0), np.max(p, axis=0)]) for t, p in out.items() if p}

@@ -4,8 +4,8 @@ Per view (any number of views, named as in docs/cameras.md):
 
 1. ``stem``: RGB (normalised) + depth (v / 65535, 0 = empty) -> 16x16 patches -> tokens on a 14x14 grid at
    224 px, + sin-cos positions + a learned embedding per view name;                        [B, V, 196, D]
-2. ``fuse``: GeoLink patch features of the same view (``encoder.encode``; frozen or finetuned, or a random
-   encoder, or none) projected to D and added. GeoLink is 14x14 at 224 px, the same raster; an encoder at
+2. ``fuse``: GeoLink patch features of the same view (``encoder.encode``; finetuned jointly with the policy
+   as the paper does, or frozen; pretrained or random; or no encoder at all: RVT alone) projected to D and added. GeoLink is 14x14 at 224 px, the same raster; an encoder at
    another resolution is resized bilinearly onto it;
 3. ``per-view blocks`` (self-attention within a view), then ``joint blocks`` over all views' tokens plus a
    task token (a learned table: the task id is the policy's only non-image input);
@@ -46,7 +46,7 @@ class PolicyConfig(DictConfig):
     tasks: tuple = ()
     rot_bins: int = 0
     use_depth: bool = True
-    encoder_mode: str = "frozen"  # frozen | finetune (when an encoder is given)
+    encoder_mode: str = "finetune"  # finetune (jointly with the policy, the paper) | frozen (when an encoder is given)
     bounds: tuple = (-0.55, 0.25, -0.05, 0.55, 1.05, 0.55)
     extra: dict = field(default_factory=dict)
 
@@ -64,12 +64,8 @@ class MultiviewPolicy(nn.Module):
         self.view_names = sorted(VIEW_ROTATIONS)
         self.view_embed = nn.Embedding(len(self.view_names), D)
         self.task_embed = nn.Embedding(max(1, len(cfg.tasks)), D)
-        self.encoder = encoder
-        if encoder is not None:
-            self.fuse = nn.Linear(encoder.cfg.embed_dim, D)
-            if cfg.encoder_mode == "frozen":
-                for prm in encoder.parameters():
-                    prm.requires_grad_(False)
+        if cfg.encoder_mode not in ("finetune", "frozen"):
+            raise ValueError(f"policy.encoder_mode {cfg.encoder_mode!r}: finetune or frozen")
         self.per_view = nn.ModuleList([Block(D, cfg.heads) for _ in range(cfg.per_view_depth)])
         self.joint = nn.ModuleList([Block(D, cfg.heads) for _ in range(cfg.joint_depth)])
         self.norm = nn.LayerNorm(D)
@@ -79,6 +75,14 @@ class MultiviewPolicy(nn.Module):
         init_weights(self.stem)
         for m in (self.per_view, self.joint, self.heat, self.grip):
             init_weights(m)
+        # the GeoLink branch is built last, so that under one torch seed every shared part of the policy starts
+        # from the same weights with or without it (paired training seeds across conditions)
+        self.encoder = encoder
+        if encoder is not None:
+            self.fuse = nn.Linear(encoder.cfg.embed_dim, D)
+            if cfg.encoder_mode == "frozen":
+                for prm in encoder.parameters():
+                    prm.requires_grad_(False)
 
     def view_index(self, views) -> Tensor:
         return torch.tensor([self.view_names.index(v) for v in views], device=self.view_embed.weight.device)

@@ -21,7 +21,9 @@ import numpy as np
 
 from mov3d.store.atomic import atomic_write_bytes
 
-EVAL_SEED_OFFSET = 1_000_000  # demos use small episode seeds; evaluation episodes never coincide with them
+from mov3d.sim.metaworld import DEMO_SEEDS, EVAL_SEEDS
+
+EVAL_SEED_OFFSET = EVAL_SEEDS[0]  # evaluation episode e resets with seed 1,000,000 + e; demos use [0, 1,000,000)
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -41,7 +43,7 @@ class TaskResult:
     policy: str
     successes: int = 0
     episodes: int = 0
-    steps: list = field(default_factory=list)
+    outcomes: list = field(default_factory=list)  # 1 / 0 per episode, in episode order
     perturbation: str = "none"  # the condition: none, a factor of mov3d.sim.perturb, or all
     applicable: bool = True  # False: the factor has nothing to change in this task (reported as n/a)
 
@@ -182,22 +184,49 @@ def run_open_loop(sim, episode: int, plan: list[tuple[np.ndarray, float]], **con
     return False
 
 
+def check_disjoint(demo_seeds: dict, tasks: list[str], seed: int, first_episode: int, episodes: int, what: str) -> None:
+    """Refuse an evaluation whose episodes include a layout ``what`` was trained on: ``demo_seeds`` maps a task
+    to its demonstrations' [seed, episode seed] pairs; evaluation episode e is (seed, 1,000,000 + e)."""
+    from mov3d.errors import Mov3dError
+
+    lo = EVAL_SEED_OFFSET + first_episode
+    evals = set(range(lo, lo + episodes))
+    for task in tasks:
+        used = {int(e) for s, e in demo_seeds.get(task) or [] if s is not None and int(s) == int(seed)}
+        clash = sorted(used & evals)
+        if clash:
+            raise Mov3dError(
+                f"{task}: evaluation episodes {first_episode}..{first_episode + episodes - 1} of --seed {seed} are the "
+                f"episode seeds {lo:,}..{lo + episodes - 1:,}, and {len(clash)} of them (first {clash[0]:,}) are "
+                f"layouts that {what}; evaluate on unseen layouts (demonstrations use seeds "
+                f"[{DEMO_SEEDS[0]:,}, {DEMO_SEEDS[1]:,}), evaluation [{EVAL_SEEDS[0]:,}, {EVAL_SEEDS[1]:,}): --first-episode 0)")
+
+
 def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank: bool = False, progress=None,
              video: int = 0, video_dir: Path | None = None, perturbation: str = "none",
-             textures: list | None = None) -> list[TaskResult]:
-    """Success per task for ``policy_spec``: a policy run folder / policy.pt, ``expert``, ``noop`` or
-    ``open-loop:DEMOS`` (the average demonstration of each task in DEMOS, executed blind). ``perturbation``:
+             textures: list | None = None, first_episode: int = 0) -> list[TaskResult]:
+    """Success per task for ``policy_spec``: a policy run folder, ``expert``, ``noop`` or ``open-loop:DEMOS``
+    (the average demonstration of each task in DEMOS, executed blind). ``perturbation``:
     ``none`` or one condition of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode; a task it does
-    not apply to gets a result with ``applicable=False`` and no episodes."""
+    not apply to gets a result with ``applicable=False`` and no episodes. Episodes ``first_episode`` ..
+    ``first_episode + episodes - 1`` (reset seeds 1,000,000 + e); a policy (or DEMOS) whose demonstrations
+    include one of those layouts is refused."""
+    from mov3d.demos.format import demo_seeds
     from mov3d.sim.metaworld import MetaWorldTask
     from mov3d.sim.perturb import CLEAN, Perturbation
 
     policy, name = None, policy_spec
     open_loop = policy_spec.startswith("open-loop:")
-    if policy_spec not in ("expert", "noop") and not open_loop:
-        from mov3d.train.finetune import load_policy
+    if open_loop:
+        demos = Path(policy_spec.split(":", 1)[1])
+        check_disjoint(demo_seeds(demos, tasks), tasks, seed, first_episode, episodes,
+                       f"the demonstrations in {demos} contain")
+    elif policy_spec not in ("expert", "noop"):
+        from mov3d.policy.io import load_policy
 
         policy = load_policy(Path(policy_spec))
+        check_disjoint(policy.meta.get("demos", {}).get("seeds", {}), tasks, seed, first_episode, episodes,
+                       f"the policy {policy_spec} was trained on")
         name = str(policy_spec) + (" (blank images)" if blank else "")
     results = []
     for task in tasks:
@@ -211,8 +240,8 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
             if progress is not None:
                 progress.update(episodes)
             continue
-        plan = mean_keyframe_plan(Path(policy_spec.split(":", 1)[1]), task) if open_loop else None
-        for e in range(episodes):
+        plan = mean_keyframe_plan(demos, task) if open_loop else None
+        for e in range(first_episode, first_episode + episodes):
             if open_loop:
                 ok = run_open_loop(sim, e, plan)
             elif policy_spec == "expert":
@@ -224,13 +253,14 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
                     from mov3d.errors import Mov3dError
 
                     raise Mov3dError(f"the policy was not trained on {task} (tasks: {', '.join(policy.cfg.tasks)})")
-                frames = [] if e < video else None
+                frames = [] if e - first_episode < video else None
                 ok = run_policy(sim, e, policy, list(policy.cfg.tasks).index(task), blank=blank, frames_out=frames)
                 if frames and video_dir is not None:
                     tag = "" if perturbation == CLEAN else f"-{perturbation}"
                     write_video(video_dir / f"{task}{tag}-episode{e}.mp4", frames)
             r.successes += int(ok)
             r.episodes += 1
+            r.outcomes.append(int(ok))
             if progress is not None:
                 progress.update(1)
         sim.close()

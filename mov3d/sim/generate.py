@@ -25,6 +25,7 @@ log = logging.getLogger(__name__)
 NEAR, FAR = 0.01, 5.0
 SETTLE_STEPS = 20  # expert steps recorded past the first success (the last keyframe)
 MAX_ATTEMPTS = 20  # expert rollouts tried per episode before a task is given up
+SEEDS_PER_EPISODE = 1000  # episode k tries the seeds 1000 k + attempt
 DESCRIPTIONS = {
     "reach-v3": "reach the magenta goal", "button-press-v3": "press the button",
     "drawer-open-v3": "open the drawer", "pick-place-v3": "put the puck on the magenta goal",
@@ -75,8 +76,13 @@ class GenerateSummary:
 
 def generate_demos(tasks: list[str], episodes: int, out: Path, seed: int = 0, cameras=None, size: int = 224,
                    progress=None) -> GenerateSummary:
-    from mov3d.sim.metaworld import DEFAULT_CAMERAS, MetaWorldTask
+    from mov3d.sim.metaworld import DEFAULT_CAMERAS, DEMO_SEEDS, MetaWorldTask
 
+    if episodes > (DEMO_SEEDS[1] - DEMO_SEEDS[0]) // SEEDS_PER_EPISODE:
+        from mov3d.errors import Mov3dError
+
+        raise Mov3dError(f"--episodes {episodes}: at most {(DEMO_SEEDS[1] - DEMO_SEEDS[0]) // SEEDS_PER_EPISODE} per task "
+                         f"(demonstration seeds stay in [{DEMO_SEEDS[0]:,}, {DEMO_SEEDS[1]:,}), disjoint from evaluation's)")
     s = GenerateSummary()
     if progress is not None:
         progress.set_total(len(tasks) * episodes)
@@ -93,7 +99,7 @@ def generate_demos(tasks: list[str], episodes: int, out: Path, seed: int = 0, ca
                 continue
             # deterministic and resumable: episode k tries seeds 1000 k, 1000 k + 1, ... and keeps the first success
             for attempt in range(MAX_ATTEMPTS):
-                episode_seed = 1000 * kept + attempt
+                episode_seed = DEMO_SEEDS[0] + SEEDS_PER_EPISODE * kept + attempt
                 actions, ee, grip, success = rollout_expert(sim, episode_seed)
                 if success is not None:
                     break

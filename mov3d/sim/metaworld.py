@@ -1,7 +1,15 @@
 """Meta-World (MuJoCo) as mov3d's runnable manipulation benchmark: seeded episodes, calibrated RGB-D cameras.
 
-- Episodes: ``MetaWorldTask(name, seed)``; episode ``i`` uses Meta-World's ``MT1`` task ``i % 50`` and
-  ``reset(seed=seed * 100003 + i)``, so two policies evaluated with the same seed face the same episodes.
+- Episodes: ``MetaWorldTask(name, seed).reset(episode_seed)``: every episode draws its own layout — object,
+  goal and every other position Meta-World randomises (its ``_random_reset_space``, with its own rejection
+  rules such as "goal at least 15 cm from the object") — from ``numpy.random.default_rng([seed, episode_seed, crc32(task)])``
+  (Meta-World's task randomisation on, ``seeded_rand_vec``, with that generator as the env's ``np_random``),
+  then installed as the task's frozen layout for the actual reset (one vector for object, goal site and hand).
+  Distinct episode seeds give distinct scenes; the same (seed, episode seed) gives the same scene in any
+  process, so two policies evaluated with the same seeds face the same episodes. Meta-World's own
+  ``MT1(...).train_tasks`` (50 pre-drawn layouts, frozen by ``set_task``; ``reset(seed=...)`` ignored) only
+  supply the task's fixed arguments. Seed ranges (``DEMO_SEEDS``, ``EVAL_SEEDS``, ``SCENE_SEEDS``; docs/policy.md):
+  demonstrations ``[0, 1e6)``, evaluation ``[1e6, 2e6)``, pretraining scenes ``[2e6, 3e6)``.
 - Cameras: fixed scene cameras (default ``corner``, ``corner2``, ``topview``) rendered headless with
   ``MUJOCO_GL=egl`` (or ``osmesa``), shadows and reflections off and ``model.vis.quality.offsamples = 0``.
   Per camera: RGB uint8, metric z-depth (float32), intrinsics from ``cam_fovy`` and extrinsics from
@@ -59,6 +67,20 @@ def merge_cloud(frames: list[CameraFrame], bounds=WORKSPACE) -> tuple[np.ndarray
     return frames_to_cloud(camera_dicts(frames), bounds)
 
 
+#: Episode seeds (``reset(episode_seed)``) by purpose, disjoint: [start, stop). docs/policy.md states them.
+DEMO_SEEDS = (0, 1_000_000)  # demonstration episode k tries 1000 k, 1000 k + 1, ... (k < 1000)
+EVAL_SEEDS = (1_000_000, 2_000_000)  # evaluation episode e is 1,000,000 + e
+SCENE_SEEDS = (2_000_000, 3_000_000)  # pretraining scenes (mov3d demos scenes)
+
+
+def layout_rng(task: str, seed: int, episode_seed: int) -> np.random.Generator:
+    """The generator an episode's layout is drawn from: one per (task, seed, episode seed), the same in every
+    process (numpy's SeedSequence of the three integers; the task name enters as its CRC-32)."""
+    import zlib
+
+    return np.random.default_rng([int(seed), int(episode_seed), zlib.crc32(task.encode())])
+
+
 class MetaWorldTask:
     """One Meta-World task with seeded episodes and RGB-D cameras."""
 
@@ -100,14 +122,31 @@ class MetaWorldTask:
         self.perturbation = perturbation.bind(self) if perturbation is not None else None
 
     def reset(self, episode: int) -> np.ndarray:
-        """Start episode ``episode`` (deterministic); returns Meta-World's state vector (for experts only)."""
-        tasks = self._ml1.train_tasks
-        self.env.set_task(tasks[episode % len(tasks)])
-        obs, _ = self.env.reset(seed=self.seed * 100003 + episode)
+        """Start the episode of seed ``episode``: its own seeded layout draw (see the module docstring);
+        returns Meta-World's state vector (for experts only)."""
+        u = self.env.unwrapped
+        if not getattr(u, "_set_task_called", False):
+            self.env.set_task(self._ml1.train_tasks[0])  # the task's fixed arguments; its layout is replaced below
+        # 1. draw: Meta-World's task randomisation on (seeded_rand_vec), from this episode's own generator, with
+        #    the task's own rejection rules (a reset may draw several vectors: it calls reset_model twice)
+        u._freeze_rand_vec = False
+        u.seeded_rand_vec = True
+        u.np_random = layout_rng(self.name, self.seed, episode)
+        self.env.reset()
+        # 2. install the accepted draw as the task's layout and reset with it, so that every part of the reset
+        #    (object, goal site, hand) sees the same vector — as Meta-World's own frozen tasks do
+        u._last_rand_vec = np.array(u._last_rand_vec, copy=True)
+        u._freeze_rand_vec = True
+        obs, _ = self.env.reset()
         if self.perturbation is not None:
             self.perturbation.apply(episode)  # after the layout: colours, sizes, distractors, light, cameras
         self.last_obs = obs
         return obs
+
+    def layout(self) -> np.ndarray:
+        """The current episode's layout fingerprint: goal position, then every object's position (metres)."""
+        u = self.env.unwrapped
+        return np.r_[np.asarray(u._target_pos, np.float64), np.asarray(u._get_pos_objects(), np.float64).ravel()]
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         obs, _, _, _, info = self.env.step(np.asarray(action, np.float32))

@@ -29,7 +29,7 @@ from mov3d.store.atomic import atomic_write_bytes, npz_bytes
 
 log = logging.getLogger(__name__)
 
-SCENE_SEED_OFFSET = 2_000_000  # demos use seeds < 1e6 (1000 k + attempt), evaluation 1e6 + e
+SCENE_SEED_OFFSET = 2_000_000  # = sim.metaworld.SCENE_SEEDS[0]: demos use seeds < 1e6 (1000 k + attempt), evaluation 1e6 + e
 MAX_EXPERT_STEPS = 150  # the random stopping step is drawn from [0, MAX_EXPERT_STEPS]
 
 

@@ -8,14 +8,18 @@ policy views (scene mode) and trains heatmap cross-entropy + gripper cross-entro
 cosine). Held-out episodes (``val_episodes`` per task) give offline metrics: translation error of the
 predicted keyframe and gripper accuracy.
 
-    RUN/policy.pt               policy config + weights (encoder included), tasks, provenance
-    RUN/checkpoints/last.pt     + optimiser and step, for --resume
-    RUN/tb/, RUN/metrics.json   losses and offline metrics
+    RUN/policy.safetensors + policy.json   weights (encoder included); config, tasks, provenance and the
+                                           demonstrations' seeds (mov3d.policy.io; nothing is pickled)
+    RUN/checkpoints/last.safetensors       + optimiser and step, for --resume
+    RUN/tb/, RUN/metrics.json              losses, offline metrics, CPU seconds
+
+The encoder is finetuned jointly with the policy (``policy.encoder_mode = "finetune"``, the paper's recipe) at
+``finetune.encoder_lr_mult`` times the policy's learning rate, or kept frozen (``"frozen"``). Keyframe targets
+outside ``policy.bounds`` are refused (RLBench demonstrations need ``--config finetune_rlbench``).
 """
 
 from __future__ import annotations
 
-import io
 import json
 import logging
 import math
@@ -45,14 +49,17 @@ class Sample:
     gripper_open: float
 
 
-def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int) -> tuple[list[str], list[Sample], list[Sample]]:
+def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int,
+                 cameras: list[str] | None = None) -> tuple[list[str], list[Sample], list[Sample]]:
+    """(task names, training samples, held-out samples); refuses keyframe targets outside ``bounds``."""
     from mov3d.demos.format import iter_episodes
 
     by_task: dict[str, list] = {}
-    for ep in iter_episodes(demos, tasks):  # other tasks' folders are skipped unread
+    for ep in iter_episodes(demos, tasks, cameras=cameras or None):  # other tasks' folders are skipped unread
         by_task.setdefault(ep.task, []).append(ep)
     if not by_task:
         raise Mov3dError(f"no episodes under {demos} (expected <task>/all_variations/episodes/episodeN)")
+    check_targets_in_bounds(by_task, bounds)
     names = sorted(by_task)
     train, val = [], []
     for ti, name in enumerate(names):
@@ -65,6 +72,23 @@ def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int
                 s = Sample(ti, xyz, rgb, np.asarray(ep.frames[b].gripper_pose[:3], float), float(ep.frames[b].gripper_open))
                 (val if k >= len(eps) - n_val else train).append(s)
     return names, train, val
+
+
+def check_targets_in_bounds(by_task: dict[str, list], bounds, tol: float = 1e-3) -> None:
+    """Every keyframe target must lie in the policy's workspace (its heatmaps cannot point outside it)."""
+    from mov3d.demos.format import target_extent
+
+    b = np.asarray(bounds, np.float64).reshape(2, 3)
+    for task, eps in by_task.items():
+        pts = np.array([ep.frames[k].gripper_pose[:3] for ep in eps for k in ep.keyframes], np.float64).reshape(-1, 3)
+        out = ~((pts >= b[0] - tol) & (pts <= b[1] + tol)).all(axis=1)
+        if out.any():
+            lo, hi = target_extent(eps)[task]
+            span = ", ".join(f"{a} {lo[i]:.2f}..{hi[i]:.2f}" for i, a in enumerate("xyz"))
+            box = ", ".join(f"{a} {b[0, i]:.2f}..{b[1, i]:.2f}" for i, a in enumerate("xyz"))
+            raise Mov3dError(f"{task}: {int(out.sum())} of {len(pts)} keyframe targets lie outside the policy's bounds "
+                             f"({box} m; targets span {span} m): the policy could never reach them. For RLBench "
+                             f"demonstrations use --config finetune_rlbench (RVT's scene bounds), or set policy.bounds")
 
 
 def lr_at(step: int, total: int, warmup: int, base: float) -> float:
@@ -91,9 +115,23 @@ def make_batch(samples: list[Sample], idx, cfg: PolicyConfig, rng, aug: dict | N
 
 
 def build_encoder(spec: str | None, recipe: dict):
-    """``spec``: a path to encoder.safetensors, ``scratch`` (random init, the recipe's encoder config), or ``none``."""
+    """``spec``: a path to encoder.safetensors; ``scratch`` (random init, the architecture of the recipe's
+    ``finetune.scratch_encoder_recipe``); ``scratch:RUN/encoder.safetensors`` (random init, that encoder's
+    architecture: "GeoLink from scratch" beside the pretrained one); or ``none`` (RVT alone)."""
     if spec in (None, "none", ""):
         return None, {"kind": "none"}
+    if spec.startswith("scratch:"):
+        from mov3d.models.geolink import GeoLinkConfig
+        from mov3d.models.io import Encoder
+
+        p = Path(spec.split(":", 1)[1])
+        if not p.with_suffix(".json").exists():
+            raise Mov3dError(f"--encoder {spec}: no {p.with_suffix('.json')} (give scratch:RUN/encoder.safetensors)")
+        meta = json.loads(p.with_suffix(".json").read_text())
+        cfg = GeoLinkConfig.from_dict(meta["config"])
+        cfg.views = tuple(meta.get("view_names", cfg.views))
+        torch.manual_seed(int(recipe["finetune"]["seed"]) + 17)
+        return Encoder(cfg), {"kind": "scratch", "architecture_of": str(p)}
     if spec == "scratch":
         from mov3d.config import load_recipe
         from mov3d.models.io import Encoder
@@ -128,30 +166,44 @@ def policy_config(recipe: dict, tasks: list[str]) -> PolicyConfig:
                         bounds=tuple(p["bounds"]))
 
 
+def param_groups(model: MultiviewPolicy, lr: float, encoder_lr_mult: float) -> list[dict]:
+    """The policy's trainable parameters at ``lr``; the encoder's (when finetuned) at ``lr * encoder_lr_mult``.
+    Each group carries its ``lr_mult``; the schedule sets ``lr = lr_at(step) * lr_mult``."""
+    enc = {id(p) for p in model.encoder.parameters()} if model.encoder is not None else set()
+    own = [p for p in model.parameters() if p.requires_grad and id(p) not in enc]
+    groups = [{"params": own, "lr": lr, "lr_mult": 1.0, "name": "policy"}]
+    enc_params = [p for p in model.encoder.parameters() if p.requires_grad] if model.encoder is not None else []
+    if enc_params:
+        groups.append({"params": enc_params, "lr": lr * encoder_lr_mult, "lr_mult": float(encoder_lr_mult),
+                       "name": "encoder"})
+    return groups
+
+
 def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resume: bool = False, progress=None,
                  max_steps: int | None = None) -> FinetuneSummary:
+    from mov3d.demos.format import demo_seeds
+    from mov3d.policy.io import read_checkpoint, save_policy, write_checkpoint
+
     fc = recipe["finetune"]
     out = Path(out)
-    tasks, train, val = load_samples(Path(demos), fc["tasks"] or None, recipe["policy"]["bounds"], int(fc["val_episodes"]))
+    tasks, train, val = load_samples(Path(demos), fc["tasks"] or None, recipe["policy"]["bounds"],
+                                     int(fc["val_episodes"]), list(fc["cameras"]))
     if not train:
         raise Mov3dError("no training samples: every episode was held out (lower finetune.val_episodes)")
+    demos_info = {"path": str(demos), "seeds": demo_seeds(Path(demos), tasks)}  # every episode, held-out ones too
     cfg = policy_config(recipe, tasks)
     enc, enc_info = build_encoder(encoder, recipe)
     torch.manual_seed(int(fc["seed"]))
     model = MultiviewPolicy(cfg, enc)
-    params = [p for p in model.parameters() if p.requires_grad]
-    opt = Lamb(params, lr=float(fc["lr"]), weight_decay=float(fc["weight_decay"]))
+    enc_info["mode"] = cfg.encoder_mode if enc is not None else None
+    groups = param_groups(model, float(fc["lr"]), float(fc["encoder_lr_mult"]))
+    params = [p for g in groups for p in g["params"]]
+    opt = Lamb(groups, lr=float(fc["lr"]), weight_decay=float(fc["weight_decay"]))
     total = int(max_steps or fc["steps"])
     warmup = int(fc["warmup_steps"])
     step = 0
-    ckpt = out / "checkpoints" / "last.pt"
     if resume:
-        if not ckpt.exists():
-            raise Mov3dError(f"--resume: no checkpoint at {ckpt}")
-        st = torch.load(ckpt, weights_only=False)
-        model.load_state_dict(st["model"])
-        opt.load_state_dict(st["optimizer"])
-        step = int(st["step"])
+        step = int(read_checkpoint(out, model, opt)["step"])
     out.mkdir(parents=True, exist_ok=True)
     from torch.utils.tensorboard import SummaryWriter
 
@@ -168,8 +220,9 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
         rng = np.random.default_rng([int(fc["seed"]), step])
         idx = rng.choice(len(train), size=min(batch, len(train)), replace=len(train) < batch)
         rgb, dep, task, tgt, grip, cams = make_batch(train, idx, cfg, rng, aug)
+        base_lr = lr_at(step, total, warmup, float(fc["lr"]))
         for g in opt.param_groups:
-            g["lr"] = lr_at(step, total, warmup, float(fc["lr"]))
+            g["lr"] = base_lr * g["lr_mult"]
         o = model(rgb, dep, task, cfg.views)
         l_t = heatmap_loss(o["heatmap"], heatmap_targets(tgt, cams, cfg.heatmap_size))
         l_g = F.cross_entropy(o["gripper"], grip.long())
@@ -184,14 +237,12 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
         writer.add_scalar("train/loss", lv, step)
         writer.add_scalar("train/translation_ce", float(l_t.detach()), step)
         writer.add_scalar("train/gripper_ce", float(l_g.detach()), step)
-        writer.add_scalar("train/lr", opt.param_groups[0]["lr"], step)
+        writer.add_scalar("train/lr", base_lr, step)
         if progress is not None:
             progress.update(1)
             progress.set_postfix_str(f"loss={lv:.3f}")
         if step % int(fc["ckpt_every"]) == 0 or step == total:
-            buf = io.BytesIO()
-            torch.save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step}, buf)
-            atomic_write_bytes(ckpt, buf.getvalue())
+            write_checkpoint(out, model, opt, step)
     summary.steps = step
     train_time = {"wall_s": round(time.perf_counter() - wall0, 1), "cpu_s": round(time.process_time() - cpu0, 1),
                   "steps": step - summary.start_step, "torch_threads": torch.get_num_threads()}
@@ -199,7 +250,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     for k, v in summary.offline.items():
         writer.add_scalar(f"val/{k}", v, step)
     writer.close()
-    save_policy(out / "policy.pt", model, cfg, enc_info, recipe)
+    save_policy(out, model, enc_info, recipe, demos_info)
     atomic_write_bytes(out / "metrics.json", json.dumps({"steps": step, "offline": summary.offline,
                                                          "train_samples": len(train), "val_samples": len(val),
                                                          "tasks": tasks, "encoder": enc_info,
@@ -221,31 +272,3 @@ def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyCo
         acc.append(float((o["gripper"][0].argmax() == grip[0].long()).item()))
     model.train()
     return {"translation_error_m": float(np.mean(errs)), "gripper_accuracy": float(np.mean(acc)), "samples": len(samples)}
-
-
-def save_policy(path: Path, model: MultiviewPolicy, cfg: PolicyConfig, enc_info: dict, recipe: dict) -> None:
-    buf = io.BytesIO()
-    torch.save({"config": cfg.to_dict(), "state_dict": model.state_dict(), "encoder": enc_info,
-                "encoder_config": model.encoder.cfg.to_dict() if model.encoder is not None else None,
-                "recipe": recipe}, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def load_policy(path: Path) -> MultiviewPolicy:
-    """A trained policy (``RUN/policy.pt`` or the run folder)."""
-    path = Path(path)
-    if path.is_dir():
-        path = path / "policy.pt"
-    if not path.exists():
-        raise Mov3dError(f"no policy at {path}: run `mov3d train finetune` first")
-    st = torch.load(path, weights_only=False)
-    enc = None
-    if st["encoder_config"] is not None:
-        from mov3d.models.geolink import GeoLinkConfig
-        from mov3d.models.io import Encoder
-
-        enc = Encoder(GeoLinkConfig.from_dict(st["encoder_config"]))
-    model = MultiviewPolicy(PolicyConfig.from_dict(st["config"]), enc)
-    model.load_state_dict(st["state_dict"])
-    model.meta = st
-    return model.eval()

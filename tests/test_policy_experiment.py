@@ -1,0 +1,322 @@
+"""The policy experiment made valid: seeded distinct scenes, disjoint demo/eval seeds, joint finetuning, paired
+initialisation, safetensors policies and checkpoints, RLBench bounds, and the results tables."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from mov3d.config import load_recipe
+from mov3d.demos.format import Episode, Frame, write_episode
+from mov3d.errors import Mov3dError
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# --------------------------------------------------------------------------------------------- scenes
+
+
+def _layouts(task: str, seeds, sim_seed: int = 0) -> np.ndarray:
+    from mov3d.sim.metaworld import MetaWorldTask
+
+    sim = MetaWorldTask(task, sim_seed)
+    out = []
+    for s in seeds:
+        sim.reset(s)
+        out.append(sim.layout())
+    sim.close()
+    return np.array(out)
+
+
+def _demo_seeds(n: int) -> list[int]:
+    from mov3d.sim.generate import SEEDS_PER_EPISODE
+    from mov3d.sim.metaworld import DEMO_SEEDS
+
+    return [DEMO_SEEDS[0] + SEEDS_PER_EPISODE * k for k in range(n)]  # each episode's first attempt
+
+
+def _min_pairwise(a: np.ndarray, b: np.ndarray | None = None) -> float:
+    d = np.linalg.norm(a[:, None] - (a if b is None else b)[None], axis=-1)
+    if b is None:
+        d = d[~np.eye(len(a), dtype=bool)]
+    return float(d.min())
+
+
+@pytest.mark.parametrize("task", ["reach-v3", "pick-place-v3"])
+def test_demo_layouts_are_pairwise_distinct_and_no_eval_layout_is_a_demo_layout(task):
+    from mov3d.sim.evaluate import EVAL_SEED_OFFSET
+
+    demos = _layouts(task, _demo_seeds(20))  # [20, goal xyz + object xyz...]
+    evals = _layouts(task, [EVAL_SEED_OFFSET + e for e in range(25)])
+    goal, obj = demos[:, :3], demos[:, 3:6]
+    assert _min_pairwise(goal) > 1e-3 and _min_pairwise(obj) > 1e-3  # 20 distinct goals and object positions
+    assert _min_pairwise(evals) > 1e-3
+    assert _min_pairwise(evals, demos) > 1e-3  # no evaluation layout equals a demonstration layout
+
+
+def test_the_same_seed_gives_the_same_layout_in_a_new_process():
+    code = ("import json; from mov3d.sim.metaworld import MetaWorldTask; s = MetaWorldTask('pick-place-v3', 0); "
+            "out = []\nfor e in (1000, 1000003, 7):\n    s.reset(e); out.append(s.layout().tolist())\n"
+            "print(json.dumps(out))")
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         env={**__import__("os").environ, "PYTHONPATH": str(ROOT)})
+    assert res.returncode == 0, res.stderr
+    other = np.array(json.loads(res.stdout.strip().splitlines()[-1]))
+    here = _layouts("pick-place-v3", [1000, 1000003, 7])
+    np.testing.assert_array_equal(here, other)
+    assert _min_pairwise(here) > 1e-3
+
+
+def _synthetic_episode(folder: Path, task: str, targets, seed=None, episode_seed=None, cameras=("top",), size=32):
+    """A demonstration folder without a simulator: one downward camera seeing a textured plane at z = 0.1 of
+    Meta-World's table; gripper keyframes at ``targets``."""
+    rng = np.random.default_rng(abs(hash((task, episode_seed))) % 2**32)
+    f = size / 2
+    cams = {}
+    for c in cameras:
+        E = np.eye(4)
+        E[:3, 3] = [0.0, 0.65, 1.0]  # cam -> world, looking along -z
+        cams[c] = {"rgb": rng.integers(0, 255, (size, size, 3), dtype=np.uint8),
+                   "depth": np.full((size, size), 0.9, np.float32), "intrinsics": np.array([[f, 0, f], [0, f, f], [0, 0, 1.0]]),
+                   "extrinsics": E, "near": 0.01, "far": 5.0}
+    frames = [Frame(cams, np.r_[0.0, 0.6, 0.2, 0, 0, 0, 1.0], 1.0, -1)]
+    frames += [Frame(cams, np.r_[t, 0, 0, 0, 1.0], float(i % 2), 10 * (i + 1)) for i, t in enumerate(targets)]
+    meta = {"sim": "synthetic"}
+    if seed is not None:
+        meta.update(seed=seed, episode_seed=episode_seed)
+    write_episode(folder, Episode(task, frames, list(range(1, len(frames))), task, meta))
+
+
+def _synthetic_demos(root: Path, tasks=("reach-v3",), episodes=3) -> Path:
+    from mov3d.sim.generate import episode_dir
+
+    for task in tasks:
+        for k, s in enumerate(_demo_seeds(episodes)):
+            tg = [[0.05 * k, 0.7, 0.1], [-0.05 * k, 0.8, 0.2]]
+            _synthetic_episode(episode_dir(root, task, k), task, tg, seed=0, episode_seed=s)
+    return root
+
+
+def test_eval_refuses_an_episode_range_that_overlaps_the_demonstrations(tmp_path):
+    from mov3d.sim.evaluate import EVAL_SEED_OFFSET, check_disjoint, evaluate
+
+    demos = _synthetic_demos(tmp_path / "demos")
+    seeds = {"reach-v3": [[0, 1000], [0, EVAL_SEED_OFFSET + 3]]}
+    check_disjoint(seeds, ["reach-v3"], 0, 0, 3, "P saw")  # episodes 0..2: disjoint
+    check_disjoint(seeds, ["reach-v3"], 1, 0, 25, "P saw")  # another sim seed: other layouts
+    with pytest.raises(Mov3dError, match=r"reach-v3: evaluation episodes 0\.\.24 .* 1 of them \(first 1,000,003\) are layouts that P saw"):
+        check_disjoint(seeds, ["reach-v3"], 0, 0, 25, "P saw")
+    with pytest.raises(Mov3dError, match="layouts that the demonstrations in .* contain"):
+        evaluate(f"open-loop:{demos}", ["reach-v3"], 2, 0, first_episode=1000 - EVAL_SEED_OFFSET)
+
+
+# ------------------------------------------------------------------------------- finetune and artefacts
+
+
+def _tiny_recipe(**sets) -> dict:
+    over = ["policy.img_size=112", "policy.dim=32", "policy.heads=2", "policy.per_view_depth=1",
+            "policy.joint_depth=1", "finetune.batch_size=2", "finetune.warmup_steps=1", "finetune.ckpt_every=2",
+            "finetune.val_episodes=1", "finetune.augment=true"]
+    over += [f"{k}={v}" for k, v in sets.items()]
+    return load_recipe("finetune_tiny", over)
+
+
+def test_joint_finetuning_is_the_default_and_moves_the_encoder_at_its_own_rate(tmp_path):
+    from mov3d.policy.io import load_policy
+    from mov3d.train.finetune import build_encoder, run_finetune
+
+    demos = _synthetic_demos(tmp_path / "demos")
+    assert load_recipe("finetune_metaworld")["policy"]["encoder_mode"] == "finetune"
+    rec = _tiny_recipe(**{"finetune.encoder_lr_mult": 0.5})
+    before = {k: v.clone() for k, v in build_encoder("scratch", rec)[0].state_dict().items()}
+    run_finetune(demos, tmp_path / "joint", rec, "scratch", max_steps=2)
+    after = load_policy(tmp_path / "joint").encoder.state_dict()
+    moved = [k for k in before if not torch.equal(before[k], after[k])]
+    assert len(moved) > len(before) // 2  # the encoder trained jointly with the policy
+    meta = json.loads((tmp_path / "joint" / "policy.json").read_text())
+    assert meta["encoder"]["kind"] == "scratch" and meta["encoder"]["mode"] == "finetune"
+    ck = json.loads(__import__("safetensors").safe_open(str(tmp_path / "joint/checkpoints/last.safetensors"), "pt").metadata()["mov3d"])
+    lrs = {g["name"]: (g["lr"], g["lr_mult"]) for g in ck["param_groups"]}
+    assert lrs["encoder"][1] == 0.5 and math.isclose(lrs["encoder"][0], 0.5 * lrs["policy"][0])
+
+    run_finetune(demos, tmp_path / "frozen", _tiny_recipe(**{"policy.encoder_mode": '"frozen"'}), "scratch", max_steps=2)
+    frozen = load_policy(tmp_path / "frozen").encoder.state_dict()
+    assert all(torch.equal(before[k], frozen[k]) for k in before)
+
+
+def test_shared_policy_weights_start_equal_with_or_without_the_geolink_branch():
+    from mov3d.models.geolink import GeoLinkConfig
+    from mov3d.models.io import Encoder
+    from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig
+
+    cfg = PolicyConfig(dim=32, heads=2, tasks=("a",))
+    torch.manual_seed(3)
+    alone = MultiviewPolicy(cfg)  # RVT alone (--encoder none)
+    enc = Encoder(GeoLinkConfig(img_size=112, embed_dim=32, depth=1, num_heads=2))
+    torch.manual_seed(3)
+    fused = MultiviewPolicy(cfg, enc)
+    shared = alone.state_dict()
+    other = fused.state_dict()
+    assert all(torch.equal(v, other[k]) for k, v in shared.items())  # a training seed pairs the conditions
+    assert any(k.startswith("encoder.") for k in other) and not any(k.startswith("encoder.") for k in shared)
+
+
+def test_policy_and_checkpoints_are_safetensors_json_resume_is_exact_and_old_format_is_refused(tmp_path):
+    from mov3d.policy.io import load_policy
+    from mov3d.train.finetune import run_finetune
+
+    demos = _synthetic_demos(tmp_path / "demos")
+    rec = _tiny_recipe()
+    run_finetune(demos, tmp_path / "a", rec, "none", max_steps=4)
+    run_finetune(demos, tmp_path / "b", rec, "none", max_steps=2)
+    run_finetune(demos, tmp_path / "b", rec, "none", max_steps=4, resume=True)  # optimizer state round trip
+    files = sorted(p.relative_to(tmp_path / "a").as_posix() for p in (tmp_path / "a").rglob("*") if p.is_file()
+                   and "tb" not in p.parts)
+    assert files == ["checkpoints/last.safetensors", "metrics.json", "policy.json", "policy.safetensors"]
+    pa, pb = load_policy(tmp_path / "a"), load_policy(tmp_path / "b" / "policy.safetensors")
+    assert pa.encoder is None and pa.meta["kind"] == "mov3d-policy"
+    for k, v in pa.state_dict().items():
+        assert torch.equal(v, pb.state_dict()[k]), k  # resumed at step 2 == uninterrupted
+    assert pa.meta["demos"]["seeds"] == {"reach-v3": [[0, 0], [0, 1000], [0, 2000]]}  # the layouts it has seen
+
+    old = tmp_path / "old"
+    old.mkdir()
+    torch.save({"state_dict": {}}, old / "policy.pt")
+    for p in (old, old / "policy.pt"):
+        with pytest.raises(Mov3dError, match="old format .*policy.pt.*retrain it"):
+            load_policy(p)
+    (old / "checkpoints").mkdir()
+    torch.save({}, old / "checkpoints" / "last.pt")
+    with pytest.raises(Mov3dError, match="old format"):
+        run_finetune(demos, old, rec, "none", max_steps=2, resume=True)
+
+
+def test_no_pickle_loading_in_the_policy_the_finetune_or_the_simulator():
+    files = [*(ROOT / "mov3d" / "policy").glob("*.py"), ROOT / "mov3d" / "train" / "finetune.py",
+             *(ROOT / "mov3d" / "sim").glob("*.py")]
+    for f in files:
+        text = f.read_text()
+        assert "weights_only=False" not in text and "torch.load(" not in text, f
+    for f in [*(ROOT / "mov3d" / "sim").glob("*.py"), *(ROOT / "mov3d" / "policy").glob("*.py")]:
+        assert "from mov3d.train" not in f.read_text(), f  # eval and the simulator import the policy, not the trainer
+
+
+# ------------------------------------------------------------------------------------------- RLBench
+
+
+def test_targets_outside_the_policy_bounds_are_refused_and_finetune_rlbench_takes_them(tmp_path):
+    from typer.testing import CliRunner
+
+    from mov3d.cli import cli
+    from mov3d.train.finetune import load_samples
+
+    root = tmp_path / "rlbench"
+    cams = ("front", "left_shoulder", "right_shoulder", "wrist", "overhead")
+    for k in range(2):  # RLBench's frame: table top at z ~ 0.75 m, targets z 0.8..1.2
+        _synthetic_episode(root / "open_drawer" / "variation0" / "episodes" / f"episode{k}", "open_drawer",
+                           [[0.2, 0.1 * k, 0.8], [0.25, -0.1, 1.2]], cameras=cams)
+    mw = load_recipe("finetune_metaworld")
+    with pytest.raises(Mov3dError, match=r"open_drawer: 4 of 4 keyframe targets lie outside the policy's bounds .*"
+                                         r"z 0\.80\.\.1\.20 m.*finetune_rlbench"):
+        load_samples(root, None, mw["policy"]["bounds"], 1)
+    rl = load_recipe("finetune_rlbench")
+    assert rl["policy"]["bounds"] == [-0.3, -0.5, 0.6, 0.7, 0.5, 1.6]  # RVT's SCENE_BOUNDS
+    names, train, val = load_samples(root, None, rl["policy"]["bounds"], 1, rl["finetune"]["cameras"])
+    assert names == ["open_drawer"] and len(train) == 2 and len(val) == 2
+    res = CliRunner().invoke(cli, ["demos", "info", str(root)])
+    assert res.exit_code == 0, res.output
+    assert "keyframe targets x 0.20..0.25, y -0.10..0.10, z 0.80..1.20 m" in res.output
+
+
+# ------------------------------------------------------------------------------------------- results
+
+
+def _eval_json(folder: Path, policies: list[tuple[str, int | None, dict]], episodes=25, tasks=("t1", "t2"), seed=0):
+    from mov3d.sim.results import write_results_json
+    from mov3d.sim.evaluate import TaskResult
+
+    idents, results = [], []
+    for cond, s, succ in policies:
+        idents.append({"label": cond if s is None else f"{cond}-s{s}", "condition": cond, "train_seed": s})
+        res = []
+        for t in tasks:
+            r = TaskResult(t, cond, succ[t], episodes, [1] * succ[t] + [0] * (episodes - succ[t]))
+            res.append(r)
+        results.append(res)
+    write_results_json(folder, idents, results, seed, 0, episodes, list(tasks))
+    return folder
+
+
+def test_results_tables_pool_wilson_and_pair_over_seeds_against_a_float64_reference(tmp_path):
+    from scipy import stats
+
+    from mov3d.sim.results import mdd, write_results
+
+    rng = np.random.default_rng(0)
+    a_k = rng.integers(5, 22, (8, 2))
+    b_k = np.clip(a_k - rng.integers(-2, 6, (8, 2)), 0, 25)
+    _eval_json(tmp_path / "A", [("A", s, {"t1": int(a_k[s, 0]), "t2": int(a_k[s, 1])}) for s in range(8)])
+    _eval_json(tmp_path / "B", [("B", s, {"t1": int(b_k[s, 0]), "t2": int(b_k[s, 1])}) for s in range(8)]
+               + [("expert", None, {"t1": 25, "t2": 25})])
+    md, conds = write_results([tmp_path / "A", tmp_path / "B"], tmp_path / "out")
+    text = md.read_text()
+    assert set(conds) == {"A", "B", "expert"}
+    # pooled Wilson interval of A on t1, by the closed form in float64
+    k, n, z = int(a_k[:, 0].sum()), 200, 1.96
+    p = k / n
+    c, h = (p + z * z / (2 * n)) / (1 + z * z / n), z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    assert f"| A | 0, 1, 2, 3, 4, 5, 6, 7 | {100 * p:.0f}% [{100 * (c - h):.0f}, {100 * (c + h):.0f}]" in text
+    # the paired difference of the per-seed task averages: t-interval and p by hand
+    d = (a_k.mean(1) - b_k.mean(1)) / 25.0
+    m, sd = d.mean(), d.std(ddof=1)
+    t = m / (sd / math.sqrt(8))
+    p_ref = 2 * stats.t.sf(abs(t), 7)
+    half = stats.t.ppf(0.975, 7) * sd / math.sqrt(8)
+    paired = [r for r in __import__("csv").DictReader(open(tmp_path / "out" / "paired.csv")) if r["task"] == "average"]
+    assert len(paired) == 1 and paired[0]["a"] == "A" and paired[0]["b"] == "B"
+    assert math.isclose(float(paired[0]["mean"]), m, abs_tol=1e-6) and math.isclose(float(paired[0]["p"]), p_ref, abs_tol=1e-6)
+    assert f"| {100 * m:+.1f} [{100 * (m - half):+.1f}, {100 * (m + half):+.1f}] | {100 * sd:.1f} | {p_ref:.3f} |" in text
+    # the minimal detectable difference has 80 % power: check by simulating paired t-tests
+    for n_seeds, s_d in ((8, sd), (2, 0.177), (3, 0.05)):  # df = 1 is where scipy's noncentral t gives NaN
+        delta = mdd(s_d, n_seeds)
+        sims = np.random.default_rng(1).normal(delta, s_d, (40_000, n_seeds))
+        tt = sims.mean(1) / (sims.std(1, ddof=1) / math.sqrt(n_seeds))
+        assert abs(np.mean(np.abs(tt) > stats.t.ppf(0.975, n_seeds - 1)) - 0.8) < 0.01, n_seeds
+    delta = mdd(sd, 8)
+    assert math.isclose(float(paired[0]["mdd"]), delta, rel_tol=1e-5)
+    rows = list(__import__("csv").DictReader(open(tmp_path / "out" / "results.csv")))
+    assert len(rows) == 8 * 2 * 2 + 2
+
+
+def test_results_refuses_outputs_that_ran_other_episodes_or_repeat_a_seed(tmp_path):
+    from mov3d.sim.results import write_results
+
+    _eval_json(tmp_path / "A", [("A", 0, {"t1": 3, "t2": 4})])
+    _eval_json(tmp_path / "B", [("B", 0, {"t1": 3, "t2": 4})], seed=1)
+    _eval_json(tmp_path / "C", [("A", 0, {"t1": 3, "t2": 4})])
+    with pytest.raises(Mov3dError, match="evaluated other episodes"):
+        write_results([tmp_path / "A", tmp_path / "B"], tmp_path / "out")
+    with pytest.raises(Mov3dError, match="A training seed 0 appears twice"):
+        write_results([tmp_path / "A", tmp_path / "C"], tmp_path / "out")
+
+
+def test_geolink_from_scratch_takes_the_pretrained_encoders_architecture(tmp_path):
+    from mov3d.models.geolink import GeoLinkConfig
+    from mov3d.train.finetune import build_encoder
+
+    cfg = GeoLinkConfig(img_size=224, embed_dim=48, depth=1, num_heads=2)
+    (tmp_path / "encoder.json").write_text(json.dumps({"config": cfg.to_dict(), "view_names": list(cfg.views)}))
+    spec = f"scratch:{tmp_path / 'encoder.safetensors'}"  # the weights file itself is not read
+    enc, info = build_encoder(spec, _tiny_recipe())
+    assert enc.cfg.img_size == 224 and enc.cfg.embed_dim == 48 and enc.grid == 14 and info["kind"] == "scratch"
+    again, _ = build_encoder(spec, _tiny_recipe())
+    other, _ = build_encoder(spec, _tiny_recipe(**{"finetune.seed": 1}))
+    sd, sd2, sd3 = enc.state_dict(), again.state_dict(), other.state_dict()
+    assert all(torch.equal(sd[k], sd2[k]) for k in sd) and not all(torch.equal(sd[k], sd3[k]) for k in sd)
+    with pytest.raises(Mov3dError, match="scratch:RUN/encoder.safetensors"):
+        build_encoder(f"scratch:{tmp_path / 'missing.safetensors'}", _tiny_recipe())
