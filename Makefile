@@ -6,11 +6,11 @@ BIN    := $(VENV)/bin
 WORK   ?= mov3d-work
 # a second `make demo` continues the finished tiny pretraining run instead of refusing to overwrite it
 RESUME  = $(if $(wildcard $(WORK)/runs/pretrain-tiny/checkpoints/last.pt),--resume,)
-FT_RESUME = $(if $(wildcard $(WORK)/runs/finetune-tiny/checkpoints/last.pt),--resume,)
+FT_RESUME = $(if $(wildcard $(WORK)/runs/finetune-tiny/checkpoints/last.safetensors),--resume,)
 DEMO_TASKS = reach-v3,button-press-v3
 
-.PHONY: demo test install clean docs exp-demos exp-corpus-in exp-corpus-out exp-pretrain-geolink \
-        exp-pretrain-mae exp-pretrain-geolink-ood exp-row-a exp-row-b exp-row-b-ood exp-row-c exp-row-de exp-row-f
+.PHONY: demo test install clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt exp-scratch \
+        exp-mae exp-geolink exp-controls exp-blank exp-results exp-all
 
 $(BIN)/.mov3d-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -42,67 +42,73 @@ clean:
 	rm -rf $(WORK)
 
 # ---------------------------------------------------------------------------------------------------------
-# The policy experiment of docs/results.md: one target per row (each resumable; rows depend on their data).
+# The policy experiment of docs/results.md: one target per step, each resumable (rerun after an interruption).
+# Four conditions x EXP_SEEDS paired training seeds (seed s: the same initialisation of the shared policy, batch
+# order and augmentation in every condition), each evaluated on the same EXP_EPISODES seeded episodes per task.
 EXP          ?= $(WORK)/experiment
-EXP_TASKS     = reach-v3,button-press-v3,drawer-open-v3,pick-place-v3
-EXP_SEEDS     = 0 1 2
-EXP_EPISODES  = 25
-EXP_BEST     ?= scratch-s0
-comma        := ,
-empty        :=
-space        := $(empty) $(empty)
-exp_runs      = $(subst $(space),$(comma),$(foreach s,$(EXP_SEEDS),$(EXP)/runs/ft-$(1)-s$(s)))
-exp_resume    = $$(test -f $(1)/checkpoints/last.pt && echo --resume)
+EXP_TASKS    ?= reach-v3,button-press-v3,drawer-open-v3,pick-place-v3
+EXP_SEEDS    ?= 0 1 2 3 4 5 6 7
+EXP_EPISODES ?= 25
+EXP_FT       ?= finetune_metaworld_cpu
+EXP_FT_SET   ?=
+# both encoders at the policy's resolution (224 px, 14 x 14 patches of 16 px), same corpus, same steps
+EXP_PT_SET   ?= --set model.img_size=224 --set model.topk=8
+EXP_BEST     ?= geolink
+exp_resume    = $$(test -f $(1)/checkpoints/last.safetensors && echo --resume)
+exp_pt_resume = $$(test -f $(1)/checkpoints/last.pt && echo --resume)
 
-exp-demos: install
+exp-demos: install  # 20 successful expert episodes per task, each its own seeded layout (seeds < 1,000,000)
 	$(BIN)/mov3d demos generate --sim metaworld --tasks $(EXP_TASKS) --episodes 20 --seed 0 --out $(EXP)/demos
+	$(BIN)/mov3d demos info $(EXP)/demos
 
-exp-corpus-in: install  # in-domain: 500 Meta-World scenes (50 tasks x 10) + the procedural data at n = 32
+exp-corpus: install  # the pretraining corpus: 500 Meta-World scenes (50 tasks x 10) + the procedural data at n = 32
 	$(BIN)/mov3d demos scenes --out $(EXP)/scenes --per-task 10 --seed 0
-	$(BIN)/mov3d ingest toscene --root $(EXP)/scenes --variant vanilla --work $(EXP)/corpus-in
-	$(BIN)/mov3d ingest demo --n 32 --work $(EXP)/corpus-in
-	$(BIN)/mov3d render --work $(EXP)/corpus-in
+	$(BIN)/mov3d ingest toscene --root $(EXP)/scenes --variant vanilla --work $(EXP)/corpus
+	$(BIN)/mov3d ingest demo --n 32 --work $(EXP)/corpus
+	$(BIN)/mov3d render --work $(EXP)/corpus
 
-exp-corpus-out: install  # no Meta-World asset: the procedural data only, at n = 128 (512 clouds)
-	$(BIN)/mov3d ingest demo --n 128 --work $(EXP)/corpus-out
-	$(BIN)/mov3d render --work $(EXP)/corpus-out
-
-# $(1) recipe, $(2) corpus, $(3) run name
+# $(1) recipe, $(2) run name
 define exp_pretrain
-	$(BIN)/mov3d train pretrain --config $(1) --shards $(EXP)/$(2)/shards --out $(EXP)/runs/$(3) \
-	    $(call exp_resume,$(EXP)/runs/$(3))
+	$(BIN)/mov3d train pretrain --config $(1) --shards $(EXP)/corpus/shards --out $(EXP)/runs/$(2) $(EXP_PT_SET) \
+	    $(call exp_pt_resume,$(EXP)/runs/$(2))
 endef
 
 exp-pretrain-geolink: install
-	$(call exp_pretrain,pretrain_metaworld_cpu,corpus-in,pt-geolink-in)
+	$(call exp_pretrain,pretrain_metaworld_cpu,pt-geolink)
 exp-pretrain-mae: install
-	$(call exp_pretrain,pretrain_metaworld_cpu_mae_star,corpus-in,pt-mae-in)
-exp-pretrain-geolink-ood: install
-	$(call exp_pretrain,pretrain_metaworld_cpu,corpus-out,pt-geolink-out)
+	$(call exp_pretrain,pretrain_metaworld_cpu_mae_star,pt-mae)
 
-# $(1) row name, $(2) --encoder: finetune once per training seed at the same budget, then evaluate every seed
-define exp_row
-	for s in $(EXP_SEEDS); do r=$(EXP)/runs/ft-$(1)-s$$s; \
-	  $(BIN)/mov3d train finetune --config finetune_metaworld_cpu --demos $(EXP)/demos --encoder $(2) --out $$r \
-	      --set finetune.seed=$$s $(call exp_resume,$$r) || exit 1; done
+# $(1) condition, $(2) --encoder: one finetune per training seed at the same budget, then evaluate every seed
+define exp_condition
+	for s in $(EXP_SEEDS); do r=$(EXP)/runs/$(1)-s$$s; \
+	  $(BIN)/mov3d train finetune --config $(EXP_FT) --demos $(EXP)/demos --encoder $(2) --out $$r \
+	      --set finetune.seed=$$s $(EXP_FT_SET) $(call exp_resume,$$r) || exit 1; done
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines \
 	    --policy $(call exp_runs,$(1)) --out $(EXP)/eval/$(1)
 endef
+comma        := ,
+empty        :=
+space        := $(empty) $(empty)
+exp_runs      = $(subst $(space),$(comma),$(foreach s,$(EXP_SEEDS),$(EXP)/runs/$(1)-s$(s)))
 
-exp-row-a: install  # (a) a GeoLink encoder at random initialisation (frozen), the policy trained from scratch
-	$(call exp_row,scratch,scratch)
-exp-row-b: install  # (b) GeoLink pretrained in-domain
-	$(call exp_row,geolink-in,$(EXP)/runs/pt-geolink-in/encoder.safetensors)
-exp-row-b-ood: install  # (b') GeoLink pretrained without any Meta-World asset
-	$(call exp_row,geolink-out,$(EXP)/runs/pt-geolink-out/encoder.safetensors)
-exp-row-c: install  # (c) MAE* pretrained in-domain
-	$(call exp_row,mae-in,$(EXP)/runs/pt-mae-in/encoder.safetensors)
-exp-row-de: install  # (d) the scripted expert, (e) no-op and the blind average demonstration, on the same episodes
+exp-rvt: install  # RVT alone: no GeoLink branch (the paper's "RVT" row)
+	$(call exp_condition,rvt,none)
+exp-scratch: install  # GeoLink from scratch: random init (the pretrained encoder's architecture), finetuned jointly
+	$(call exp_condition,scratch,scratch:$(EXP)/runs/pt-geolink/encoder.safetensors)
+exp-mae: install  # MAE*-pretrained, finetuned jointly
+	$(call exp_condition,mae,$(EXP)/runs/pt-mae/encoder.safetensors)
+exp-geolink: install  # GeoLink-pretrained, finetuned jointly
+	$(call exp_condition,geolink,$(EXP)/runs/pt-geolink/encoder.safetensors)
+exp-controls: install  # the scripted expert, no-op and the blind average demonstration, on the same episodes
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 \
-	    --policy expert,noop,open-loop:$(EXP)/demos --no-baselines --out $(EXP)/eval/baselines
-exp-row-f: install  # (f) the best policy fed blank images: EXP_BEST=<row>-s<seed>, e.g. geolink-in-s0
+	    --policy expert,noop,open-loop:$(EXP)/demos --no-baselines --out $(EXP)/eval/controls
+exp-blank: install  # every seed of EXP_BEST fed blank images (must fall to the no-op / blind rate)
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines --blank \
-	    --policy $(EXP)/runs/ft-$(EXP_BEST) --out $(EXP)/eval/blank-$(EXP_BEST)
+	    --policy $(call exp_runs,$(EXP_BEST)) --out $(EXP)/eval/blank
+exp-results: install  # the tables of docs/results.md from every eval output
+	$(BIN)/mov3d results $(EXP)/eval/*/ --out $(EXP)/results
+exp-all: exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt exp-scratch exp-mae exp-geolink \
+         exp-controls exp-blank exp-results
 
 # ---------------------------------------------------------------------------------------------------------
 # Generalisation under perturbation (COLOSSEUM's factors; docs/policy.md "Perturbations", docs/results.md).
@@ -112,7 +118,7 @@ exp-row-f: install  # (f) the best policy fed blank images: EXP_BEST=<row>-s<see
 # Fig. 1b table. Each part is skipped once its results.csv exists (rerun = continue).
 EXP_FACTORS       = mo_color,mo_texture,mo_size,ro_color,ro_texture,table_color,table_texture,light_color,distractor,background_texture,camera_pose
 EXP_PERT_EPISODES = 10
-EXP_PERT_ROWS     = scratch geolink-in geolink-out mae-in
+EXP_PERT_ROWS     = rvt scratch mae geolink
 .PHONY: exp-perturb exp-perturb-expert $(addprefix exp-perturb-,$(EXP_PERT_ROWS))
 
 exp-perturb-expert: install
