@@ -36,7 +36,7 @@ def main() -> None:
     conds = ["none"] + [c for c in parse_conditions(a.conditions) if c != "none"]
     runners = {"expert": lambda sim, e, task: run_expert(sim, e)}
     if a.policy is not None:
-        from mov3d.train.finetune import load_policy
+        from mov3d.policy.io import load_policy
 
         pol = load_policy(a.policy)
         runners[a.policy.name] = lambda sim, e, task: run_policy(sim, e, pol, list(pol.cfg.tasks).index(task))

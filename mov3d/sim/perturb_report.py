@@ -19,7 +19,7 @@ from mov3d.store.atomic import atomic_write_bytes
 def write_perturbation_figure(path: Path, tasks: list[str], conditions: list[str], seed: int, policy=None,
                               textures: list | None = None, episode: int = 0, view_px: int = 112) -> Path:
     """perturbations.png: for episode ``episode`` of each task (columns), the policy's input views (the merged
-    cloud re-rendered into the views of ``policy``'s config — a run folder or policy.pt; None: the default
+    cloud re-rendered into the views of ``policy``'s config — a run folder; None: the default
     ``PolicyConfig``) in the clean scene (first row) and under each condition (rows)."""
     from PIL import Image, ImageDraw
 
@@ -29,7 +29,7 @@ def write_perturbation_figure(path: Path, tasks: list[str], conditions: list[str
     from mov3d.sim.perturb import CLEAN, Perturbation
 
     if policy is not None:
-        from mov3d.train.finetune import load_policy
+        from mov3d.policy.io import load_policy
 
         cfg = load_policy(Path(policy)).cfg
     else:
