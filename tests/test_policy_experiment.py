@@ -320,3 +320,31 @@ def test_geolink_from_scratch_takes_the_pretrained_encoders_architecture(tmp_pat
     assert all(torch.equal(sd[k], sd2[k]) for k in sd) and not all(torch.equal(sd[k], sd3[k]) for k in sd)
     with pytest.raises(Mov3dError, match="scratch:RUN/encoder.safetensors"):
         build_encoder(f"scratch:{tmp_path / 'missing.safetensors'}", _tiny_recipe())
+
+
+def _finetune_recipes() -> list[str]:
+    from mov3d.config import recipe_names
+
+    return [n for n in recipe_names() if n.startswith("finetune")]
+
+
+@pytest.mark.parametrize("name", _finetune_recipes())
+def test_every_finetuning_recipe_runs(tmp_path, name):
+    """Every finetuning recipe trains end to end at a tiny size (more samples drawn than there are: past an
+    epoch's worth), on synthetic demonstrations in its own frame (RLBench's for finetune_rlbench)."""
+    from mov3d.train.finetune import run_finetune
+
+    recipe = load_recipe(name, ["policy.img_size=32", "policy.dim=32", "policy.heads=2", "policy.joint_depth=1",
+                                "policy.heatmap_size=16", "finetune.steps=6", "finetune.batch_size=2",
+                                "finetune.warmup_steps=1", "finetune.val_episodes=1", "finetune.ckpt_every=100"])
+    root = tmp_path / "demos"
+    if name == "finetune_rlbench":
+        cams = tuple(recipe["finetune"]["cameras"])
+        for k in range(3):
+            _synthetic_episode(root / "open_drawer" / "variation0" / "episodes" / f"episode{k}", "open_drawer",
+                               [[0.2, 0.1 * k, 0.8], [0.25, -0.1, 1.2]], cameras=cams)
+    else:
+        _synthetic_demos(root, episodes=3)
+    s = run_finetune(root, tmp_path / "run", recipe, "none")
+    assert s.steps == 6 and all(np.isfinite(v) for _, v in s.losses)
+    assert (tmp_path / "run" / "policy.safetensors").exists()

@@ -199,7 +199,8 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     groups = param_groups(model, float(fc["lr"]), float(fc["encoder_lr_mult"]))
     params = [p for g in groups for p in g["params"]]
     opt = Lamb(groups, lr=float(fc["lr"]), weight_decay=float(fc["weight_decay"]))
-    total = int(max_steps or fc["steps"])
+    total = int(fc["steps"])  # the schedule's length: the recipe's; --max-steps only stops early
+    stop = min(total, int(max_steps)) if max_steps else total
     warmup = int(fc["warmup_steps"])
     step = 0
     if resume:
@@ -211,12 +212,12 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     summary = FinetuneSummary(start_step=step, run_dir=str(out))
     aug = {"translate_frac": float(fc["aug_translate_frac"]), "yaw_deg": float(fc["aug_yaw_deg"])} if fc["augment"] else None
     if progress is not None:
-        progress.set_total(total)
+        progress.set_total(stop)
         progress.update(step)
     batch = int(fc["batch_size"])
     model.train()
     wall0, cpu0 = time.perf_counter(), time.process_time()
-    while step < total:
+    while step < stop:
         rng = np.random.default_rng([int(fc["seed"]), step])
         idx = rng.choice(len(train), size=min(batch, len(train)), replace=len(train) < batch)
         rgb, dep, task, tgt, grip, cams = make_batch(train, idx, cfg, rng, aug)
@@ -241,7 +242,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
         if progress is not None:
             progress.update(1)
             progress.set_postfix_str(f"loss={lv:.3f}")
-        if step % int(fc["ckpt_every"]) == 0 or step == total:
+        if step % int(fc["ckpt_every"]) == 0 or step == stop:
             write_checkpoint(out, model, opt, step)
     summary.steps = step
     train_time = {"wall_s": round(time.perf_counter() - wall0, 1), "cpu_s": round(time.process_time() - cpu0, 1),
