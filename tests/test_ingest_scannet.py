@@ -36,6 +36,7 @@ def test_partitions_equal_counts_no_point_lost_and_alignment_applied(tmp_path, w
     xyz, rgb = _room(10_003, 0)
     align = _rot(0.7, [1.0, -2.0, 0.5])
     write_scannet_scan(tmp_path / "scannet", "scene0001_00", xyz, rgb, alignment=align)
+    recipe["sources"]["scannet"]["points_per_partition"] = 0  # the vertices are the cloud
     s = ingest("scannet", work, recipe, root=tmp_path / "scannet")
     assert s.n_failures == 0 and s.clouds == 4
     rows = sorted(_rows(work), key=lambda r: r["partition"])
@@ -74,6 +75,7 @@ def test_partitions_option_and_missing_alignment(tmp_path, work, recipe):
     xyz, rgb = _room(999, 1)
     write_scannet_scan(tmp_path / "s", "scene0002_00", xyz, rgb, alignment=None)
     recipe["sources"]["scannet"]["partitions"] = 2
+    recipe["sources"]["scannet"]["points_per_partition"] = 0
     s = ingest("scannet", work, recipe, root=tmp_path / "s")
     rows = _rows(work)
     assert s.clouds == 2 and sorted(r["n_points"] for r in rows) == [499, 500]
@@ -97,6 +99,7 @@ def test_rescans_share_group_and_bad_inputs_each_one_failure(tmp_path, work, rec
     write_scannet_scan(root, "scene0202_00", nan_xyz, rgb, alignment=np.eye(4))
     zero = write_scannet_scan(root, "scene0203_00", xyz, rgb, alignment=np.eye(4))
     zero.write_bytes(b"")
+    recipe["sources"]["scannet"]["points_per_partition"] = 0
     s = ingest("scannet", work, recipe, root=root)
     fails = _failures(work)
     by_path = {f["path"].split("/")[1]: f for f in fails}

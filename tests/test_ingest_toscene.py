@@ -44,7 +44,7 @@ def test_variants_labels_nan_and_bad_files(tmp_path, work, recipe):
     keep = np.isfinite(nan_xyz).all(1)
     np.testing.assert_array_equal(c2.xyz, nan_xyz[keep])
     np.testing.assert_array_equal(c2.rgb, rgb[keep])  # float 0..1 colours restored to uint8
-    assert "no labels" in rows["TO_Crowd/test/scene_b.npz"]["warnings"]
+    assert "no_labels" in rows["TO_Crowd/test/scene_b.npz"]["warnings"]
     # same stem in two folders -> two distinct ids
     assert len({r["sample_id"] for r in rows.values()}) == 3
 

@@ -17,7 +17,7 @@ from mov3d.errors import InputError
 from mov3d.store.clouds import Cloud, cloud_relpath, write_cloud
 
 #: Bump when ingest code changes what it writes for the same inputs and parameters (forces re-ingest).
-INGEST_CODE_VERSION = 1
+INGEST_CODE_VERSION = 2
 
 _SAFE_ID = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 

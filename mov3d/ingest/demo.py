@@ -25,9 +25,11 @@ import trimesh
 from PIL import Image
 from plyfile import PlyData, PlyElement
 
+from mov3d.ingest.mesh import srgb_u8_to_linear
 from mov3d.store.atomic import npz_bytes, replace_if_changed
 
 DEMO_LICENSE = "CC0-1.0"
+ROOM_CELL = 0.08  # longest mesh edge of a demo room (m): ~80K-150K vertices per scan, as ScanNet's _vh_clean_2 meshes
 PALETTE = np.array([
     [230, 57, 70], [241, 250, 238], [168, 218, 220], [69, 123, 157], [29, 53, 87], [244, 162, 97],
     [42, 157, 143], [233, 196, 106], [231, 111, 81], [131, 56, 236], [58, 134, 255], [255, 190, 11],
@@ -100,7 +102,8 @@ def _object_bytes(i: int, rng: np.random.Generator) -> dict[str, bytes]:
     if kind == 3:
         return {f"{name}.stl": _primitive(rng, 3).export(file_type="stl")}
     m = _primitive(rng, 4)
-    mat = trimesh.visual.material.PBRMaterial(baseColorFactor=np.append(_color(rng), 255).astype(np.uint8))
+    # glTF factors are linear light: write the palette's sRGB colour as the linear factor that displays it
+    mat = trimesh.visual.material.PBRMaterial(baseColorFactor=np.append(srgb_u8_to_linear(_color(rng)), 1.0))
     m.visual = trimesh.visual.TextureVisuals(material=mat)
     return {f"{name}.glb": m.export(file_type="glb")}
 
@@ -140,14 +143,14 @@ def _tabletop_bytes(rng: np.random.Generator, crowd: bool) -> bytes:
     return npz_bytes(xyz=xyz, color=rgb, semantic_label=sem, instance_label=ins)
 
 
-def _room(rng: np.random.Generator) -> trimesh.Trimesh:
+def _room(rng: np.random.Generator, cell: float = ROOM_CELL) -> trimesh.Trimesh:
     """A room-like mesh: floor, four walls and some furniture blocks, vertex-coloured per part."""
     L, W, H = rng.uniform(4, 7), rng.uniform(3, 5), 2.5
     pieces = []
     def add(extents, center, color):
         b = trimesh.creation.box(extents=extents)
         b.apply_translation(center)
-        b = b.subdivide_to_size(0.05)  # dense enough to look like a scan at 224 px
+        b = b.subdivide_to_size(cell)  # edges <= cell: ScanNet-like vertex density
         pieces.append((b, color))
     add([L, W, 0.05], [L / 2, W / 2, -0.025], np.array([150, 120, 90], np.uint8))
     wall = np.array([220, 220, 210], np.uint8)

@@ -9,8 +9,11 @@
 - Sampling: ``points`` points, area-weighted over the flattened scene, colour from texture, vertex
   colours, face colours or material colour (``mesh.py``). Point-cloud PLYs are down-sampled straight from a
   memory map, never loaded whole.
-- Up axis: by format (``up_axis`` table in the recipe: glTF y by specification, OBJ/PLY/OFF y as most
-  Objaverse objects, STL z as Thingiverse prints), overridable; converted to z-up and recorded.
+- Up axis: as Objaverse-XL's own renderer imports the file (Blender's importers at their defaults): glTF/GLB
+  y-up (the glTF spec; the importer converts), OBJ y-up (imported with forward -Z, up Y), PLY and STL z-up
+  (imported as they are); the ``up_axis`` table in the recipe. An annotations ``up_axis`` column overrides it
+  per file; ``--up-axis`` forces one for every file. Converted to z-up and recorded (``resolve_up_axis``).
+- Colour: sRGB; glTF factors and COLOR_0 are linear and converted (``mesh.py``).
 - Annotations (optional Parquet/JSON with fileIdentifier, source, license, fileType, sha256, metadata):
   indexed once into SQLite so every worker can look a file up by relative path (``path``/``local_path``
   column), by sha256, or by file stem vs. the last part of fileIdentifier. A file whose sha256 disagrees
@@ -42,7 +45,24 @@ SIDECARS = {
     "hdr", "json", "parquet", "csv", "txt", "md", "sqlite",
 }
 _UNSUPPORTED_EXTENSIONS = ("KHR_draco_mesh_compression", "EXT_meshopt_compression", "KHR_meshopt_compression")
-ANNOTATION_COLUMNS = ("fileIdentifier", "source", "license", "fileType", "sha256", "metadata")
+ANNOTATION_COLUMNS = ("fileIdentifier", "source", "license", "fileType", "sha256", "metadata", "up_axis")
+LINEAR_COLOUR_FORMATS = ("glb", "gltf")  # baseColorFactor and COLOR_0 are linear light by the glTF spec
+UP_AXES = ("x", "y", "z")
+
+
+def resolve_up_axis(ftype: str, params: dict, annotation: dict | None) -> str:
+    """The up axis a file is read with: ``--up-axis`` (``up_axis_override``) forces every file; else the
+    annotation's ``up_axis`` column for this file; else the recipe's per-format default
+    (``[sources.objaverse.up_axis]``, Blender's importer defaults), else y."""
+    forced = params.get("up_axis_override")
+    if forced:
+        return forced
+    ann = str((annotation or {}).get("up_axis") or "").strip().lower()
+    if ann:
+        if ann not in UP_AXES:
+            raise InputError("bad_annotation", f"annotation up_axis {ann!r} is not x, y or z")
+        return ann
+    return params.get("up_axis", {}).get(ftype, "y")
 
 
 def file_type(path: Path) -> str:
@@ -214,7 +234,7 @@ def load_and_sample(path: Path, ftype: str, n: int, seed: int) -> tuple[np.ndarr
     """(xyz, rgb, colour kinds, warnings) for one supported file."""
     import trimesh
 
-    from mov3d.ingest.mesh import cloud_points, flatten, sample_meshes
+    from mov3d.ingest.mesh import cloud_points, flatten, linear_to_srgb_u8, sample_meshes
 
     warnings: list[str] = []
     if ftype in ("glb", "gltf"):
@@ -222,7 +242,7 @@ def load_and_sample(path: Path, ftype: str, n: int, seed: int) -> tuple[np.ndarr
     if ftype == "obj":
         missing = _missing_mtls(path)
         if missing:
-            warnings.append(f"material library missing ({', '.join(missing)}): ingested without texture")
+            warnings.append(f"missing_mtl: material library missing ({', '.join(missing)}): ingested without texture")
     if ftype == "ply":
         pc = _ply_point_cloud(path, n, seed)
         if pc is not None:
@@ -235,10 +255,13 @@ def load_and_sample(path: Path, ftype: str, n: int, seed: int) -> tuple[np.ndarr
     except Exception as e:
         raise InputError("parse_error", f"trimesh cannot read this {ftype}: {type(e).__name__}: {e}") from None
     rng = np.random.default_rng(seed)
+    linear = ftype in LINEAR_COLOUR_FORMATS
     if meshes:
-        xyz, rgb, kinds = sample_meshes(meshes, n, rng)
+        xyz, rgb, kinds = sample_meshes(meshes, n, rng, linear=linear)
     elif clouds:
         xyz, rgb, kinds = cloud_points(clouds, n, rng)
+        if linear:
+            rgb = linear_to_srgb_u8(rgb)
     else:
         raise InputError("empty", f"{ftype} holds no triangles or points")
     return xyz, rgb, kinds, warnings
@@ -268,12 +291,12 @@ def process(task: Task) -> ItemResult:
         return base
 
     sample_id = f"objaverse-{sha[:24]}"
-    up = params.get("up_axis_override") or params.get("up_axis", {}).get(ftype, "y")
+    up = resolve_up_axis(ftype, params, ann)
     xyz, rgb, kinds, warnings = load_and_sample(path, ftype, int(params["points"]), derive_seed(sample_id, task.params_hash))
     n_src = len(xyz)
     xyz, (rgb,), n_bad = drop_nonfinite(xyz, rgb)
     if n_bad:
-        warnings.append(f"{n_bad} non-finite points dropped")
+        warnings.append(f"nonfinite_dropped: {n_bad} non-finite points dropped")
     row = finish_cloud(task, sample_id, Cloud(to_z_up(xyz, up), rgb), {
         "group_id": sample_id,
         "license": license_,

@@ -2,7 +2,15 @@
 
 Input layout (docs/data-formats.md): ``ROOT[/scans]/sceneSSSS_RR/sceneSSSS_RR_vh_clean_2.ply`` (binary PLY,
 vertex x,y,z float32 + red,green,blue[,alpha] uint8, faces) and ``sceneSSSS_RR.txt`` with an
-``axisAlignment = m00 m01 ... m33`` line (row-major 4x4). The mesh vertices are the cloud.
+``axisAlignment = m00 m01 ... m33`` line (row-major 4x4).
+
+Surface sampling (``points_per_partition`` > 0, the default): the mesh's vertices alone leave holes in a
+224-px view of a room quarter (ScanNet meshes have ~80K-150K vertices per scan), so after alignment the
+*faces* are sampled, area-weighted, ``partitions * points_per_partition`` points with barycentric vertex
+colours (``surface.sample_triangles``), seeded by the scan's id and the parameter hash (deterministic). The
+samples are then partitioned as below, so every partition holds exactly ``points_per_partition`` points.
+``points_per_partition = 0`` keeps the mesh vertices (the cloud is the vertex set); a PLY without faces
+keeps its vertices too, with a ``no_faces`` warning.
 
 Partition rule (the paper cuts each scene into four; no official code exists):
 after alignment, with P = ``partitions`` = ``nx * ny`` (``ny`` the largest divisor of P not above sqrt(P),
@@ -15,6 +23,7 @@ median y instead would leave diagonal rooms with empty quadrants.
 
 from __future__ import annotations
 
+import json
 import math
 import re
 from collections.abc import Iterator
@@ -28,12 +37,12 @@ from mov3d.ingest.common import (
     Task,
     derive_seed,
     downsample_indices,
-    drop_nonfinite,
     finish_cloud,
     fingerprint,
     sha256_file,
 )
 from mov3d.ingest.state import ItemResult
+from mov3d.ingest.surface import sample_triangles
 from mov3d.store.clouds import Cloud
 
 NAME = "scannet"
@@ -71,8 +80,11 @@ def read_alignment(txt: Path) -> np.ndarray | None:
     return None
 
 
-def read_scannet_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """Vertex positions (N,3) float64 and colours (N,3) uint8 of a ScanNet mesh PLY."""
+def read_scannet_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vertex positions (N,3) float64, colours (N,3) uint8 and triangles (M,3) int64 of a ScanNet mesh PLY.
+
+    Polygons with more than three corners are fan-triangulated; a PLY without faces gives M = 0.
+    """
     if not path.exists():
         raise InputError("missing_file", f"{path.name} not found in the scene folder")
     if path.stat().st_size == 0:
@@ -89,11 +101,26 @@ def read_scannet_ply(path: Path) -> tuple[np.ndarray, np.ndarray]:
             rgb = rgb.astype(np.uint8)
         else:
             rgb = np.full((len(xyz), 3), 128, np.uint8)
+        faces = _triangles(ply, len(xyz))
     except InputError:
         raise
     except Exception as e:  # plyfile raises several types for truncated or inconsistent files
         raise InputError("parse_error", f"unreadable PLY: {type(e).__name__}: {e}") from None
-    return xyz, rgb
+    return xyz, rgb, faces
+
+
+def _triangles(ply: PlyData, n_vertices: int) -> np.ndarray:
+    if "face" not in [el.name for el in ply.elements] or ply["face"].count == 0:
+        return np.zeros((0, 3), np.int64)
+    lists = ply["face"].data[ply["face"].data.dtype.names[0]]
+    if lists.dtype != object:  # read with known_list_len: already (M, 3)
+        faces = np.asarray(lists, np.int64).reshape(-1, 3)
+    else:
+        tris = [np.stack([np.full(len(f) - 2, f[0]), f[1:-1], f[2:]], 1) for f in lists if len(f) >= 3]
+        faces = np.concatenate(tris).astype(np.int64) if tris else np.zeros((0, 3), np.int64)
+    if len(faces) and (faces.min() < 0 or faces.max() >= n_vertices):
+        raise InputError("parse_error", "a face refers to a vertex the PLY does not have")
+    return faces
 
 
 def _read_ply(path: Path) -> PlyData:
@@ -140,18 +167,35 @@ def process(task: Task) -> ItemResult:
     space = _SCENE_DIR.match(scene).group(1)
     warnings: list[str] = []
     align = read_alignment(ply.parent / f"{scene}.txt")
-    xyz, rgb = read_scannet_ply(ply)
+    xyz, rgb, faces = read_scannet_ply(ply)
     src_sha = sha256_file(ply)
     if align is None:
-        warnings.append("no axisAlignment: identity used")
+        warnings.append("no_alignment: no axisAlignment, identity used")
         aligned = xyz
     else:
         aligned = xyz @ align[:3, :3].T + align[:3, 3]
-    aligned, (rgb,), n_bad = drop_nonfinite(aligned, rgb)
+    n_vertices = len(aligned)
+    ok = np.isfinite(aligned).all(axis=1)
+    n_bad = int((~ok).sum())
     if n_bad:
-        warnings.append(f"{n_bad} non-finite points dropped")
-    if len(aligned) < task.params["partitions"]:
-        raise InputError("empty", f"{len(aligned)} valid points: too few for {task.params['partitions']} partitions")
+        warnings.append(f"nonfinite_dropped: {n_bad} non-finite points dropped")
+    per_part = int(task.params.get("points_per_partition", 0))
+    partitions = int(task.params["partitions"])
+    if per_part > 0 and len(faces) == 0:
+        warnings.append("no_faces: the PLY has no faces, its vertices are the cloud")
+    if per_part > 0 and len(faces):
+        faces = faces[ok[faces].all(axis=1)]  # triangles touching a non-finite vertex are dropped
+        try:
+            aligned, rgb = sample_triangles(np.where(ok[:, None], aligned, 0.0), faces, rgb, per_part * partitions,
+                                            np.random.default_rng(derive_seed(f"scannet-{scene}", task.params_hash)))
+        except ValueError:
+            raise InputError("empty", "the mesh's faces have no area") from None
+        sampled = "faces"
+    else:
+        aligned, rgb = aligned[ok], rgb[ok]
+        sampled = "vertices"
+    if len(aligned) < partitions:
+        raise InputError("empty", f"{len(aligned)} valid points: too few for {partitions} partitions")
 
     rows = []
     max_points = int(task.params.get("max_points", 0))
@@ -170,6 +214,8 @@ def process(task: Task) -> ItemResult:
             "src_sha256": src_sha,
             "file_type": "ply",
             "n_source_points": n_src,
+            "metadata": json.dumps({"sampled": sampled, "mesh_vertices": n_vertices, "mesh_faces": int(len(faces))},
+                                   sort_keys=True),
             "n_dropped": n_bad if p == 0 else 0,  # counted once per scan
             "up_axis": "z",
             "axis_aligned": align is not None,

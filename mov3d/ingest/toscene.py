@@ -144,9 +144,9 @@ def process(task: Task) -> ItemResult:
     sub = downsample_indices(n_src, int(task.params.get("max_points", 0)), derive_seed(sample_id, task.params_hash))
     if sub is not None:
         cloud = cloud.subset(sub)
-    warnings = [f"{n_bad} non-finite points dropped"] if n_bad else []
+    warnings = [f"nonfinite_dropped: {n_bad} non-finite points dropped"] if n_bad else []
     if not labels:
-        warnings.append("no labels (test split?)")
+        warnings.append("no_labels: no semantic or instance labels (test split?)")
     row = finish_cloud(task, sample_id, cloud, {
         "group_id": sample_id,
         "variant": variant,
