@@ -670,7 +670,7 @@ def stats_cmd(
     s = summarize(wd)
     paths = write_report(wd, s, out or wd.root / "stats", targets)
     if as_json:
-        console.print_json(json.dumps(s.to_dict(targets)))
+        console.print_json(json.dumps({**s.to_dict(targets), **json.loads(paths["summary"].read_text())}))
         return
     t = Table(title=f"clouds in {wd.root}")
     for col in ("source", "variant", "clouds", "points min", "median", "max", "median extent", "target", "missing"):
@@ -700,7 +700,51 @@ def stats_cmd(
         console.print(ft)
     else:
         console.print("no failures")
+    _print_quality(json.loads(paths["summary"].read_text()))
     console.print(f"report: {paths['report']}")
+
+
+def _print_quality(doc: dict) -> None:
+    """stats: warnings by kind and view holes per source (from summary.json)."""
+    from rich.table import Table
+
+    if doc.get("warnings"):
+        wt = Table(title="warnings")
+        for col in ("source", "kind", "clouds", "example"):
+            wt.add_column(col)
+        for w in doc["warnings"]:
+            wt.add_row(w["source"], w["kind"], str(w["count"]), w["example"])
+        console.print(wt)
+    holes = doc.get("holes", {})
+    if holes.get("per_source"):
+        ht = Table(title=f"view holes (worst view per sample; flagged above {holes['threshold']:.0%})")
+        for col in ("source", "samples", "median", "p95", "max", "flagged"):
+            ht.add_column(col, justify="left" if col == "source" else "right")
+        for src, d in holes["per_source"].items():
+            ht.add_row(src, str(d["samples"]), f"{d['median']:.2%}", f"{d['p95']:.2%}", f"{d['max']:.2%}",
+                       str(d["above_threshold"]))
+        console.print(ht)
+        for f in holes["flagged_samples"][:10]:
+            console.print(f"  flagged: {f['sample_id']} {f['view']} {f['hole_fraction']:.2%}")
+
+
+@cli.command("failures")
+@guarded
+def failures_cmd(
+    work: WorkOpt = None,
+    stage: Annotated[Optional[str], typer.Option("--stage", help="Only this stage (ingest, render).", show_default=False)] = None,
+) -> None:
+    """Every failed input, one tab-separated line each: stage, source, path, error type, reason
+    (from manifests/failures.parquet)."""
+    from mov3d.stats.quality import iter_failures
+    from mov3d.store import WorkDir
+
+    wd = WorkDir.at(work)
+    n = 0
+    for row in iter_failures(wd, stage):
+        typer.echo(f"{row['stage']}\t{row['source']}\t{row['path']}\t{row['error_type']}\t{row['message']}")
+        n += 1
+    console.print(f"{n} failures" + (f" at stage {stage}" if stage else ""))
 
 
 @cli.command("verify")

@@ -52,7 +52,7 @@ def source_params(source: str, recipe: dict, work: WorkDir, root: Path | None = 
                 raise Mov3dError(f"annotations file {ann_path} does not exist")
             digest = sha256_file(ann_path)
             params["annotations_sha256"] = digest
-            params["_annotation_index"] = str(build_annotation_index(ann_path, work.state / f"annotations-{digest[:16]}.sqlite"))
+            params["_annotation_index"] = str(build_annotation_index(ann_path, work.state / f"annotations-v2-{digest[:16]}.sqlite"))
         if params["up_axis_override"] not in ("", "x", "y", "z"):
             raise Mov3dError(f"up axis must be x, y or z, not {params['up_axis_override']!r}")
     if source == "toscene" and params["variant"] not in ("auto", "vanilla", "crowd"):

@@ -141,6 +141,24 @@ def finish_cloud(task: Task, sample_id: str, cloud: Cloud, row: dict) -> dict:
     return base
 
 
+def split_warnings(text: str | None) -> list[tuple[str, str]]:
+    """A manifest ``warnings`` cell (``'; '``-joined ``kind: message`` entries) -> [(kind, message)].
+
+    Kinds are snake_case words (``no_alignment``, ``nonfinite_dropped``, ``missing_mtl``, ``no_labels``,
+    ``no_faces``); an entry without one (written by older code) is of kind ``other``."""
+    out = []
+    for entry in (text or "").split("; "):
+        entry = entry.strip()
+        if not entry:
+            continue
+        kind, sep, message = entry.partition(": ")
+        if sep and re.fullmatch(r"[a-z][a-z0-9_]*", kind):
+            out.append((kind, message))
+        else:
+            out.append(("other", entry))
+    return out
+
+
 def failure(task: Task, error_type: str, message: str, stage: str = "ingest") -> dict:
     return {"path": task.relpath, "source": task.source, "stage": stage, "error_type": error_type,
             "message": message}

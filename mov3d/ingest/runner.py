@@ -21,7 +21,7 @@ from pathlib import Path
 
 from mov3d.errors import InputError, Mov3dError
 from mov3d.executor import Executor, LocalExecutor
-from mov3d.ingest.common import Task, failure, params_hash
+from mov3d.ingest.common import Task, failure, params_hash, split_warnings
 from mov3d.ingest.state import IngestState, ItemResult
 from mov3d.store.atomic import clean_temporaries
 from mov3d.store.layout import WorkDir
@@ -55,6 +55,8 @@ class IngestSummary:
     duplicates: int = 0  # inputs whose content another input already provides (whole store)
     failures: Counter = field(default_factory=Counter)  # error_type -> count (this run)
     failure_examples: dict = field(default_factory=dict)  # error_type -> "path: message"
+    warnings: Counter = field(default_factory=Counter)  # warning kind -> clouds with it (this run)
+    warning_examples: dict = field(default_factory=dict)  # kind -> "sample_id: message"
     manifest_rows: int = 0
     manifests_rewritten: bool = False
     seconds: float = 0.0
@@ -133,6 +135,10 @@ def run_ingest(
             summary.clouds += len(result.rows)
             if result.status == "filtered":
                 summary.filtered += 1
+            for row in result.rows:
+                for kind, message in split_warnings(row.get("warnings")):
+                    summary.warnings[kind] += 1
+                    summary.warning_examples.setdefault(kind, f"{row['sample_id']}: {message}")
             for f in result.failures:
                 summary.failures[f["error_type"]] += 1
                 summary.failure_examples.setdefault(f["error_type"], f"{f['path']}: {f['message']}")
@@ -169,10 +175,13 @@ def summary_lines(s: IngestSummary) -> list[str]:
     lines = [
         f"{s.source}: {s.discovered} inputs — {s.processed} processed, {s.skipped} already done, "
         f"{s.filtered} filtered out, {s.duplicates} duplicates; {s.clouds} clouds written; "
-        f"{s.n_failures} failures; {s.manifest_rows} clouds in the manifest ({s.seconds:.1f}s)"
+        f"{s.n_failures} failures; {sum(s.warnings.values())} warnings; {s.manifest_rows} clouds in the manifest "
+        f"({s.seconds:.1f}s)"
     ]
     for etype, n in sorted(s.failures.items()):
         lines.append(f"  {n} × {etype}  e.g. {s.failure_examples[etype]}")
+    for kind, n in sorted(s.warnings.items()):
+        lines.append(f"  warning: {n} × {kind}  e.g. {s.warning_examples[kind]}")
     return lines
 
 

@@ -42,7 +42,7 @@ from mov3d.store.manifest import write_manifest, write_table_manifest
 
 log = logging.getLogger(__name__)
 
-RENDER_CODE_VERSION = 1
+RENDER_CODE_VERSION = 2  # 2: per-view hole_fraction in the sample JSON
 
 SHARDS_SCHEMA = pa.schema([
     ("shard", pa.string()), ("split", pa.string()), ("samples", pa.int64()), ("bytes", pa.int64()),
@@ -217,9 +217,12 @@ def load_checked_cloud(clouds_dir: Path, row: dict):
 def sample_members(row: dict, split: str, cloud, spec: RenderSpec) -> list[tuple[str, bytes]]:
     """The tar members of one sample, in their fixed order."""
     from mov3d.render import render_views
+    from mov3d.render.holes import hole_fraction
 
     out = render_views(cloud.xyz, cloud.rgb, views=spec.views, size=spec.size, radius=spec.radius,
                        margin=spec.margin, background=spec.background)
+    for cam, depth in zip(out.cameras, out.depth):
+        cam["hole_fraction"] = round(hole_fraction(depth), 6)  # empty pixels inside the closed silhouette
     sid = row["sample_id"]
     meta = {"schema_version": SCHEMA_VERSION, "sample_id": sid, "split": split, "manifest": row,
             "render": {**spec.to_dict(), "spec_hash": spec.hash}, "views": out.cameras}

@@ -18,6 +18,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from mov3d.stats.figures import contact_sheet, iter_shard_samples
+from mov3d.stats.quality import quality_dict, quality_html
 from mov3d.stats.summary import BuildSummary
 from mov3d.store.atomic import atomic_write_bytes
 from mov3d.store.layout import WorkDir
@@ -108,6 +109,7 @@ def write_report(work: WorkDir, summary: BuildSummary, out_dir: Path, targets: d
         if t:
             paths["thumbnails"] = t
     doc = summary.to_dict(targets)
+    doc.update(quality_dict(work))
     atomic_write_bytes(out_dir / "summary.json", (json.dumps(doc, indent=2) + "\n").encode())
     paths["summary"] = out_dir / "summary.json"
     atomic_write_bytes(out_dir / "report.html", _html(work, doc, paths).encode())
@@ -135,6 +137,7 @@ def _html(work: WorkDir, doc: dict, paths: dict[str, Path]) -> str:
     parts.append("<h2>Failures</h2>" + (_table(["stage", "type", "count", "example"],
                                                [[f["stage"], f["error_type"], f["count"], f["example"]] for f in doc["failures"]])
                                         if doc["failures"] else "<p>none</p>"))
+    parts.append(quality_html(doc, _table))
     for key, title in (("points_per_cloud", "Points per cloud"), ("bbox_extent", "Bounding-box extent"),
                        ("contact_sheet", "Contact sheet: sampled clouds x views"), ("thumbnails", "Top views per source")):
         if key in paths:
