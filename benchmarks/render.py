@@ -1,8 +1,15 @@
 """Render speed: mov3d's splatting vs the plain vectorised-numpy baseline, in one run; then the full stage.
 
 1. Renderer: a 100,000-point coloured cloud (a noisy sphere surface), 5 views at 224², median ms per cloud
-   for mov3d's ``render_views`` and, in the same process, the baseline (project, argsort by depth, keep the
-   first point per pixel with np.unique), at one pixel per point (radius 0) and at the default radius.
+   for mov3d's ``render_views`` and, in the same process, two baselines at one pixel per point:
+   - ``baseline``: the plain vectorised-numpy z-buffer (project, argsort by depth, keep the first point per
+     pixel with np.unique) -- the ratio the docs quote, at radius 0 and at the default radius 1;
+   - ``combined_key_baseline``, a stronger one: per view one integer sort of the combined key
+     ``pixel << 48 | depth code << 32 | index`` and the heads of its runs (mov3d's algorithm without sharing
+     a sort between mirror views or the axis-aligned column picks).
+   Both baselines are also run on mov3d's own projection (``cameras.project``, each view on its own), and the
+   benchmark asserts their radius-0 images and depth maps are identical to ``render_views``' (it stops with
+   an AssertionError otherwise).
 2. PNG encoding options for one RGB and one 16-bit depth view (what the stage uses is marked).
 3. The render stage end to end (store read + sha check + 5 views + PNG encode + JSON + tar write) on
    ``--clouds`` such clouds, one worker, with a per-phase breakdown, and with ``--workers`` for scaling.
@@ -46,6 +53,65 @@ def baseline(xyz: np.ndarray, rgb: np.ndarray, views=VIEWS, size: int = 224):
     return out
 
 
+def _same_projection_views(xyz: np.ndarray, rgb: np.ndarray, winner, views=VIEWS, size: int = 224):
+    """RGB and depth per view from mov3d's projection of each view on its own, the nearest point per pixel
+    chosen by ``winner(pix, v) -> (pixels, winning point indices)``. Ties in depth code go to the lowest point
+    index, in mirror views to the highest (mov3d's documented rule: docs/cameras.md), so the point order is
+    reversed for those."""
+    from mov3d.render.cameras import MIRRORS, normalise, project
+
+    xyz = np.asarray(xyz, np.float32)
+    xt = np.ascontiguousarray(xyz.T)
+    cube = Cube.around(xt, 0.05)
+    u = normalise(xt, cube, transposed=True)
+    out = []
+    for view in views:
+        col, row, v, inside = project(None, view, cube, size, u)
+        idx = np.arange(len(xyz)) if inside is None else np.flatnonzero(inside)
+        if view in MIRRORS:
+            idx = idx[::-1]
+        pix = (row.astype(np.int64) * size + col)[idx]
+        px, win = winner(pix, v[idx].astype(np.int64))
+        win = idx[win]
+        img = np.zeros((size * size, 3), np.uint8)
+        img[px] = rgb[win]
+        dep = np.zeros(size * size, np.uint16)
+        dep[px] = v[win]
+        out.append((img.reshape(size, size, 3), dep.reshape(size, size)))
+    return out
+
+
+def _argsort_unique(pix, v):
+    order = np.argsort(v, kind="stable")  # nearest first; equal depth codes: lowest index first
+    _, first = np.unique(pix[order], return_index=True)
+    return pix[order][first], order[first]
+
+
+def _combined_key(pix, v):
+    keys = (pix.astype(np.uint64) << np.uint64(48)) | (v.astype(np.uint64) << np.uint64(32)) \
+        | np.arange(len(pix), dtype=np.uint64)
+    keys.sort()
+    p = keys >> np.uint64(48)
+    head = np.concatenate(([True], p[1:] != p[:-1]))
+    return p[head].astype(np.int64), (keys[head] & np.uint64(0xFFFFFFFF)).astype(np.int64)
+
+
+def combined_key_baseline(xyz: np.ndarray, rgb: np.ndarray, views=VIEWS, size: int = 224):
+    """The stronger baseline: one combined-key integer sort per view (no sort shared between mirror views)."""
+    return _same_projection_views(xyz, rgb, _combined_key, views, size)
+
+
+def check_identical_at_radius_0(xyz: np.ndarray, rgb: np.ndarray) -> None:
+    """Both baselines, on mov3d's projection, give render_views' radius-0 images and depths exactly."""
+    ours = render_views(xyz, rgb, radius=0)
+    for name, winner in (("baseline (argsort + unique)", _argsort_unique), ("combined-key baseline", _combined_key)):
+        ref = _same_projection_views(xyz, rgb, winner)
+        for i, v in enumerate(VIEWS):
+            assert np.array_equal(ours.rgb[i], ref[i][0]), f"{name}: {v} RGB differs from render_views at radius 0"
+            assert np.array_equal(ours.depth[i], ref[i][1]), f"{name}: {v} depth differs from render_views at radius 0"
+    print("   identical at radius 0: render_views == baseline == combined-key baseline (RGB and depth, 5 views)")
+
+
 def cloud(n: int = 100_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     p = rng.normal(size=(n, 3))
@@ -68,10 +134,13 @@ def median_ms(f, repeat: int) -> float:
 def bench_renderer(repeat: int) -> None:
     xyz, rgb = cloud()
     print("1. renderer: 100,000 points, 5 views, 224 px (median of %d)" % repeat)
+    check_identical_at_radius_0(xyz, rgb)
     base = median_ms(lambda: baseline(xyz, rgb), repeat)
+    strong = median_ms(lambda: combined_key_baseline(xyz, rgb), repeat)
     for radius, label in ((0, "one pixel per point"), (1, "default radius 1")):
         ours = median_ms(lambda: render_views(xyz, rgb, radius=radius), repeat)
-        print(f"   {label:<20} baseline {base:7.1f} ms   mov3d {ours:6.1f} ms   ratio {base / ours:.1f}x")
+        print(f"   {label:<20} baseline {base:7.1f} ms   mov3d {ours:6.1f} ms   ratio {base / ours:.1f}x   "
+              f"| combined-key baseline {strong:6.1f} ms   ratio {strong / ours:.1f}x")
 
 
 def bench_png(repeat: int) -> None:

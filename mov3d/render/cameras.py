@@ -168,10 +168,17 @@ def project(xyz: np.ndarray, name: str, cube: Cube, size: int, u: np.ndarray | N
     """(col, row, quantised depth uint16 1..65535, inside mask) of points ``xyz`` (N,3) in view ``name``.
 
     ``u`` (the cloud's ``normalise`` output) may be passed to share that work between views.
-    Depth code: ``v = 1 + floor(d * 65534 + 1/2)`` with ``d = (1 - q_z) / 2``.
+    Depth code: ``v = 1 + floor(d * 65534 + 1/2)`` with ``d = (1 - q_z) / 2``. A mirror view (``MIRRORS``:
+    back, right, bottom) takes its primary's pixel and code: column ``S - 1 - col``, ``v = 65536 - v_primary``
+    (they differ from projecting it on its own only for points exactly on a pixel or rounding boundary).
     """
     u = normalise(xyz, cube) if u is None else u
     half = np.float32(size / 2.0)
+    if name in MIRRORS and MIRRORS[name] in AXIS_ALIGNED:
+        # a mirror view is defined from its primary's quantisation (the renderer's shared sort relies on it):
+        # same row, column S - 1 - col, depth code 65536 - v, i.e. d_mirror = 1 - d_primary in code space
+        col, row, v, inside = project(None, MIRRORS[name], cube, size, u)
+        return (size - 1) - col, row, (DEPTH_LEVELS + 2 - v.astype(np.int32)).astype(np.uint16), inside
     if name in AXIS_ALIGNED:  # q_k = sign_k * u[axis_k]: no matrix product; all points inside (|u| <= 1)
         (ax, ay, az), (sx, sy, sz) = AXIS_ALIGNED[name]
         col = (u[ax] * np.float32(sx * half) + half).astype(np.int32)

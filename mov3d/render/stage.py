@@ -38,7 +38,7 @@ from mov3d.executor import Executor, LocalExecutor, report_progress
 from mov3d.store.atomic import atomic_write_bytes, clean_temporaries
 from mov3d.store.failures import merge_failures, write_stage_failures
 from mov3d.store.layout import WorkDir
-from mov3d.store.manifest import write_manifest, write_table_manifest
+from mov3d.store.manifest import write_manifest
 
 log = logging.getLogger(__name__)
 
@@ -85,7 +85,7 @@ class ShardTask:
     shards_dir: str
     spec: RenderSpec
     content_hash: str
-    indices: tuple = ()  # row numbers in clouds.parquet
+    indices: tuple = ()  # (shard number in the plan,): ShardPlan.rows reads the shard's rows back
 
 
 @dataclass
@@ -143,29 +143,97 @@ def assign_splits(sample_ids: list[str], group_ids: list[str], n_val: int) -> di
     return split
 
 
-def plan_shards(work: WorkDir, spec: RenderSpec, n_val: int, shard_size: int) -> tuple[list[ShardTask], pa.Table]:
-    """The shard plan (tasks without their rows) and the manifest table the rows come from.
+PLAN_BATCH = 4096  # manifest rows read (and plan rows written) at a time: bounds the driver's memory
 
-    Only three columns are read as Python values to plan; a task's rows are taken from the (columnar, compact)
-    table when it is submitted, so the driver's memory does not grow with a list of every row.
+
+class ShardPlan:
+    """The shard plan, held on disk (``WORK/state/render-plan.sqlite``, rebuilt by every run), never in memory.
+
+    Built in bounded batches from ``clouds.parquet``: per cloud its manifest row (JSON), sha256(sample_id) and
+    sha256(group_id or sample_id). Then (the same rule as ``assign_splits``) whole groups in sha256(group_id)
+    order join ``val`` until it holds ``min(val, max(1, clouds // 10))`` clouds; each split is ordered by
+    sha256(sample_id) and cut into shards of ``shard_size``. Only the task list (one entry per shard) is kept
+    in memory; a shard's rows are read back when it is submitted (``rows``).
     """
-    if not work.clouds_manifest.exists():
-        raise Mov3dError(f"no {work.clouds_manifest}: run `mov3d ingest ...` first (or pass --work)")
-    if shard_size < 1:
-        raise Mov3dError("--shard-size must be at least 1")
-    table = pq.read_table(work.clouds_manifest)
-    ids = table.column("sample_id").to_pylist()
-    shas = table.column("cloud_sha256").to_pylist()
-    split = assign_splits(ids, table.column("group_id").to_pylist(), n_val)
-    tasks = []
-    for name in ("train", "val"):
-        part = sorted((i for i in range(len(ids)) if split[ids[i]] == name), key=lambda i: _h(ids[i]))
-        for k in range(0, len(part), shard_size):
-            chunk = part[k:k + shard_size]
-            content = _h("\n".join(f"{ids[i]}:{shas[i]}" for i in chunk))
-            tasks.append(ShardTask(f"{name}-{k // shard_size:06d}", name, None, str(work.clouds), str(work.shards),
-                                   spec, content, tuple(chunk)))
-    return tasks, table
+
+    def __init__(self, work: WorkDir, spec: RenderSpec, n_val: int, shard_size: int):
+        import sqlite3
+
+        if not work.clouds_manifest.exists():
+            raise Mov3dError(f"no {work.clouds_manifest}: run `mov3d ingest ...` first (or pass --work)")
+        if shard_size < 1:
+            raise Mov3dError("--shard-size must be at least 1")
+        work.state.mkdir(parents=True, exist_ok=True)
+        self.path = work.state / "render-plan.sqlite"
+        for suffix in ("", "-wal", "-shm", "-journal"):
+            Path(str(self.path) + suffix).unlink(missing_ok=True)
+        self.db = sqlite3.connect(str(self.path))
+        self.db.execute("PRAGMA journal_mode=OFF")
+        self.db.execute("PRAGMA synchronous=OFF")
+        self.db.execute("CREATE TABLE s (sh TEXT, gh TEXT, split TEXT DEFAULT 'train', shard INTEGER, "
+                        "sample_id TEXT, sha TEXT, row TEXT)")
+        total = 0
+        pf = pq.ParquetFile(work.clouds_manifest)
+        for batch in pf.iter_batches(batch_size=PLAN_BATCH):
+            rows = batch.to_pylist()
+            total += len(rows)
+            self.db.executemany("INSERT INTO s (sh, gh, sample_id, sha, row) VALUES (?,?,?,?,?)", [
+                (_h(r["sample_id"]), _h(r.get("group_id") or r["sample_id"]), r["sample_id"], r["cloud_sha256"],
+                 json.dumps(r, sort_keys=True)) for r in rows])
+        self.db.execute("CREATE INDEX s_gh ON s (gh)")
+        target = min(n_val, max(1, total // 10)) if total >= 2 and n_val > 0 else 0
+        count = 0
+        val_groups = []
+        for gh, n in self.db.execute("SELECT gh, COUNT(*) FROM s GROUP BY gh ORDER BY gh"):
+            if count >= target:
+                break
+            val_groups.append((gh,))
+            count += n
+        self.db.executemany("UPDATE s SET split='val' WHERE gh=?", val_groups)
+        self.db.execute("CREATE INDEX s_order ON s (split, sh)")
+        self.tasks: list[ShardTask] = []
+        self.sizes: list[int] = []  # clouds per shard, by shard number
+        self._pending: list[tuple[int, int]] = []  # (shard number, rowid) not yet written
+        shard_no = 0
+        for split in ("train", "val"):
+            cur = self.db.execute("SELECT rowid, sample_id, sha FROM s WHERE split=? ORDER BY sh", (split,))
+            k = 0
+            while True:
+                chunk = cur.fetchmany(shard_size)
+                if not chunk:
+                    break
+                content = _h("\n".join(f"{sid}:{sha}" for _, sid, sha in chunk))
+                self.tasks.append(ShardTask(f"{split}-{k:06d}", split, None, str(work.clouds), str(work.shards),
+                                            spec, content, (shard_no,)))
+                self.sizes.append(len(chunk))
+                self._pending.extend((shard_no, rid) for rid, _, _ in chunk)
+                if len(self._pending) >= PLAN_BATCH:
+                    self._flush()
+                k += 1
+                shard_no += 1
+        self._flush()
+        self.db.execute("CREATE INDEX s_shard ON s (shard, sh)")
+        self.db.commit()
+        self.total = total
+
+    def _flush(self) -> None:
+        if self._pending:
+            self.db.executemany("UPDATE s SET shard=? WHERE rowid=?", self._pending)
+        self._pending = []
+
+    def rows(self, task: ShardTask) -> list[dict]:
+        """The manifest rows of one shard, in shard order."""
+        cur = self.db.execute("SELECT row FROM s WHERE shard=? ORDER BY sh", (task.indices[0],))
+        return [json.loads(r) for (r,) in cur]
+
+    def close(self) -> None:
+        self.db.close()
+        self.path.unlink(missing_ok=True)
+
+
+def plan_shards(work: WorkDir, spec: RenderSpec, n_val: int, shard_size: int) -> ShardPlan:
+    """The shard plan (``ShardPlan``: ``.tasks`` without their rows, ``.rows(task)`` to fill one in)."""
+    return ShardPlan(work, spec, n_val, shard_size)
 
 
 # ---------------------------------------------------------------------------------------------- work
@@ -281,31 +349,37 @@ def _is_done(work: WorkDir, task: ShardTask) -> dict | None:
 def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: int = 1000,
                executor: Executor | None = None, progress=None) -> RenderSummary:
     """Render every cloud of ``work`` into shards (resumable, deterministic)."""
-    from mov3d.shards.writer import write_wids_index
-
     t0 = time.perf_counter()
     executor = executor or LocalExecutor(1)
     summary = RenderSummary()
-    tasks, table = plan_shards(work, spec, n_val, shard_size)
+    plan = plan_shards(work, spec, n_val, shard_size)
+    try:
+        return _run_plan(work, plan, executor, progress, summary, t0)
+    finally:
+        plan.close()
+
+
+def _run_plan(work: WorkDir, plan: ShardPlan, executor: Executor, progress, summary: RenderSummary,
+              t0: float) -> RenderSummary:
+    import dataclasses
+
+    from mov3d.shards.writer import write_wids_index
+
+    tasks = plan.tasks
     work.shards.mkdir(parents=True, exist_ok=True)
     clean_temporaries(work.shards)
-    records: dict[str, dict] = {}  # shard -> its record (sample ids, size, sha256, failures)
     todo = []
     for t in tasks:
-        rec = _is_done(work, t)
-        if rec is None:
+        if _is_done(work, t) is None:
             todo.append(t)
         else:
-            records[t.name] = rec
             summary.shards_skipped += 1
-    n_todo = sum(len(t.indices) for t in todo)
+    n_todo = sum(plan.sizes[t.indices[0]] for t in todo)
     if progress is not None:
         progress.set_total(n_todo)
     log.info("render: %d shards planned, %d already done, %d clouds to render on %d worker(s)", len(tasks),
              summary.shards_skipped, n_todo, executor.workers)
-    import dataclasses
-
-    with_rows = (dataclasses.replace(t, rows=table.take(list(t.indices)).to_pylist()) for t in todo)
+    with_rows = (dataclasses.replace(t, rows=plan.rows(t)) for t in todo)  # rows read as each task is submitted
     live = getattr(executor, "live_progress", True)
     on_progress = progress.update if progress is not None and live else None
     if isinstance(executor, LocalExecutor) and executor.workers > 1:
@@ -313,31 +387,31 @@ def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: i
     for res in executor.imap_unordered(render_shard, with_rows, on_progress=on_progress):
         if progress is not None and not live:
             progress.update(len(res.sample_ids) + len(res.failures))
-        rec = res.record()
-        atomic_write_bytes(_record_path(work, res.name), json.dumps(rec, sort_keys=True).encode())
-        records[res.name] = rec
+        atomic_write_bytes(_record_path(work, res.name), json.dumps(res.record(), sort_keys=True).encode())
         summary.shards_written += 1
         summary.clouds += len(res.sample_ids)
     _remove_stale(work, {t.name for t in tasks})
-    # manifests, in plan order
+    # manifests, in plan order, one shard record at a time (read back from WORK/state/render/)
     shard_rows, fail_rows = [], []
-    cols: dict[str, list] = {"sample_id": [], "split": [], "shard": [], "index": []}
+    plan.db.execute("CREATE TABLE splits (sample_id TEXT, split TEXT, shard TEXT, idx INTEGER)")
     for t in tasks:
-        rec = records.pop(t.name)
+        rec = _is_done(work, t)
+        if rec is None:
+            raise Mov3dError(f"shard {t.name} has no valid record after rendering")
         n = len(rec["sample_ids"])
         shard_rows.append({"shard": f"{t.name}.tar", "split": t.split, "samples": n,
                            "bytes": rec["bytes"], "sha256": rec["sha256"], "spec_hash": rec["spec_hash"]})
-        cols["sample_id"] += rec["sample_ids"]
-        cols["split"] += [t.split] * n
-        cols["shard"] += [f"{t.name}.tar"] * n
-        cols["index"] += range(n)
+        plan.db.executemany("INSERT INTO splits VALUES (?,?,?,?)",
+                            [(sid, t.split, f"{t.name}.tar", i) for i, sid in enumerate(rec["sample_ids"])])
         summary.samples[t.split] += n
         for f in rec["failures"]:
             fail_rows.append(f)
             summary.failures[f["error_type"]] += 1
             summary.failure_examples.setdefault(f["error_type"], f"{f['path']}: {f['message']}")
     write_manifest(work.manifests / "shards.parquet", shard_rows, SHARDS_SCHEMA)
-    write_table_manifest(work.manifests / "splits.parquet", cols, SPLITS_SCHEMA, sort_by="sample_id")
+    split_rows = ({"sample_id": a, "split": b, "shard": c, "index": d} for a, b, c, d in
+                  plan.db.execute("SELECT sample_id, split, shard, idx FROM splits ORDER BY sample_id"))
+    write_manifest(work.manifests / "splits.parquet", split_rows, SPLITS_SCHEMA)
     for split in ("train", "val"):
         listed = [{"url": r["shard"], "nsamples": r["samples"], "filesize": r["bytes"], "sha256": r["sha256"]}
                   for r in shard_rows if r["split"] == split and r["samples"] > 0]
