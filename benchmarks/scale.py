@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -113,6 +114,9 @@ def main() -> None:
         print(f"{n:>7} {ing['driver_mb']:>17.0f} {ing['worker_mb']:>17.0f} {ren['driver_mb']:>17.0f} "
               f"{ren['worker_mb']:>17.0f} {1000 * ing['seconds'] * args.workers / n:>16.1f} "
               f"{1000 * ren['seconds'] * args.workers / n:>16.1f}", flush=True)
+        if args.keep is None:  # sources + store + shards of 20K clouds are ~13 GB: free them before the next size
+            shutil.rmtree(src, ignore_errors=True)
+            shutil.rmtree(work, ignore_errors=True)
     first, last = rows[0], rows[-1]
     for stage in ("ingest", "render"):
         for who in ("driver_mb", "worker_mb"):

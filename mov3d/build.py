@@ -65,15 +65,12 @@ def run_build(recipe: dict, work: WorkDir, progress_factory=None, on_stage=None,
                 rep.stages.append(("ingest", [ingest(s, work, recipe, progress=bar(f"ingest {s}"), executor=executor)]))
     if "render" in b["stages"]:
         from mov3d.executor import make_executor
-        from mov3d.render import parse_views
         from mov3d.render.stage import RenderSpec, run_render
 
         if on_stage:
             on_stage("render")
         r = recipe["render"]
-        spec = RenderSpec(views=parse_views(r["views"]), size=int(r["size"]), radius=int(r["radius"]),
-                          margin=float(r["margin"]), background=tuple(int(v) for v in r["background"]),
-                          png_level=int(r["png_level"]))
+        spec = RenderSpec.from_recipe(r)
         rep.stages.append(("render", run_render(work, spec, n_val=int(r["val"]), shard_size=int(r["shard_size"]),
                                                 executor=executor or make_executor("local", int(r["workers"])),
                                                 progress=bar("render"))))

@@ -381,8 +381,7 @@ def render_cmd(
         names = parse_views(view_set, views) if (view_set or views) else parse_views(r["views"])
     except ValueError as e:
         raise Mov3dError(str(e)) from None
-    spec = RenderSpec(views=names, size=int(r["size"]), radius=int(r["radius"]), margin=float(r["margin"]),
-                      background=tuple(int(v) for v in r["background"]), png_level=int(r["png_level"]))
+    spec = RenderSpec.from_recipe(r, names)
     wd = WorkDir.at(work)
     if not wd.clouds_manifest.exists():
         raise Mov3dError(f"no clouds manifest in {wd.root}: run `mov3d ingest ...` first (or pass --work)")

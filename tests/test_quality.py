@@ -79,3 +79,20 @@ def test_stats_hole_distribution_matches_the_depth_pngs(demo_shards, tmp_path):
     assert h["per_source"]["scannet"]["max"] <= 0.02  # faces sampled: the demo rooms render without pepper
     all_flagged = summarize_holes(demo_shards, threshold=-1.0)
     assert all_flagged.n_flagged == sum(v["samples"] for v in h["per_source"].values())
+
+
+def test_density_following_radius_fills_sparse_views_and_keeps_dense_ones():
+    from mov3d.render import render_views
+    from mov3d.render.holes import hole_fractions
+
+    rng = np.random.default_rng(0)
+    plane = lambda n: np.column_stack([rng.uniform(-1, 1, (n, 2)), np.zeros(n)])  # noqa: E731
+    sparse, dense = plane(12_000), plane(200_000)
+    grey = lambda x: np.full((len(x), 3), 90, np.uint8)  # noqa: E731
+    fixed = render_views(sparse, grey(sparse), views=("top",), radius=1)
+    adaptive = render_views(sparse, grey(sparse), views=("top",), radius=1, max_radius=3, hole_target=0.01)
+    assert hole_fractions(fixed.depth)[0] > 0.05
+    assert adaptive.cameras[0]["radius"] > 1 and hole_fractions(adaptive.depth)[0] <= 0.01
+    d = render_views(dense, grey(dense), views=("top",), radius=1, max_radius=3)
+    assert d.cameras[0]["radius"] == 1
+    assert np.array_equal(d.depth, render_views(dense, grey(dense), views=("top",), radius=1).depth)

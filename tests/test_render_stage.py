@@ -50,11 +50,12 @@ def test_plain_webdataset_reader_gets_views_and_bit_equal_depth(demo_work):
     report = json.loads(r.stdout)
     rows = pq.read_table(demo_work.clouds_manifest).to_pylist()
     assert report["samples"] == len(rows)
-    assert report["worst_pixels"] <= 1.5 * np.sqrt(2) + 0.01  # default radius 1: (r + 1/2) * sqrt(2)
+    assert report["worst_of_bound"] <= 1.0 + 0.01  # each view within (r + 1/2) * sqrt(2) pixels, r its radius
+    assert report["worst_pixels"] <= (RenderSpec().max_radius + 0.5) * np.sqrt(2) + 0.01
     depth = np.load(out)
     for row in rows[::5]:
         cloud = read_cloud(demo_work.clouds / row["cloud_path"])
-        ref = render_views(cloud.xyz, cloud.rgb)
+        ref = render_views(cloud.xyz, cloud.rgb, max_radius=RenderSpec().max_radius)
         for i, v in enumerate(ref.views):
             assert np.array_equal(depth[f"{row['sample_id']}.{v}"], ref.depth[i])
 

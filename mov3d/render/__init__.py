@@ -17,12 +17,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from mov3d.render.cameras import PAPER_VIEWS, VIEW_ROTATIONS, Cube, camera_dict, normalise, parse_views, unproject
+from mov3d.render.holes import hole_fraction
 from mov3d.render.splat import images_from_keys, zbuffer_keys
 
 DEFAULT_SIZE = 224
 DEFAULT_RADIUS = 1
 DEFAULT_MARGIN = 0.05
 DEFAULT_BACKGROUND = (0, 0, 0)
+DEFAULT_HOLE_TARGET = 0.01  # with max_radius: grow a view's radius until at most this fraction is holes
 
 
 @dataclass
@@ -42,6 +44,8 @@ def render_views(
     radius: int = DEFAULT_RADIUS,
     margin: float = DEFAULT_MARGIN,
     background: Sequence[int] = DEFAULT_BACKGROUND,
+    max_radius: int | None = None,
+    hole_target: float = DEFAULT_HOLE_TARGET,
 ) -> Rendered:
     """Render a coloured cloud into orthographic views sharing one cube.
 
@@ -54,6 +58,11 @@ def render_views(
         radius: splat radius in pixels (square of side 2r+1); 0 = one pixel per point.
         margin: relative margin of the per-cloud cube.
         background: RGB of empty pixels.
+        max_radius: density-following splats. When above ``radius``, each view whose hole fraction
+            (``holes.hole_fraction``: empty pixels inside the 7 x 7-closed silhouette) exceeds ``hole_target``
+            is redrawn at radius + 1, + 2, ... up to ``max_radius``, stopping at the first radius within the
+            target: a sparse cloud (or a sparse view of one) gets bigger splats, a dense one keeps ``radius``.
+            The radius each view used is in its camera dict. Costs one min-filter pass per extra radius.
     Returns:
         ``Rendered`` with rgb [V,S,S,3] uint8, depth [V,S,S] uint16 (0 = empty) and per-view camera dicts.
     """
@@ -79,9 +88,15 @@ def render_views(
     depths = np.empty((len(views), size, size), np.uint16)
     keys = zbuffer_keys(xyz, views, cube, size, normalise(xt, cube, transposed=True))
     rgb_ext = np.concatenate([rgb, bg[None]])  # the last row colours empty pixels
+    radii = []
     for i, v in enumerate(views):
-        images[i], depths[i] = images_from_keys(keys[v], rgb_ext, radius)
-    cams = [camera_dict(v, cube, size, radius, bg) for v in views]
+        r = radius
+        images[i], depths[i] = images_from_keys(keys[v], rgb_ext, r)
+        while max_radius is not None and r < max_radius and hole_fraction(depths[i]) > hole_target:
+            r += 1
+            images[i], depths[i] = images_from_keys(keys[v], rgb_ext, r)
+        radii.append(r)
+    cams = [camera_dict(v, cube, size, r, bg) for v, r in zip(views, radii)]
     return Rendered(images, depths, cams, views)
 
 

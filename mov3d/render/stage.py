@@ -64,10 +64,22 @@ class RenderSpec:
     margin: float = 0.05
     background: tuple[int, int, int] = (0, 0, 0)
     png_level: int = 1
+    max_radius: int = 2  # > radius: density-following splats (render_views); <= radius: every view at `radius`
+    hole_target: float = 0.01
+
+    @classmethod
+    def from_recipe(cls, r: dict, views: tuple[str, ...] | None = None) -> "RenderSpec":
+        """The spec of a recipe's ``[render]`` table (``views`` overrides its view names)."""
+        from mov3d.render.cameras import parse_views
+
+        return cls(views=tuple(views) if views else parse_views(r["views"]), size=int(r["size"]),
+                   radius=int(r["radius"]), margin=float(r["margin"]),
+                   background=tuple(int(v) for v in r["background"]), png_level=int(r["png_level"]),
+                   max_radius=int(r["max_radius"]), hole_target=float(r["hole_target"]))
 
     def to_dict(self) -> dict:
         return {"views": list(self.views), "size": self.size, "radius": self.radius, "margin": self.margin,
-                "background": list(self.background),
+                "background": list(self.background), "max_radius": self.max_radius, "hole_target": self.hole_target,
                 "png": {"encoder": "opencv", "compression": self.png_level, "strategy": "rle", "filter": "up"}}
 
     @property
@@ -86,6 +98,7 @@ class ShardTask:
     spec: RenderSpec
     content_hash: str
     indices: tuple = ()  # (shard number in the plan,): ShardPlan.rows reads the shard's rows back
+    plan_path: str = ""  # the plan database: a task without rows reads them from it in the worker
 
 
 @dataclass
@@ -153,7 +166,7 @@ class ShardPlan:
     sha256(group_id or sample_id). Then (the same rule as ``assign_splits``) whole groups in sha256(group_id)
     order join ``val`` until it holds ``min(val, max(1, clouds // 10))`` clouds; each split is ordered by
     sha256(sample_id) and cut into shards of ``shard_size``. Only the task list (one entry per shard) is kept
-    in memory; a shard's rows are read back when it is submitted (``rows``).
+    in memory; a shard's rows are read back by the worker that renders it (``plan_rows``).
     """
 
     def __init__(self, work: WorkDir, spec: RenderSpec, n_val: int, shard_size: int):
@@ -204,7 +217,7 @@ class ShardPlan:
                     break
                 content = _h("\n".join(f"{sid}:{sha}" for _, sid, sha in chunk))
                 self.tasks.append(ShardTask(f"{split}-{k:06d}", split, None, str(work.clouds), str(work.shards),
-                                            spec, content, (shard_no,)))
+                                            spec, content, (shard_no,), str(self.path)))
                 self.sizes.append(len(chunk))
                 self._pending.extend((shard_no, rid) for rid, _, _ in chunk)
                 if len(self._pending) >= PLAN_BATCH:
@@ -223,12 +236,28 @@ class ShardPlan:
 
     def rows(self, task: ShardTask) -> list[dict]:
         """The manifest rows of one shard, in shard order."""
-        cur = self.db.execute("SELECT row FROM s WHERE shard=? ORDER BY sh", (task.indices[0],))
-        return [json.loads(r) for (r,) in cur]
+        return _shard_rows(self.db, task.indices[0])
 
     def close(self) -> None:
         self.db.close()
         self.path.unlink(missing_ok=True)
+
+
+def _shard_rows(db, shard_no: int) -> list[dict]:
+    return [json.loads(r) for (r,) in db.execute("SELECT row FROM s WHERE shard=? ORDER BY sh", (shard_no,))]
+
+
+def plan_rows(task: ShardTask) -> list[dict]:
+    """A task's rows: its own, else read (in the worker) from the plan database, read-only."""
+    import sqlite3
+
+    if task.rows is not None:
+        return task.rows
+    db = sqlite3.connect(f"file:{task.plan_path}?mode=ro", uri=True)
+    try:
+        return _shard_rows(db, task.indices[0])
+    finally:
+        db.close()
 
 
 def plan_shards(work: WorkDir, spec: RenderSpec, n_val: int, shard_size: int) -> ShardPlan:
@@ -288,7 +317,8 @@ def sample_members(row: dict, split: str, cloud, spec: RenderSpec) -> list[tuple
     from mov3d.render.holes import hole_fraction
 
     out = render_views(cloud.xyz, cloud.rgb, views=spec.views, size=spec.size, radius=spec.radius,
-                       margin=spec.margin, background=spec.background)
+                       margin=spec.margin, background=spec.background,
+                       max_radius=spec.max_radius or None, hole_target=spec.hole_target)
     for cam, depth in zip(out.cameras, out.depth):
         cam["hole_fraction"] = round(hole_fraction(depth), 6)  # empty pixels inside the closed silhouette
     sid = row["sample_id"]
@@ -308,7 +338,7 @@ def render_shard(task: ShardTask) -> ShardResult:
     clouds_dir = Path(task.clouds_dir)
     failures, ids = [], []
     with TarShardWriter(Path(task.shards_dir) / f"{task.name}.tar") as w:
-        for row in task.rows:
+        for row in plan_rows(task):
             try:
                 cloud = load_checked_cloud(clouds_dir, row)
                 members = sample_members(row, task.split, cloud, task.spec)
@@ -361,8 +391,6 @@ def run_render(work: WorkDir, spec: RenderSpec, n_val: int = 1000, shard_size: i
 
 def _run_plan(work: WorkDir, plan: ShardPlan, executor: Executor, progress, summary: RenderSummary,
               t0: float) -> RenderSummary:
-    import dataclasses
-
     from mov3d.shards.writer import write_wids_index
 
     tasks = plan.tasks
@@ -379,12 +407,13 @@ def _run_plan(work: WorkDir, plan: ShardPlan, executor: Executor, progress, summ
         progress.set_total(n_todo)
     log.info("render: %d shards planned, %d already done, %d clouds to render on %d worker(s)", len(tasks),
              summary.shards_skipped, n_todo, executor.workers)
-    with_rows = (dataclasses.replace(t, rows=plan.rows(t)) for t in todo)  # rows read as each task is submitted
+    # tasks travel without rows: each worker reads its shard's rows from the plan database, so the driver
+    # never holds more than the task list (one small entry per shard), whatever the shard size or the queue
     live = getattr(executor, "live_progress", True)
     on_progress = progress.update if progress is not None and live else None
     if isinstance(executor, LocalExecutor) and executor.workers > 1:
         executor = LocalExecutor(executor.workers, recycle_after=4)  # fresh workers keep their memory flat
-    for res in executor.imap_unordered(render_shard, with_rows, on_progress=on_progress):
+    for res in executor.imap_unordered(render_shard, todo, on_progress=on_progress):
         if progress is not None and not live:
             progress.update(len(res.sample_ids) + len(res.failures))
         atomic_write_bytes(_record_path(work, res.name), json.dumps(res.record(), sort_keys=True).encode())

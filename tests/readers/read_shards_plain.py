@@ -33,7 +33,7 @@ def main():
     pattern, clouds_dir, out = sys.argv[1:4]
     urls = sorted(glob.glob(pattern))
     ds = wds.WebDataset(urls, shardshuffle=False).decode(wds.handle_extension("depth.png", decode_depth), "rgb8")
-    saved, worst, n = {}, 0.0, 0
+    saved, worst, worst_bound, n = {}, 0.0, 0.0, 0
     for s in ds:
         meta = s["json"]
         for cam in meta["views"]:
@@ -51,10 +51,12 @@ def main():
             for k in range(0, len(sub), 32):  # nearest source point, in chunks to bound memory
                 d = np.sqrt(((sub[k:k + 32, None, :] - cloud[None, :, :]) ** 2).sum(-1)).min(1)
                 worst = max(worst, float(d.max() / pixel))
+                # a flat splat of radius r: within (r + 1/2) * sqrt(2) pixels of a real point (r per view)
+                worst_bound = max(worst_bound, float(d.max() / (pixel * (cam["radius"] + 0.5) * np.sqrt(2))))
         n += 1
     assert "mov3d" not in sys.modules
     np.savez(out, **saved)
-    print(json.dumps({"samples": n, "worst_pixels": worst}))
+    print(json.dumps({"samples": n, "worst_pixels": worst, "worst_of_bound": worst_bound}))
 
 
 if __name__ == "__main__":
