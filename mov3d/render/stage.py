@@ -156,7 +156,7 @@ def assign_splits(sample_ids: list[str], group_ids: list[str], n_val: int) -> di
     return split
 
 
-PLAN_BATCH = 4096  # manifest rows read (and plan rows written) at a time: bounds the driver's memory
+PLAN_BATCH = 512  # manifest rows read (and plan rows written) at a time: bounds the driver's memory
 
 
 class ShardPlan:
@@ -183,6 +183,7 @@ class ShardPlan:
         self.db = sqlite3.connect(str(self.path))
         self.db.execute("PRAGMA journal_mode=OFF")
         self.db.execute("PRAGMA synchronous=OFF")
+        self.db.execute("PRAGMA cache_size=-1024")  # 1 MiB of page cache, whatever the build size
         self.db.execute("CREATE TABLE s (sh TEXT, gh TEXT, split TEXT DEFAULT 'train', shard INTEGER, "
                         "sample_id TEXT, sha TEXT, row TEXT)")
         total = 0
