@@ -1,35 +1,42 @@
 # Two commands for a newcomer: `make demo` (the whole pipeline on the embedded demo data) and
-# `make test` (the test suite). Both create ./.venv and install mov3d from this checkout.
+# `make test` (the test suite). Both install the system packages they need (.ci/system-packages: as root or
+# with sudo, else it stops with the exact apt-get command), then create ./.venv and install mov3d from this checkout.
 PYTHON ?= python3
 VENV   ?= .venv
 BIN    := $(VENV)/bin
 WORK   ?= mov3d-work
-# a second `make demo` continues the finished tiny pretraining run instead of refusing to overwrite it
-RESUME  = $(if $(wildcard $(WORK)/runs/pretrain-tiny/checkpoints/last.pt),--resume,)
-FT_RESUME = $(if $(wildcard $(WORK)/runs/finetune-tiny/checkpoints/last.safetensors),--resume,)
 DEMO_TASKS = reach-v3,button-press-v3
 
-.PHONY: demo test install clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt exp-scratch \
-        exp-mae exp-geolink exp-controls exp-blank exp-results exp-all
+.PHONY: demo test install system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
+        exp-scratch exp-mae exp-geolink exp-controls exp-blank exp-results exp-all
+
+system:
+	@PYTHON=$(PYTHON) bash .ci/system-packages
 
 $(BIN)/.mov3d-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
 	# the CPU build, from the local wheel: a bare `torch` would pull a multi-GB CUDA build
 	$(BIN)/python -m pip install --quiet torch==2.13.0
 	$(BIN)/python -m pip install --quiet -e '.[test,ray]'
 	touch $@
 
-install: $(BIN)/.mov3d-installed
+install: system $(BIN)/.mov3d-installed
 
+# One OpenMP/BLAS thread per process: on a small shared machine torch's two threads per process fight for the
+# cores (pretrain and finetune ran 3x slower with 2 than with 1 on this 2-core machine under load); override by
+# setting OMP_NUM_THREADS.
+demo: export OMP_NUM_THREADS ?= 1
+
+# Every command after `build demo` runs with the work directory's defaults (WORK/build.json): the demo's tiny
+# pretraining and finetuning recipes, WORK/demos, the newest finetune run. A second `make demo` skips every
+# finished stage (only eval and stats run again).
 demo: install
 	$(BIN)/mov3d build demo --work $(WORK)
-	$(BIN)/mov3d train pretrain --work $(WORK) --config pretrain_tiny --out $(WORK)/runs/pretrain-tiny $(RESUME)
-	$(BIN)/mov3d demos generate --sim metaworld --tasks $(DEMO_TASKS) --episodes 4 --out $(WORK)/demos
-	$(BIN)/mov3d train finetune --config finetune_tiny --demos $(WORK)/demos \
-	    --encoder $(WORK)/runs/pretrain-tiny/encoder.safetensors --out $(WORK)/runs/finetune-tiny $(FT_RESUME)
-	$(BIN)/mov3d eval --sim metaworld --policy $(WORK)/runs/finetune-tiny --tasks $(DEMO_TASKS) --episodes 4 \
-	    --out $(WORK)/eval
+	$(BIN)/mov3d train pretrain --work $(WORK)
+	$(BIN)/mov3d demos generate --work $(WORK) --tasks $(DEMO_TASKS) --episodes 4
+	$(BIN)/mov3d train finetune --work $(WORK) --encoder $(WORK)/runs/pretrain-tiny/encoder.safetensors \
+	    --out $(WORK)/runs/finetune-tiny
+	$(BIN)/mov3d eval --work $(WORK) --episodes 4
 	$(BIN)/mov3d stats --work $(WORK)
 
 test: install

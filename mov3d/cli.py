@@ -7,7 +7,6 @@ with ``--debug`` showing the traceback.
 from __future__ import annotations
 
 import logging
-import sys
 import time
 from pathlib import Path
 from typing import Annotated, Optional
@@ -26,25 +25,29 @@ cli = typer.Typer(
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # help texts are plain: "[default: ...]" and "[build]" stay literal
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 ingest_cli = typer.Typer(help="Turn real 3D sources into the cloud store and its Parquet manifests.",
-                         no_args_is_help=True)
+                         no_args_is_help=True, rich_markup_mode=None)
 cli.add_typer(ingest_cli, name="ingest")
-train_cli = typer.Typer(help="Pretrain GeoLink on shards; finetune a policy on demonstrations.", no_args_is_help=True)
+train_cli = typer.Typer(help="Pretrain GeoLink on shards; finetune a policy on demonstrations.", no_args_is_help=True,
+                        rich_markup_mode=None)
 cli.add_typer(train_cli, name="train")
-fetch_cli = typer.Typer(help="Download a source's files (the only commands that use the network; optional).",
-                        no_args_is_help=True)
-cli.add_typer(fetch_cli, name="fetch")
 demos_cli = typer.Typer(help="Demonstrations: generate them in Meta-World, or inspect a folder (mov3d's or RLBench's).",
-                        no_args_is_help=True)
+                        no_args_is_help=True, rich_markup_mode=None)
 cli.add_typer(demos_cli, name="demos")
+fetch_cli = typer.Typer(help="Download a source's files (the only commands that use the network; optional).",
+                        no_args_is_help=True, rich_markup_mode=None)
+cli.add_typer(fetch_cli, name="fetch")
 
 TasksOpt = Annotated[str, typer.Option("--tasks", help="Comma-separated Meta-World tasks.")]
 DEFAULT_TASKS = "reach-v3,button-press-v3,drawer-open-v3,pick-place-v3"
 
-console = Console(highlight=False, soft_wrap=True)
-err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+console = Console(highlight=False, soft_wrap=True, markup=False)  # text prints as is: "[build]", "[blank]"
+if not console.is_terminal:  # piped: tables as wide as their content, never truncated to 80 columns
+    console.width = 1000
+err_console = Console(stderr=True, highlight=False, soft_wrap=True, markup=False)
 _STATE = {"debug": False}
 log = logging.getLogger("mov3d")
 
@@ -87,6 +90,10 @@ LimitOpt = Annotated[Optional[int], typer.Option("--limit", min=0, help="Process
 StrictOpt = Annotated[bool, typer.Option("--strict", help="Exit non-zero if any input failed.")]
 ExecOpt = Annotated[str, typer.Option("--executor", help="Where per-item work runs: local (process pool) or ray.")]
 RayAddrOpt = Annotated[Optional[str], typer.Option("--ray-address", help="Ray cluster: auto, HOST:PORT, or unset for a local Ray.", show_default=False)]
+RebuildOpt = Annotated[bool, typer.Option("--rebuild", help="Redo the stage although its outputs were made with other parameters (recorded in WORK/build.json, or RUN/params.json for a training run); without it such a rerun is refused.")]
+ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue a run made before runs recorded their parameters (a recorded run continues by itself).")]
+RunRebuildOpt = Annotated[bool, typer.Option("--rebuild", help="Start the run in --out again from step 0 (needed when its recorded parameters, RUN/params.json, differ).")]
+SimOpt = Annotated[str, typer.Option("--sim", help="Simulator (metaworld).")]
 RootOpt = Annotated[Optional[Path], typer.Option("--root", help="Dataset root [default: $MOV3D_<SOURCE>_ROOT, else the recipe's sources.<source>.root].", show_default=False)]
 
 
@@ -103,9 +110,13 @@ def main(
     _STATE["debug"] = debug
     level = logging.DEBUG if verbose >= 2 else logging.INFO if verbose == 1 else logging.WARNING
     _setup_logging(level)
+    from mov3d.progress import show_warnings_once
+
+    show_warnings_once()
 
 
 def _setup_logging(level: int) -> None:
+    """Console logging at ``level``; progress lines (logger mov3d.progress, off a terminal) always show."""
     from rich.logging import RichHandler
 
     root = logging.getLogger("mov3d")
@@ -114,7 +125,8 @@ def _setup_logging(level: int) -> None:
         if getattr(h, "_mov3d_console", False):
             root.removeHandler(h)
     h = RichHandler(console=err_console, show_path=False, show_time=False, markup=False)
-    h.setLevel(level)
+    h.setLevel(min(level, logging.INFO))
+    h.addFilter(lambda r: r.levelno >= level or r.name == "mov3d.progress")
     h._mov3d_console = True
     root.addHandler(h)
 
@@ -128,39 +140,27 @@ def _log_to_work(work, stage: str) -> None:
     logging.getLogger("mov3d").addHandler(fh)
 
 
-class _Bar:
-    """tqdm progress bar behind the library's Progress interface."""
+def _bar(desc: str, unit: str = "file", batch: int | None = None):
+    """The progress reporter of one long step: a tqdm bar on a terminal, log lines otherwise."""
+    from mov3d.progress import StepProgress
 
-    def __init__(self, desc: str, unit: str = "file"):
-        from tqdm import tqdm
-
-        self.bar = tqdm(total=0, desc=desc, unit=unit, dynamic_ncols=True, file=sys.stderr,
-                        disable=None)  # disabled automatically when stderr is not a terminal
-
-    def __enter__(self) -> "_Bar":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def set_total(self, total: int) -> None:
-        self.bar.reset(total=total)
-
-    def update(self, n: int = 1) -> None:
-        self.bar.update(n)
-
-    def set_postfix_str(self, s: str) -> None:
-        self.bar.set_postfix_str(s)
-
-    def close(self) -> None:
-        self.bar.close()
+    return StepProgress(desc, unit, batch=batch)
 
 
-def _recipe(config: str | None, overrides: list[str] | None, extra: dict | None = None) -> dict:
-    """The resolved recipe: ``--config`` <- ``--set`` overrides <- the command's own options (``extra``)."""
+def _recipe(config: str | None, overrides: list[str] | None, extra: dict | None = None, work=None,
+            stage: str | None = None, default: str | None = None) -> dict:
+    """The resolved recipe: ``--config`` (else the command's own ``default``, else the recipe ``work`` was built
+    with, else 3dmov) <- the parameters ``work`` recorded for ``stage`` (only without ``--config``) <- ``--set``
+    overrides <- the command's own options (``extra``)."""
     from mov3d.config import apply_options, load_recipe
 
-    return apply_options(load_recipe(config, list(overrides or [])), extra or {})
+    recorded = None
+    if work is not None and config is None:
+        from mov3d.store.record import build_record_path, recorded_defaults, work_recipe
+
+        config = default or work_recipe(work)
+        recorded = recorded_defaults(build_record_path(work), stage) if stage else None
+    return apply_options(load_recipe(config, list(overrides or []), recorded), extra or {})
 
 
 def _report_ingest(summaries, strict: bool) -> None:
@@ -188,16 +188,18 @@ def _executor(kind: str, workers: int | None, address: str | None, default_worke
 
 
 def _run_ingest(source: str, work: Path | None, config, sets, root, workers, limit, strict, extra: dict,
-                executor: str = "local", ray_address: str | None = None) -> None:
+                executor: str = "local", ray_address: str | None = None, rebuild: bool = False) -> None:
+    from mov3d.build import remember_stage
     from mov3d.ingest import ingest, resolve_root
     from mov3d.store import WorkDir
 
-    recipe = _recipe(config, sets, extra)
     wd = WorkDir.at(work)
+    recipe = _recipe(config, sets, extra, wd, f"ingest.{source}")
     root = resolve_root(source, root, recipe, wd)  # a missing root fails before anything is created
+    remember_stage(wd, f"ingest.{source}", recipe, rebuild)
     _log_to_work(wd, f"ingest-{source}")
     ex = _executor(executor, workers, ray_address, int(recipe["ingest"]["workers"]))
-    with _Bar(f"ingest {source}") as bar:
+    with _bar(f"ingest {source}") as bar:
         summary = ingest(source, wd, recipe, root=root, limit=limit, executor=ex, progress=bar)
     console.print(f"work directory: {wd.root}")
     _report_ingest([summary], strict)
@@ -219,10 +221,11 @@ def ingest_scannet(
     strict: StrictOpt = False,
     executor: ExecOpt = "local",
     ray_address: RayAddrOpt = None,
+    rebuild: RebuildOpt = False,
 ) -> None:
     """ScanNet v2 scans (sceneSSSS_RR/ with _vh_clean_2.ply + .txt): axis-aligned, cut into partitions."""
     _run_ingest("scannet", work, config, sets, root, workers, limit, strict,
-                {"sources.scannet.partitions": partitions}, executor, ray_address)
+                {"sources.scannet.partitions": partitions}, executor, ray_address, rebuild)
 
 
 @ingest_cli.command("toscene")
@@ -238,10 +241,11 @@ def ingest_toscene(
     strict: StrictOpt = False,
     executor: ExecOpt = "local",
     ray_address: RayAddrOpt = None,
+    rebuild: RebuildOpt = False,
 ) -> None:
     """TO-Scene tabletop scenes (.npz with coordinates, colours, optional labels)."""
     _run_ingest("toscene", work, config, sets, root, workers, limit, strict, {"sources.toscene.variant": variant},
-                executor, ray_address)
+                executor, ray_address, rebuild)
 
 
 @ingest_cli.command("objaverse")
@@ -260,6 +264,7 @@ def ingest_objaverse(
     strict: StrictOpt = False,
     executor: ExecOpt = "local",
     ray_address: RayAddrOpt = None,
+    rebuild: RebuildOpt = False,
 ) -> None:
     """A local folder of Objaverse-XL files (glb, gltf, obj+mtl, stl, ply, off) sampled into coloured clouds."""
     licenses = [x.strip() for item in (license or []) for x in item.split(",") if x.strip()] or None
@@ -268,7 +273,7 @@ def ingest_objaverse(
         "sources.objaverse.points": points,
         "sources.objaverse.licenses": licenses,
         "sources.objaverse.up_axis_override": up_axis,
-    }, executor, ray_address)
+    }, executor, ray_address, rebuild)
 
 
 def _csv(values: list[str] | None) -> list[str] | None:
@@ -301,7 +306,7 @@ def fetch_objaverse_cmd(
     wd = WorkDir.at(work)
     _log_to_work(wd, "fetch-objaverse")
     given = {"seed": seed, "file_types": _csv(file_types), "processes": processes, "batch_size": batch_size}
-    with _Bar("fetch objaverse", "object") as bar:
+    with _bar("fetch objaverse", "object") as bar:
         s = fetch_objaverse(wd, root=root, annotations=annotations, n=n, sources=_csv(sources), licenses=_csv(licenses),
                             ids=ids, retry_failed=retry_failed, progress=bar,
                             **{k: v for k, v in given.items() if v is not None})
@@ -324,27 +329,20 @@ def ingest_demo_cmd(
     sets: SetOpt = None,
     workers: WorkersOpt = None,
     strict: StrictOpt = False,
+    rebuild: RebuildOpt = False,
 ) -> None:
     """The embedded demo: procedural objects, tabletops and rooms in real formats, ingested (no downloads)."""
+    from mov3d.build import remember_stage
     from mov3d.ingest.demo import ingest_demo
+    from mov3d.progress import Bars
     from mov3d.store import WorkDir
 
-    recipe = _recipe(config or "demo", sets)
     wd = WorkDir.at(work)
+    recipe = _recipe(config, sets, {"demo.n": n, "demo.seed": seed}, wd, "ingest.demo", default="demo")
+    remember_stage(wd, "ingest.demo", recipe, rebuild)
     _log_to_work(wd, "ingest-demo")
-    bars: list[_Bar] = []
-
-    def factory(source: str) -> _Bar:
-        if bars:
-            bars[-1].close()
-        bars.append(_Bar(f"ingest demo/{source}"))
-        return bars[-1]
-
-    try:
-        summaries = ingest_demo(wd, recipe, n=n, seed=seed, workers=workers, progress_factory=factory)
-    finally:
-        for b in bars:
-            b.close()
+    with Bars() as bars:
+        summaries = ingest_demo(wd, recipe, workers=workers, progress_factory=lambda src: bars(f"ingest demo/{src}"))
     console.print(f"work directory: {wd.root}")
     _report_ingest(summaries, strict)
 
@@ -368,27 +366,38 @@ def render_cmd(
     strict: StrictOpt = False,
     executor: ExecOpt = "local",
     ray_address: RayAddrOpt = None,
+    rebuild: RebuildOpt = False,
 ) -> None:
-    """Render every cloud into orthographic RGB + depth views and write WebDataset shards."""
+    """Render every cloud into orthographic RGB + depth views and write WebDataset shards. In a work
+    directory that was rendered before, the options default to what it was rendered with (WORK/build.json):
+    a rerun is a no-op, and other values are refused unless --rebuild."""
+    from mov3d.build import remember_stage, render_spec
     from mov3d.render import parse_views
-    from mov3d.render.stage import RenderSpec, run_render, summary_lines
+    from mov3d.render.stage import run_render, summary_lines
     from mov3d.store import WorkDir
 
-    recipe = _recipe(config, sets, {"render.size": size, "render.radius": radius, "render.val": val,
-                                    "render.shard_size": shard_size})
-    r = recipe["render"]
-    try:
-        names = parse_views(view_set, views) if (view_set or views) else parse_views(r["views"])
-    except ValueError as e:
-        raise Mov3dError(str(e)) from None
-    spec = RenderSpec.from_recipe(r, names)
     wd = WorkDir.at(work)
     if not wd.clouds_manifest.exists():
         raise Mov3dError(f"no clouds manifest in {wd.root}: run `mov3d ingest ...` first (or pass --work)")
+    recipe = _recipe(config, sets, {"render.size": size, "render.radius": radius, "render.val": val,
+                                    "render.shard_size": shard_size}, wd, "render")
+    current = list(recipe["render"]["views"])
+    try:
+        if view_set:
+            names = parse_views(view_set, views)
+        elif views is not None and views != len(current):
+            names = parse_views(None, views)  # --views 5 alone: the paper's five
+        else:
+            names = parse_views(current)
+    except ValueError as e:
+        raise Mov3dError(str(e)) from None
+    recipe["render"]["views"] = list(names)
+    remember_stage(wd, "render", recipe, rebuild)
+    spec, n_val, shard_size = render_spec(recipe)
     _log_to_work(wd, "render")
-    ex = _executor(executor, workers, ray_address, int(r["workers"]))
-    with _Bar("render", "cloud") as bar:
-        s = run_render(wd, spec, n_val=int(r["val"]), shard_size=int(r["shard_size"]), executor=ex, progress=bar)
+    ex = _executor(executor, workers, ray_address, int(recipe["render"]["workers"]))
+    with _bar("render", "cloud") as bar:
+        s = run_render(wd, spec, n_val=n_val, shard_size=shard_size, executor=ex, progress=bar)
     console.print(f"shards in {wd.shards}")
     for line in summary_lines(s):
         console.print(line)
@@ -403,38 +412,44 @@ def render_cmd(
 @guarded
 def train_pretrain(
     work: WorkOpt = None,
-    config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe name or .toml path [default: pretrain_geolink; pretrain_tiny for a CPU demo].", show_default=False)] = None,
+    config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe name or .toml path [default: the work directory's pretraining recipe (pretrain_tiny in a `build demo` work dir), else pretrain_geolink].", show_default=False)] = None,
     shards: Annotated[Optional[str], typer.Option("--shards", help="Folder written by `mov3d render`, or a shard URL pattern (pipe:/brace) [default: WORK/shards].", show_default=False)] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder [default: WORK/runs/pretrain-<recipe>].", show_default=False)] = None,
     sets: SetOpt = None,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint (same data order, same RNG).")] = False,
-    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop early at this global step; the schedule keeps the recipe's length, so --resume continues it exactly.", show_default=False)] = None,
+    resume: ResumeOpt = False,
+    rebuild: RunRebuildOpt = False,
+    max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop early at this global step; the schedule keeps the recipe's length, so a rerun continues it exactly.", show_default=False)] = None,
 ) -> None:
     """Pretrain the GeoLink encoder (or an ablation) on WebDataset shards; writes checkpoints, TensorBoard logs,
-    reconstructions and RUN/encoder.safetensors."""
+    reconstructions and RUN/encoder.safetensors. Rerun the same command to continue (a finished run: nothing
+    to do); other parameters on an existing run are refused unless --rebuild."""
     from mov3d.store import WorkDir
     from mov3d.train.pretrain import run_pretrain
+    from mov3d.train.runs import prepare_run, stage_recipe, with_cpu_hint
 
-    name = config or "pretrain_geolink"
-    recipe = _recipe(name, sets)
     wd = WorkDir.at(work)
+    name = config or stage_recipe(wd, "pretrain_recipe", "pretrain_geolink")
+    recipe = _recipe(name, sets)
     shard_spec = shards or str(wd.shards)
     if not shards and not wd.shards.exists():
         raise Mov3dError(f"no shards at {wd.shards}: run `mov3d render` first, or pass --shards")
     run = out or wd.root / "runs" / f"pretrain-{Path(name).stem.removeprefix('pretrain_')}"
-    if run.exists() and (run / "checkpoints" / "last.pt").exists() and not resume:
-        raise Mov3dError(f"{run} already holds a run: pass --resume to continue it, or --out for a new one")
-    with _Bar("pretrain", "step") as bar:
-        s = run_pretrain(shard_spec, run, recipe, resume=resume, progress=bar, max_steps=max_steps)
+    inputs = {"shards": Path(shard_spec).resolve() if Path(shard_spec).is_dir() else shard_spec}
+    resume = prepare_run(run, "pretrain", recipe, inputs, resume=resume, rebuild=rebuild)
+    with _bar("pretrain", "step", batch=int(recipe["pretrain"]["batch_size"])) as bar:
+        try:
+            s = run_pretrain(shard_spec, run, recipe, resume=resume, progress=bar, max_steps=max_steps)
+        except Mov3dError as e:
+            raise with_cpu_hint(e) from None
     if s.first_loss is None:
         console.print(f"pretrain: the run is complete ({s.steps} steps); nothing to do")
     else:
         console.print(f"pretrain: steps {s.start_step} -> {s.steps}; loss {s.first_loss:.4f} -> {s.last_loss:.4f}; "
                       f"{s.samples_per_s:.1f} samples/s; {s.corrupt} corrupt samples skipped")
     if s.steps < s.schedule_steps:
-        console.print(f"pretrain: stopped at step {s.steps} of the schedule's {s.schedule_steps}; --resume continues it")
+        console.print(f"pretrain: stopped at step {s.steps} of the schedule's {s.schedule_steps}; rerun to continue it")
     for w in s.warnings:
-        console.print(f"[yellow]warning:[/yellow] {w}")
+        console.print(f"warning: {w}")
     console.print(f"run folder: {run}  (TensorBoard: tensorboard --logdir {run / 'tb'})")
     console.print(f"encoder: {s.encoder}")
 
@@ -442,28 +457,39 @@ def train_pretrain(
 @train_cli.command("finetune")
 @guarded
 def train_finetune(
-    demos: Annotated[Path, typer.Option("--demos", help="Demonstrations folder (mov3d demos generate, or RLBench episodes).")],
+    demos: Annotated[Optional[Path], typer.Option("--demos", help="Demonstrations folder (mov3d demos generate, or RLBench episodes) [default: WORK/demos].", show_default=False)] = None,
     encoder: Annotated[str, typer.Option("--encoder", help="RUN/encoder.safetensors, scratch (random-init GeoLink), or none (RVT alone).")] = "none",
     work: WorkOpt = None,
-    config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe [default: finetune_metaworld; finetune_tiny on a CPU].", show_default=False)] = None,
+    config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe [default: the work directory's finetuning recipe (finetune_tiny in a `build demo` work dir), else finetune_metaworld].", show_default=False)] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Run folder [default: WORK/runs/finetune-<encoder>].", show_default=False)] = None,
     sets: SetOpt = None,
-    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out from its last checkpoint.")] = False,
+    resume: ResumeOpt = False,
+    rebuild: RunRebuildOpt = False,
     max_steps: Annotated[Optional[int], typer.Option("--max-steps", min=1, help="Stop after this many steps.", show_default=False)] = None,
 ) -> None:
-    """Train the RVT-style multiview policy (fused with a GeoLink encoder, a random one, or none) on demos."""
+    """Train the RVT-style multiview policy (fused with a GeoLink encoder, a random one, or none) on demos.
+    Rerun the same command to continue (a finished run: nothing to do)."""
     from mov3d.store import WorkDir
     from mov3d.train.finetune import run_finetune
+    from mov3d.train.runs import finetune_complete, prepare_run, stage_recipe
 
-    recipe = _recipe(config or "finetune_metaworld", sets)
     wd = WorkDir.at(work)
+    recipe = _recipe(config or stage_recipe(wd, "finetune_recipe", "finetune_metaworld"), sets)
+    if demos is None:
+        demos = wd.root / "demos"
+        if not demos.is_dir():
+            raise Mov3dError(f"no demonstrations at {demos}: run `mov3d demos generate` (it writes there), "
+                             f"or pass --demos DIR")
     tag = encoder.split(":")[0] if encoder in ("none", "scratch") or encoder.startswith("scratch:") else "pretrained"
     run = out or wd.root / "runs" / f"finetune-{tag}"
-    from mov3d.policy.io import CHECKPOINT, OLD_CHECKPOINT
-
-    if ((run / CHECKPOINT).exists() or (run / OLD_CHECKPOINT).exists()) and not resume:
-        raise Mov3dError(f"{run} already holds a run: pass --resume to continue it, or --out for a new one")
-    with _Bar("finetune", "step") as bar:
+    inputs = {"demos": Path(demos).resolve(), "encoder": Path(encoder).resolve() if tag == "pretrained" else encoder}
+    resume = prepare_run(run, "finetune", recipe, inputs, resume=resume, rebuild=rebuild)
+    total = min(int(recipe["finetune"]["steps"]), int(max_steps or recipe["finetune"]["steps"]))
+    if resume and finetune_complete(run, total):
+        console.print(f"finetune: the run is complete ({total} steps); nothing to do")
+        console.print(f"policy: {run / 'policy.safetensors'} (+ policy.json)")
+        return
+    with _bar("finetune", "step", batch=int(recipe["finetune"]["batch_size"])) as bar:
         s = run_finetune(demos, run, recipe, encoder, resume=resume, progress=bar, max_steps=max_steps)
     if s.losses:
         console.print(f"finetune: steps {s.start_step} -> {s.steps}; loss {s.losses[0][1]:.3f} -> {s.losses[-1][1]:.3f}")
@@ -476,83 +502,88 @@ def train_finetune(
 @demos_cli.command("generate")
 @guarded
 def demos_generate(
-    out: Annotated[Path, typer.Option("--out", help="Demonstrations folder to write.")],
-    sim: Annotated[str, typer.Option("--sim", help="Simulator (metaworld).")] = "metaworld",
+    out: Annotated[Optional[Path], typer.Option("--out", help="Demonstrations folder to write [default: WORK/demos, where `train finetune` looks].", show_default=False)] = None,
+    work: WorkOpt = None,
+    sim: SimOpt = "metaworld",
     tasks: TasksOpt = DEFAULT_TASKS,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Successful episodes per task.")] = 10,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the episode sequence.")] = 0,
 ) -> None:
     """Run Meta-World's scripted experts, keep successful episodes, store keyframes (RLBench-like layout)."""
-    if sim != "metaworld":
-        raise Mov3dError(f"--sim {sim}: only metaworld is available")
+    from mov3d.sim import require_sim
+    from mov3d.store import WorkDir
+
+    require_sim(sim)
     from mov3d.sim.generate import generate_demos
 
-    with _Bar("demos", "episode") as bar:
-        s = generate_demos([t.strip() for t in tasks.split(",") if t.strip()], episodes, out, seed=seed, progress=bar)
+    out = out or WorkDir.at(work).root / "demos"
+    with _bar("demos", "episode") as bar:
+        s = generate_demos(_task_list(tasks), episodes, out, seed=seed, progress=bar)
     for t, n in s.episodes.items():
         console.print(f"{t}: {n} episodes, {s.keyframes[t]:.1f} keyframes each")
     console.print(f"{s.skipped} already present, {s.discarded} unsuccessful expert runs discarded; demos in {out}")
+
+
+def _task_list(tasks: str) -> list[str]:
+    return [t.strip() for t in tasks.split(",") if t.strip()]
 
 
 @demos_cli.command("scenes")
 @guarded
 def demos_scenes(
     out: Annotated[Path, typer.Option("--out", help="Folder of TO-Scene-style .npz scenes to write.")],
-    sim: Annotated[str, typer.Option("--sim", help="Simulator (metaworld).")] = "metaworld",
+    sim: SimOpt = "metaworld",
     tasks: Annotated[str, typer.Option("--tasks", help="Comma-separated Meta-World tasks, or all (MT50).")] = "all",
     per_task: Annotated[int, typer.Option("--per-task", min=1, help="Scenes per task.")] = 8,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the scene states.")] = 0,
 ) -> None:
     """Randomised Meta-World tabletop scenes back-projected from RGB-D (a coloured pretraining corpus; ingest
     them with `mov3d ingest toscene --root OUT --variant vanilla`)."""
-    if sim != "metaworld":
-        raise Mov3dError(f"--sim {sim}: only metaworld is available")
+    from mov3d.sim import require_sim
+
+    require_sim(sim)
     from mov3d.sim.scenes import write_scenes
 
-    names = None if tasks.strip() == "all" else [t.strip() for t in tasks.split(",") if t.strip()]
-    with _Bar("scenes", "scene") as bar:
+    names = None if tasks.strip() == "all" else _task_list(tasks)
+    with _bar("scenes", "scene") as bar:
         s = write_scenes(out, names, per_task, seed, progress=bar)
     pts = f", {sum(s.points) // len(s.points):,} points each on average" if s.points else ""
     console.print(f"{s.written} scenes written, {s.skipped} already present{pts}; scenes in {out}")
     for task, msg in s.failures.items():
-        console.print(f"[red]{task} skipped: {msg}[/red]")
+        console.print(f"{task} skipped: {msg}", style="red")
     if s.failures:
         raise typer.Exit(1)
 
 
 @demos_cli.command("info")
 @guarded
-def demos_info(root: Annotated[Path, typer.Argument(help="A demonstrations folder (mov3d's or RLBench's).")]) -> None:
-    """List tasks, episodes and keyframes of a demonstrations folder (reads RLBench pickles safely)."""
-    from collections import Counter
+def demos_info(root: Annotated[Path, typer.Argument(help="A demonstrations folder (mov3d's or RLBench's), one task's folder, or one episode folder.")]) -> None:
+    """List tasks, episodes and keyframes of a demonstrations folder (reads RLBench pickles safely); an episode
+    that does not read is one row naming its folder and the error, and the listing goes on."""
+    from mov3d.demos.format import demos_summary
+    from mov3d.stats.tables import rich_table
 
-    from mov3d.demos.format import episode_folders, read_episode
-
-    import numpy as np
-
-    from mov3d.demos.format import target_extent
-
-    eps, keys, extent = Counter(), Counter(), {}
-    for folder in episode_folders(root):
-        ep = read_episode(folder)
-        eps[ep.task] += 1
-        keys[ep.task] += len(ep.keyframes)
-        for t, e in target_extent([ep]).items():
-            extent[t] = e if t not in extent else np.stack([np.minimum(extent[t][0], e[0]), np.maximum(extent[t][1], e[1])])
-    if not eps:
-        raise Mov3dError(f"no episodes under {root}")
-    for t in sorted(eps):
-        span = ", ".join(f"{a} {extent[t][0][i]:.2f}..{extent[t][1][i]:.2f}" for i, a in enumerate("xyz")) if t in extent else "-"
-        console.print(f"{t}: {eps[t]} episodes, {keys[t] / eps[t]:.1f} keyframes each; keyframe targets {span} m")
+    s = demos_summary(root)
+    for t, n, k, ext in s.tasks:
+        span = ", ".join(f"{a} {ext[0][i]:.2f}..{ext[1][i]:.2f}" for i, a in enumerate("xyz")) if ext is not None else "-"
+        console.print(f"{t}: {n} episodes, {k:.1f} keyframes each; keyframe targets {span} m")
+    if s.failures:
+        console.print(rich_table("episodes that do not read", ("episode", "error", "message"),
+                                 [(f["path"], f["error_type"], f["message"]) for f in s.failures], numeric=()))
+    if not s.tasks and not s.failures:
+        raise Mov3dError(s.hint)
+    if s.failures:
+        raise typer.Exit(1)
 
 
 @cli.command("eval")
 @guarded
 def eval_cmd(
-    policy: Annotated[str, typer.Option("--policy", help="A finetune run folder, expert, noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated.")],
-    out: Annotated[Path, typer.Option("--out", help="Folder for results.csv / results.md (and videos).")],
-    sim: Annotated[str, typer.Option("--sim", help="Simulator (metaworld).")] = "metaworld",
-    tasks: TasksOpt = DEFAULT_TASKS,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="A finetune run folder, expert, noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated [default: the newest finetune run in WORK/runs].", show_default=False)] = None,
+    out: Annotated[Optional[Path], typer.Option("--out", help="Folder for results.csv / results.md (and videos) [default: WORK/eval].", show_default=False)] = None,
+    work: WorkOpt = None,
+    sim: SimOpt = "metaworld",
+    tasks: Annotated[Optional[str], typer.Option("--tasks", help=f"Comma-separated Meta-World tasks [default: the tasks the first policy was trained on, else {DEFAULT_TASKS}].", show_default=False)] = None,
     episodes: Annotated[int, typer.Option("--episodes", min=1, help="Seeded episodes per task.")] = 25,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the evaluation episodes (same seed, same episodes).")] = 0,
     blank: Annotated[bool, typer.Option("--blank", help="Feed the policy blank images (control: must fall to no-op).")] = False,
@@ -563,8 +594,11 @@ def eval_cmd(
     first_episode: Annotated[int, typer.Option("--first-episode", help="Index of the first episode (episode e resets with seed 1,000,000 + e; a policy's demonstration layouts are refused).")] = 0,
 ) -> None:
     """Success rates with 95% Wilson intervals, per task and on average, beside the expert's and no-op's."""
-    if sim != "metaworld":
-        raise Mov3dError(f"--sim {sim}: only metaworld is available")
+    from mov3d.sim import require_sim
+    from mov3d.store import WorkDir
+    from mov3d.train.runs import latest_finetune_run, run_tasks
+
+    require_sim(sim)
     import time
 
     from mov3d.sim.evaluate import evaluate, write_tables
@@ -574,12 +608,22 @@ def eval_cmd(
 
     conditions = parse_conditions(perturb)
     images = load_user_textures(textures)
-    task_list = [t.strip() for t in tasks.split(",") if t.strip()]
+    wd = WorkDir.at(work)
+    if policy is None:
+        latest = latest_finetune_run(wd)
+        if latest is None:
+            raise Mov3dError(f"no finetune run under {wd.root / 'runs'}: run `mov3d train finetune` first, "
+                             f"or pass --policy RUN (or expert, noop)")
+        policy = str(latest)
+        console.print(f"policy: {latest} (the newest finetune run)")
+    out = out or wd.root / "eval"
     specs = [p.strip() for p in policy.split(",") if p.strip()]
+    learned = [p for p in specs if p not in ("expert", "noop") and not p.startswith("open-loop:")]
+    task_list = _task_list(tasks) if tasks else (run_tasks(Path(learned[0])) if learned else []) or _task_list(DEFAULT_TASKS)
     if baselines:
         specs += [b for b in ("expert", "noop") if b not in specs]
     results, timing, figure_policy, idents = {}, {}, None, []
-    with _Bar("eval", "episode") as bar:
+    with _bar("eval", "episode") as bar:
         bar.set_total(len(specs) * len(conditions) * len(task_list) * episodes)
         for spec in specs:
             fixed = spec in ("expert", "noop") or spec.startswith("open-loop:")
@@ -597,7 +641,7 @@ def eval_cmd(
                 figure_policy = spec  # the figure shows the first learned policy's views
     csv_path, md_path = write_tables(results, out)
     write_results_json(out, idents, list(results.values()), seed, first_episode, episodes, task_list)
-    console.print(md_path.read_text(), markup=False, highlight=False)  # labels such as "RUN [blank]" are not markup
+    console.print(md_path.read_text())  # the console has no markup: labels such as "RUN [blank]" print as they are
     console.print("wall seconds per evaluated episode (task setup included): " + ", ".join(f"{k} {v:.2f} s" for k, v in timing.items()))
     if any(c != "none" for c in conditions):
         fig = write_perturbation_figure(out / "perturbations.png", task_list, conditions, seed, figure_policy, images)
@@ -650,53 +694,43 @@ def stats_cmd(
     work: WorkOpt = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for pictures and report.html [default: WORK/stats].", show_default=False)] = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print machine-readable JSON instead of tables.")] = False,
-    config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe whose [targets] the build is compared with [default: 3dmov].", show_default=False)] = None,
+    config: Annotated[Optional[str], typer.Option("--config", "-c", help="Recipe whose [targets] the build is compared with [default: the recipe the work directory was built with, else 3dmov].", show_default=False)] = None,
 ) -> None:
     """What is in a build (manifests and shards only, no re-rendering): clouds per source and variant, points per
     cloud, bbox extents, licences, splits, shards, failures; histograms, a contact sheet, thumbnails and report.html."""
     import json
 
-    from rich.table import Table
-
     from mov3d.stats import summarize
+    from mov3d.stats.tables import rich_table
     from mov3d.stats.report import write_report
     from mov3d.store import WorkDir
 
     wd = WorkDir.at(work)
     if not wd.manifests.exists():
         raise Mov3dError(f"no manifests under {wd.root}: run `mov3d ingest ...` first (or pass --work)")
-    targets = _recipe(config, None)["targets"]
+    targets = _recipe(config, None, work=wd)["targets"]  # the recipe the work dir was built with
     s = summarize(wd)
     paths = write_report(wd, s, out or wd.root / "stats", targets)
     if as_json:
         console.print_json(json.dumps({**s.to_dict(targets), **json.loads(paths["summary"].read_text())}))
         return
-    t = Table(title=f"clouds in {wd.root}")
-    for col in ("source", "variant", "clouds", "points min", "median", "max", "median extent", "target", "missing"):
-        t.add_column(col, justify="left" if col in ("source", "variant") else "right")
+    cols = ("source", "variant", "clouds", "points min", "median", "max", "median extent", "target", "missing")
+    rows = []
     for row in s.against_targets(targets):
         key = (row["source"], row["variant"])
         pts = s.points.get(key, ("-", "-", "-"))
         ext = f"{s.extent[key]:.2f}" if key in s.extent else "-"
-        t.add_row(row["source"], row["variant"] or "-", str(row["clouds"]), *map(str, pts), ext,
-                  str(row.get("target", "")), str(row.get("missing", "")))
-    t.add_row("total", "", str(s.total_clouds), "", "", "", "", "", "")
-    console.print(t)
-    for title, items in (("licences", s.licenses.most_common()), ("splits", sorted(s.splits.items()))):
-        lt = Table(title=title)
-        lt.add_column(title[:-1])
-        lt.add_column("clouds" if title == "licences" else "samples", justify="right")
-        for k, n in items:
-            lt.add_row(str(k), str(n))
-        console.print(lt)
+        rows.append((row["source"], row["variant"] or "-", row["clouds"], *pts, ext, row.get("target", ""),
+                     row.get("missing", "")))
+    rows.append(("total", "", s.total_clouds, "", "", "", "", "", ""))
+    console.print(rich_table(f"clouds in {wd.root}", cols, rows, numeric=cols[2:]))
+    console.print(rich_table("licences", ("licence", "clouds"), s.licenses.most_common()))
+    console.print(rich_table("splits", ("split", "samples"), sorted(s.splits.items())))
     console.print(f"shards: {s.shards['count']} ({s.shards['samples']} samples, {s.shards['bytes'] / 1e6:.1f} MB)")
     if s.failures:
-        ft = Table(title="failures")
-        for col in ("stage", "type", "count", "example"):
-            ft.add_column(col)
-        for (stage, et), n in sorted(s.failures.items()):
-            ft.add_row(stage, et, str(n), s.failure_examples[(stage, et)])
-        console.print(ft)
+        console.print(rich_table("failures", ("stage", "type", "count", "example"),
+                                 [(stage, et, n, s.failure_examples[(stage, et)])
+                                  for (stage, et), n in sorted(s.failures.items())], numeric=("count",)))
     else:
         console.print("no failures")
     _print_quality(json.loads(paths["summary"].read_text()))
@@ -705,24 +739,19 @@ def stats_cmd(
 
 def _print_quality(doc: dict) -> None:
     """stats: warnings by kind and view holes per source (from summary.json)."""
-    from rich.table import Table
+    from mov3d.stats.tables import rich_table
 
     if doc.get("warnings"):
-        wt = Table(title="warnings")
-        for col in ("source", "kind", "clouds", "example"):
-            wt.add_column(col)
-        for w in doc["warnings"]:
-            wt.add_row(w["source"], w["kind"], str(w["count"]), w["example"])
-        console.print(wt)
+        console.print(rich_table("warnings", ("source", "kind", "clouds", "example"),
+                                 [(w["source"], w["kind"], w["count"], w["example"]) for w in doc["warnings"]],
+                                 numeric=("clouds",)))
     holes = doc.get("holes", {})
     if holes.get("per_source"):
-        ht = Table(title=f"view holes (worst view per sample; flagged above {holes['threshold']:.0%})")
-        for col in ("source", "samples", "median", "p95", "max", "flagged"):
-            ht.add_column(col, justify="left" if col == "source" else "right")
-        for src, d in holes["per_source"].items():
-            ht.add_row(src, str(d["samples"]), f"{d['median']:.2%}", f"{d['p95']:.2%}", f"{d['max']:.2%}",
-                       str(d["above_threshold"]))
-        console.print(ht)
+        console.print(rich_table(
+            f"view holes (worst view per sample; flagged above {holes['threshold']:.0%})",
+            ("source", "samples", "median", "p95", "max", "flagged"),
+            [(src, d["samples"], f"{d['median']:.2%}", f"{d['p95']:.2%}", f"{d['max']:.2%}", d["above_threshold"])
+             for src, d in holes["per_source"].items()]))
         for f in holes["flagged_samples"][:10]:
             console.print(f"  flagged: {f['sample_id']} {f['view']} {f['hole_fraction']:.2%}")
 
@@ -755,14 +784,16 @@ def verify_cmd(work: WorkOpt = None) -> None:
     from mov3d.store import WorkDir
 
     wd = WorkDir.at(work)
-    with _Bar("verify", "shard") as bar:
-        problems = verify(wd, progress=bar)
+    counts: dict = {}
+    with _bar("verify", "shard") as bar:
+        problems = verify(wd, progress=bar, counts=counts)
     if problems:
         for p in problems:
             console.print(f"problem: {p}")
         console.print(f"{len(problems)} problems in {wd.root}")
         raise typer.Exit(1)
-    console.print(f"{wd.root}: every shard verified")
+    console.print(f"{wd.root}: every shard verified: {counts['shards']} shards, {counts['samples']} samples, "
+                  f"{counts['bytes']:,} bytes ({counts['bytes'] / 1e6:.1f} MB)")
 
 
 @cli.command("licenses")
@@ -791,29 +822,23 @@ def build_cmd(
     workers: WorkersOpt = None,
     executor: ExecOpt = "local",
     ray_address: RayAddrOpt = None,
+    rebuild: RebuildOpt = False,
 ) -> None:
-    """Run ingest -> render (-> pretrain) as the recipe's [build] table says, resumable stage by stage."""
+    """Run ingest -> render (-> pretrain) as the recipe's [build] table says, resumable stage by stage. The
+    work directory remembers the recipe and each stage's parameters (WORK/build.json): later commands there
+    default to them, and a stage rerun with other parameters is refused unless --rebuild."""
     from mov3d.build import check_build, run_build
+    from mov3d.progress import Bars
     from mov3d.store import WorkDir
 
     r = _recipe(recipe, sets)
     wd = WorkDir.at(work)
     check_build(r, wd)  # a wrong key or a missing root fails here, before any work
     _log_to_work(wd, "build")
-    bars: list[_Bar] = []
-
-    def factory(name: str) -> _Bar:
-        if bars:
-            bars[-1].close()
-        bars.append(_Bar(name))
-        return bars[-1]
-
-    try:
-        ex = _executor(executor, workers, ray_address, int(r["ingest"]["workers"]))
-        rep = run_build(r, wd, progress_factory=factory, on_stage=lambda s: console.print(f"[build] {s}"), executor=ex)
-    finally:
-        for b in bars:
-            b.close()
+    ex = _executor(executor, workers, ray_address, int(r["ingest"]["workers"]))
+    with Bars() as bars:
+        rep = run_build(r, wd, progress_factory=bars, executor=ex, rebuild=rebuild,
+                        on_stage=lambda s: console.print(f"[build] {s}"))
     from mov3d.ingest import summary_lines as ingest_lines
     from mov3d.render.stage import summary_lines as render_lines
 

@@ -73,8 +73,10 @@ def _check_type(name: str, ref: Any, value: Any, where: str) -> None:
         raise ConfigError(f"{where}: key {name!r} must be {type(ref).__name__}, got {type(value).__name__} {value!r}")
 
 
-def load_recipe(name_or_path: str | None = None, overrides: list[str] | None = None) -> dict:
-    """The resolved recipe: base.toml <- extended recipes <- this recipe <- ``--set`` overrides."""
+def load_recipe(name_or_path: str | None = None, overrides: list[str] | None = None,
+                recorded: dict[str, Any] | None = None) -> dict:
+    """The resolved recipe: base.toml <- extended recipes <- this recipe <- ``recorded`` (dotted keys a work
+    directory remembers, mov3d.store.record) <- ``--set`` overrides."""
     base, _ = _read(_BASE)
     chain = []
     name = name_or_path or DEFAULT_RECIPE
@@ -89,6 +91,8 @@ def load_recipe(name_or_path: str | None = None, overrides: list[str] | None = N
     recipe = copy.deepcopy(base)
     for doc, where in reversed(chain):
         recipe = _merge(recipe, doc, base, where)
+    for key, value in (recorded or {}).items():
+        recipe = _merge(recipe, nest(key, value), base, "the work directory's build.json")
     for item in overrides or []:
         recipe = _merge(recipe, parse_override(item), base, "--set")
     recipe["recipe"] = {"name": name_or_path or DEFAULT_RECIPE}

@@ -7,7 +7,8 @@ results, in any order::
         ...  # the driver (this process) records results and writes manifests
 
 A task that covers many items (a render shard holds many clouds) calls ``report_progress(n)`` as it goes;
-the executor forwards those counts to ``on_progress`` in the driver, so progress bars move per item.
+the executor forwards those counts to ``on_progress`` in the driver, so progress bars move per item. What a
+stage reports to is the ``Progress`` protocol of ``mov3d.progress``, beside this module.
 
 The driver alone writes manifests, so an executor only has to run ``fn(task)`` somewhere and hand the
 return value back. ``LocalExecutor`` runs in-process (``workers=1``) or on a process pool with a bounded

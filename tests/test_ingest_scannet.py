@@ -115,3 +115,16 @@ def test_rescans_share_group_and_bad_inputs_each_one_failure(tmp_path, work, rec
     assert sum(r["n_points"] for r in nan_rows) == 393
     assert sum(r["n_dropped"] for r in nan_rows) == 7 and "7 non-finite" in nan_rows[0]["warnings"]
     assert len(rows) == 3 * 4
+
+
+def test_a_single_scene_folder_is_a_root_and_an_empty_root_an_error(tmp_path, work, recipe):
+    from mov3d.errors import Mov3dError
+
+    xyz, rgb = _room(400, 3)
+    write_scannet_scan(tmp_path / "s", "scene0004_00", xyz, rgb)
+    s = ingest("scannet", work, recipe, root=tmp_path / "s" / "scans" / "scene0004_00")
+    assert s.discovered == 1 and s.clouds == 4 and s.n_failures == 0
+    assert sorted(r["sample_id"] for r in _rows(work)) == [f"scannet-scene0004_00-p{i}" for i in range(4)]
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(Mov3dError, match="no ScanNet scene folders .*one scene folder"):
+        ingest("scannet", work, recipe, root=tmp_path / "empty")

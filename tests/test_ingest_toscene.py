@@ -1,9 +1,11 @@
 import numpy as np
 import pyarrow.parquet as pq
+import pytest
 from formats import pickled_object_npz, write_npz
 
+from mov3d.errors import Mov3dError
 from mov3d.ingest import ingest
-from mov3d.store import read_cloud
+from mov3d.store import WorkDir, read_cloud
 
 
 def _scene(n, seed):
@@ -52,8 +54,13 @@ def test_variants_labels_nan_and_bad_files(tmp_path, work, recipe):
 def test_variant_option_and_unknown_variant(tmp_path, work, recipe):
     xyz, rgb = _scene(50, 1)
     write_npz(tmp_path / "scenes" / "s1.npz", xyz=xyz, color=rgb)
-    s = ingest("toscene", work, recipe, root=tmp_path / "scenes")
-    assert s.failures == {"unknown_variant": 1}
+    with pytest.raises(Mov3dError, match=r"1 of 1 TO-Scene files .*s1\.npz.*--variant vanilla"):
+        ingest("toscene", work, recipe, root=tmp_path / "scenes")  # one error, before any work
+    assert not work.clouds_manifest.exists() and not work.ingest_db.exists()
+    # a root named after its variant is enough
+    write_npz(tmp_path / "TO_Vanilla" / "s1.npz", xyz=xyz, color=rgb)
+    s = ingest("toscene", WorkDir(tmp_path / "w2"), recipe, root=tmp_path / "TO_Vanilla")
+    assert s.clouds == 1 and s.n_failures == 0
     recipe["sources"]["toscene"]["variant"] = "crowd"
     s = ingest("toscene", work, recipe, root=tmp_path / "scenes")
     assert s.clouds == 1 and s.n_failures == 0

@@ -163,7 +163,7 @@ def test_cli_pretrain_writes_run_and_loss_falls(demo_shards, tmp_path):
     assert f["patches"].shape == (2, 3, 49, 96) and torch.isfinite(f["patches"]).all()
     r = CliRunner().invoke(cli, ["train", "pretrain", "--work", str(demo_shards.root), "--config", "pretrain_tiny",
                                  "--out", str(run), "--max-steps", "2"])
-    assert r.exit_code == 2 and "--resume" in r.output
+    assert r.exit_code == 2 and "--rebuild" in r.output and "--out for a new run" in r.output  # other parameters
 
 
 def test_ablation_recipes_express_the_paper_table():

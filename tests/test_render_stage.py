@@ -176,7 +176,13 @@ def test_extra_views_and_cli(tmp_path):
     sample = next(iter(wds.WebDataset(str(work.shards / "train-000000.tar"), shardshuffle=False).decode("rgb8")))
     assert sample["top_front_left.png"].shape == (64, 64, 3)
     assert [v["name"] for v in sample["json"]["views"]] == ["top", "front", "top_front_left"]
+    # the work dir remembers its view set: --views 3 alone keeps it (a no-op), 4 views need names
     r = CliRunner().invoke(cli, ["render", "--work", str(work.root), "--views", "3"])
+    assert r.exit_code == 0 and "0 clouds rendered" in r.output, r.output
+    r = CliRunner().invoke(cli, ["render", "--work", str(work.root), "--views", "4"])
     assert r.exit_code == 2 and "--view-set" in r.output
+    r = CliRunner().invoke(cli, ["render", "--work", str(work.root), "--views", "5"])  # the paper's five: refused
+    assert r.exit_code == 2 and "render.views: top,front,top_front_left -> top,front,back,left,right" in r.output
+    assert "--rebuild" in r.output
     r = CliRunner().invoke(cli, ["render", "--work", str(tmp_path / "nothing")])
     assert r.exit_code == 2 and "ingest" in r.output

@@ -131,15 +131,29 @@ def read_episode(folder: Path, cameras=None) -> Episode:
 
         keys = keyframe_indices(np.array([f.gripper_pose[:3] for f in frames]),
                                 np.array([f.gripper_open for f in frames]))
-    task = meta.get("task") or folder.parents[2].name
+    task = meta.get("task") or episode_task(folder)
     return Episode(task, frames, keys, desc, meta)
 
 
+def _is_episode(p: Path) -> bool:
+    return p.is_dir() and (p / "low_dim_obs.pkl").exists()
+
+
 def episode_folders(root: Path) -> Iterator[Path]:
-    """Every episode folder under ``root``: <task>/all_variations/episodes/episodeN and <task>/variationN/episodes/episodeN."""
+    """Every episode folder under ``root``: <task>/all_variations/episodes/episodeN and
+    <task>/variationN/episodes/episodeN. ``root`` may also be one task's folder, an ``episodes`` folder, or one
+    episode folder (holding ``low_dim_obs.pkl``)."""
     root = Path(root)
-    found = [p for p in root.glob("*/all_variations/episodes/episode*") if p.is_dir()]
-    found += [p for p in root.glob("*/variation*/episodes/episode*") if p.is_dir()]
+    if _is_episode(root):
+        yield root
+        return
+    found: list[Path] = []
+    for patterns in (("*/all_variations/episodes/episode*", "*/variation*/episodes/episode*"),  # a demos folder
+                     ("all_variations/episodes/episode*", "variation*/episodes/episode*"),  # one task's folder
+                     ("episode*",)):  # an episodes folder
+        found = [p for pattern in patterns for p in root.glob(pattern) if p.is_dir()]
+        if found:
+            break
 
     def key(p: Path):
         m = re.search(r"(\d+)$", p.name)
@@ -148,13 +162,37 @@ def episode_folders(root: Path) -> Iterator[Path]:
     yield from sorted(found, key=key)
 
 
-def iter_episodes(root: Path, tasks=None, cameras=None) -> Iterator[Episode]:
+def episode_task(folder: Path) -> str:
+    """The task an episode folder belongs to (<task>/<variation>/episodes/episodeN)."""
+    parents = Path(folder).resolve().parents
+    return parents[2].name if len(parents) > 2 else Path(folder).name
+
+
+def failure_row(folder: Path, e: BaseException) -> dict:
+    """A failures row (the failures-manifest columns) for an episode that does not read."""
+    return {"path": str(folder), "source": "demos", "stage": "demos", "error_type": type(e).__name__,
+            "message": str(e) or type(e).__name__}
+
+
+def iter_episodes(root: Path, tasks=None, cameras=None, failures: list | None = None) -> Iterator[Episode]:
     """The episodes under ``root`` (of ``tasks`` only, when given: other folders are not read; of ``cameras``
-    only, when given)."""
+    only, when given).
+
+    An episode that does not read (a truncated pickle, a missing image) is skipped with a warning and, when
+    ``failures`` is a list, one failures row appended to it; the other episodes still come."""
+    import logging
+
     for folder in episode_folders(root):
-        if tasks and folder.parents[2].name not in tasks:  # <task>/{all_variations,variationN}/episodes/episodeN
+        if tasks and episode_task(folder) not in tasks:
             continue
-        yield read_episode(folder, cameras)
+        try:
+            ep = read_episode(folder, cameras)
+        except Exception as e:  # noqa: BLE001 - bad input never stops the other episodes
+            logging.getLogger(__name__).warning("episode %s skipped: %s: %s", folder, type(e).__name__, e)
+            if failures is not None:
+                failures.append(failure_row(folder, e))
+            continue
+        yield ep
 
 
 def demo_seeds(root: Path, tasks=None) -> dict[str, list]:
@@ -162,7 +200,7 @@ def demo_seeds(root: Path, tasks=None) -> dict[str, list]:
     the layouts a policy trained on these demonstrations has seen. RLBench episodes have none ([None, None])."""
     out: dict[str, list] = {}
     for folder in episode_folders(root):
-        task = folder.parents[2].name
+        task = episode_task(folder)
         if tasks and task not in tasks:
             continue
         meta_path = folder / "meta.json"
@@ -178,3 +216,33 @@ def target_extent(episodes) -> dict[str, np.ndarray]:
     for ep in episodes:
         out.setdefault(ep.task, []).extend(np.asarray(ep.frames[k].gripper_pose[:3], float) for k in ep.keyframes)
     return {t: np.stack([np.min(p, axis=0), np.max(p, axis=0)]) for t, p in out.items() if p}
+
+
+@dataclass
+class DemosSummary:
+    tasks: list = field(default_factory=list)  # (task, episodes, mean keyframes, keyframe target extent or None)
+    failures: list = field(default_factory=list)  # failures rows
+    hint: str = ""  # why nothing was found, and what to pass
+
+
+def demos_summary(root: Path) -> DemosSummary:
+    """Tasks, episodes and keyframes under ``root`` (``mov3d demos info``); unreadable episodes become rows."""
+    from collections import Counter
+
+    root = Path(root)
+    s = DemosSummary()
+    eps, keys, extent = Counter(), Counter(), {}
+    for ep in iter_episodes(root, failures=s.failures):
+        eps[ep.task] += 1
+        keys[ep.task] += len(ep.keyframes)
+        for t, e in target_extent([ep]).items():  # 2 x 3: min, max of the keyframe targets
+            extent[t] = e if t not in extent else np.stack([np.minimum(extent[t][0], e[0]), np.maximum(extent[t][1], e[1])])
+    s.tasks = [(t, eps[t], keys[t] / eps[t], extent.get(t)) for t in sorted(eps)]
+    if not eps and not s.failures:
+        if not root.exists():
+            s.hint = f"{root} does not exist"
+        else:
+            s.hint = (f"no episodes under {root}: expected TASK/all_variations/episodes/episodeN/ (or "
+                      f"TASK/variationN/episodes/...) holding low_dim_obs.pkl; pass the demonstrations folder, one "
+                      f"task's folder, or one episode folder")
+    return s

@@ -15,13 +15,13 @@ import logging
 import time
 import traceback
 from collections import Counter
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mov3d.errors import InputError, Mov3dError
 from mov3d.executor import Executor, LocalExecutor
 from mov3d.ingest.common import Task, failure, params_hash, split_warnings
+from mov3d.progress import Progress
 from mov3d.ingest.state import IngestState, ItemResult
 from mov3d.store.atomic import clean_temporaries
 from mov3d.store.layout import WorkDir
@@ -66,16 +66,6 @@ class IngestSummary:
         return sum(self.failures.values())
 
 
-class Progress:
-    """What the library needs from a progress bar; the CLI passes a tqdm, tests pass nothing."""
-
-    def set_total(self, total: int) -> None: ...
-
-    def update(self, n: int = 1) -> None: ...
-
-    def set_postfix_str(self, s: str) -> None: ...
-
-
 def process_task(task: Task) -> ItemResult:
     """Run one input through its source, turning every error into failures rows (runs in a worker)."""
     mod = source_module(task.source)
@@ -106,6 +96,9 @@ def run_ingest(
     root = Path(root).expanduser().resolve()
     if not root.is_dir():
         raise Mov3dError(f"{source} root {root} is not a folder")
+    preflight = getattr(mod, "preflight", None)
+    if preflight is not None:  # a question about the whole root (TO-Scene's variant) is one error, before any work
+        preflight(root, params)
     executor = executor or LocalExecutor(1)
     progress = progress or Progress()
     t0 = time.perf_counter()
@@ -184,5 +177,3 @@ def summary_lines(s: IngestSummary) -> list[str]:
         lines.append(f"  warning: {n} × {kind}  e.g. {s.warning_examples[kind]}")
     return lines
 
-
-ProgressFactory = Callable[[str], Progress]

@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 from plyfile import PlyData
 
-from mov3d.errors import InputError
+from mov3d.errors import InputError, Mov3dError
 from mov3d.ingest.common import (
     Task,
     derive_seed,
@@ -50,13 +50,20 @@ _SCENE_DIR = re.compile(r"^scene(\d{4})_(\d{2})$")
 
 
 def discover(root: Path, params: dict) -> Iterator[tuple[str, str]]:
-    """Every ``sceneSSSS_RR/`` directly under ROOT or ROOT/scans, in sorted order."""
-    bases = [root / "scans"] if (root / "scans").is_dir() else [root]
-    for base in bases:
-        for d in sorted(p for p in base.iterdir() if p.is_dir() and _SCENE_DIR.match(p.name)):
-            ply = d / f"{d.name}_vh_clean_2.ply"
-            txt = d / f"{d.name}.txt"
-            yield ply.relative_to(root).as_posix(), fingerprint(ply, txt)
+    """Every ``sceneSSSS_RR/`` directly under ROOT or ROOT/scans, in sorted order; ROOT may also be one scene
+    folder. A root with no scene folder is an error naming the layout (not "0 inputs")."""
+    if _SCENE_DIR.match(root.name):
+        scenes = [root]
+    else:
+        base = root / "scans" if (root / "scans").is_dir() else root
+        scenes = sorted(p for p in base.iterdir() if p.is_dir() and _SCENE_DIR.match(p.name))
+    if not scenes:
+        raise Mov3dError(f"no ScanNet scene folders (sceneSSSS_RR/) in {root} or {root / 'scans'}: pass the folder "
+                         f"that holds them, or one scene folder, as --root")
+    for d in scenes:
+        ply = d / f"{d.name}_vh_clean_2.ply"
+        txt = d / f"{d.name}.txt"
+        yield ply.relative_to(root).as_posix(), fingerprint(ply, txt)
 
 
 def read_alignment(txt: Path) -> np.ndarray | None:

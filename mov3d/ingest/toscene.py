@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mov3d.errors import InputError
+from mov3d.errors import InputError, Mov3dError
 from mov3d.ingest.common import (
     Task,
     derive_seed,
@@ -49,15 +49,35 @@ def discover(root: Path, params: dict) -> Iterator[tuple[str, str]]:
         yield p.relative_to(root).as_posix(), fingerprint(p)
 
 
-def variant_of(relpath: str, requested: str) -> str:
+def variant_of(relpath: str, requested: str, root_name: str = "") -> str:
+    """``vanilla``/``crowd``: the requested one, else from the path under the root, else from the root's name."""
     if requested in VARIANTS:
         return requested
-    low = relpath.lower()
-    found = [v for v in VARIANTS if v in low]
-    if len(found) != 1:
-        raise InputError("unknown_variant",
-                         "cannot tell vanilla from crowd from the path; pass --variant vanilla|crowd")
-    return found[0]
+    for where in (relpath, root_name):
+        found = [v for v in VARIANTS if v in where.lower()]
+        if len(found) == 1:
+            return found[0]
+    raise InputError("unknown_variant",
+                     "cannot tell vanilla from crowd from the path; pass --variant vanilla|crowd")
+
+
+def preflight(root: Path, params: dict) -> None:
+    """With ``--variant auto``, every file's variant must follow from its path: otherwise one error names how
+    many files (and one of them) before any work, instead of one ``unknown_variant`` row per file."""
+    if params.get("variant", "auto") in VARIANTS:
+        return
+    n, unknown = 0, []
+    for p in iter_files(root, (".npz",)):
+        n += 1
+        rel = p.relative_to(root).as_posix()
+        try:
+            variant_of(rel, "auto", root.name)
+        except InputError:
+            unknown.append(rel)
+    if unknown:
+        raise Mov3dError(f"{len(unknown)} of {n} TO-Scene files under {root} (e.g. {unknown[0]}) are in no folder "
+                         f"named vanilla or crowd, so their variant is unknown: pass --variant vanilla or --variant "
+                         f"crowd, or ingest each variant's folder on its own")
 
 
 def _pick(files: list[str], aliases: tuple[str, ...]) -> str | None:
@@ -130,7 +150,7 @@ def _to_uint8(col: np.ndarray) -> np.ndarray:
 
 
 def process(task: Task) -> ItemResult:
-    variant = variant_of(task.relpath, task.params.get("variant", "auto"))
+    variant = variant_of(task.relpath, task.params.get("variant", "auto"), Path(task.root).name)
     xyz, rgb, labels, info = read_toscene_npz(task.path)
     src_sha = sha256_file(task.path)
     names = list(labels)

@@ -1,7 +1,7 @@
 """Pictures and a self-contained HTML report of a build (from its manifests and shards; no re-rendering).
 
-Written to ``DIR`` (default ``WORK/stats``): ``points_per_cloud.png`` and ``bbox_extent.png`` (histograms by
-source), ``contact_sheet.png`` (sampled clouds x their views), ``thumbnails.png`` (a grid of top views per
+Written to ``DIR`` (default ``WORK/stats``): ``points_per_cloud.png`` and ``bbox_extent.png`` (histograms, one
+panel per source on shared bins), ``contact_sheet.png`` (sampled clouds x their views), ``thumbnails.png`` (a grid of top views per
 source), ``summary.json`` and ``report.html`` with every picture embedded as a data URI (one file to share).
 """
 
@@ -38,22 +38,38 @@ def _per_cloud(work: WorkDir) -> dict[str, dict[str, list]]:
     return out
 
 
+def histogram_bins(values: dict[str, list], log: bool = False, n: int = 25) -> np.ndarray:
+    """Bin edges shared by every source: the global range (widened by 10% each side when every value is the
+    same), log-spaced with ``log``; so a source whose clouds all have one value still fills a whole bin."""
+    allv = np.concatenate([np.asarray(v, float) for v in values.values()])
+    if log:
+        allv = np.maximum(allv, 1e-3)
+    lo, hi = float(allv.min()), float(allv.max())
+    if hi <= lo:
+        lo, hi = (lo * 0.9, hi * 1.1) if lo > 0 else (lo - 0.5, hi + 0.5)
+    return np.logspace(np.log10(lo), np.log10(hi * 1.01), n + 1) if log else np.linspace(lo, hi, n + 1)
+
+
 def _histogram(values: dict[str, list], xlabel: str, path: Path, log: bool = False) -> Path:
+    """One panel per source (its own count axis, the bins shared): a source of a few clouds, or of clouds that
+    all have one value, still shows beside a source of thousands."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(6, 3.2), dpi=100)
-    for name, v in sorted(values.items()):
-        v = np.asarray(v, float)
-        bins = np.logspace(np.log10(max(v.min(), 1e-3)), np.log10(max(v.max(), 1e-3) * 1.01), 25) if log else 25
-        ax.hist(v, bins=bins, alpha=0.6, label=f"{name} ({len(v)})")
+    names = sorted(values)
+    bins = histogram_bins(values, log)
+    fig, axes = plt.subplots(len(names), 1, figsize=(6, 0.4 + 1.1 * len(names)), dpi=100, sharex=True, squeeze=False)
+    for ax, name, color in zip(axes[:, 0], names, plt.rcParams["axes.prop_cycle"].by_key()["color"] * 10):
+        v = np.asarray(values[name], float)
+        ax.hist(np.maximum(v, 1e-3) if log else v, bins=bins, color=color)
+        ax.set_ylabel("clouds", fontsize=7)
+        ax.tick_params(labelsize=7)
+        ax.text(0.01, 0.8, f"{name} ({len(v)})", transform=ax.transAxes, ha="left", fontsize=8)
     if log:
-        ax.set_xscale("log")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("clouds")
-    ax.legend(fontsize=7)
+        axes[-1, 0].set_xscale("log")
+    axes[-1, 0].set_xlabel(xlabel)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)

@@ -47,8 +47,12 @@ def _check_member(name: str, data: bytes) -> str | None:
     return None
 
 
-def verify(work: WorkDir, progress=None) -> list[str]:
+def verify(work: WorkDir, progress=None, counts: dict | None = None) -> list[str]:
+    """The problems found (empty: every shard verified). ``counts``, when given, receives what was read:
+    ``shards`` (tar files read), ``samples`` (samples in them) and ``bytes`` (their size on disk)."""
     problems: list[str] = []
+    counts = {} if counts is None else counts
+    counts.update(shards=0, samples=0, bytes=0)
     shards_pq = work.manifests / "shards.parquet"
     if not shards_pq.exists():
         return [f"{shards_pq} is missing: run `mov3d render` first"]
@@ -70,6 +74,8 @@ def verify(work: WorkDir, progress=None) -> list[str]:
         if not path.exists():
             problems.append(f"{s['shard']}: missing")
             continue
+        counts["shards"] += 1
+        counts["bytes"] += path.stat().st_size
         if path.stat().st_size != s["bytes"]:
             problems.append(f"{s['shard']}: {path.stat().st_size} bytes, manifest says {s['bytes']}")
         if _sha(path) != s["sha256"]:
@@ -101,6 +107,7 @@ def verify(work: WorkDir, progress=None) -> list[str]:
             seen[key] = s["shard"]
             if clouds and key not in clouds:
                 problems.append(f"{s['shard']}: sample {key} is not in clouds.parquet")
+        counts["samples"] += len(members)
         if len(members) != s["samples"]:
             problems.append(f"{s['shard']}: {len(members)} samples, shards.parquet says {s['samples']}")
         if splits and listed.get(s["shard"], 0) != s["samples"]:
