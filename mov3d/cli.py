@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 from typing import Annotated, Optional
 
+import contextlib
 import functools
 
 import typer
@@ -140,10 +141,15 @@ def _log_to_work(work, stage: str) -> None:
     logging.getLogger("mov3d").addHandler(fh)
 
 
-def _bar(desc: str, unit: str = "file", batch: int | None = None):
-    """The progress reporter of one long step: a tqdm bar on a terminal, log lines otherwise."""
-    from mov3d.progress import StepProgress
+def _bar(desc: str, unit: str = "file", batch: int | None = None, main_rank_only: bool = False):
+    """The progress reporter of one long step: a tqdm bar on a terminal, log lines otherwise (under torchrun,
+    with ``main_rank_only``, rank 0 alone reports)."""
+    import os
 
+    from mov3d.progress import Progress, StepProgress
+
+    if main_rank_only and os.environ.get("RANK", "0") != "0":
+        return contextlib.nullcontext(Progress())
     return StepProgress(desc, unit, batch=batch)
 
 
@@ -436,7 +442,7 @@ def train_pretrain(
     run = out or wd.root / "runs" / f"pretrain-{Path(name).stem.removeprefix('pretrain_')}"
     inputs = {"shards": Path(shard_spec).resolve() if Path(shard_spec).is_dir() else shard_spec}
     resume = prepare_run(run, "pretrain", recipe, inputs, resume=resume, rebuild=rebuild)
-    with _bar("pretrain", "step", batch=int(recipe["pretrain"]["batch_size"])) as bar:
+    with _bar("pretrain", "step", batch=int(recipe["pretrain"]["batch_size"]), main_rank_only=True) as bar:
         try:
             s = run_pretrain(shard_spec, run, recipe, resume=resume, progress=bar, max_steps=max_steps)
         except Mov3dError as e:
