@@ -139,6 +139,8 @@ def run_ingest(
             progress.update(1)
             if summary.failures:
                 progress.set_postfix_str(f"failures={summary.n_failures}")
+        # every task has finished: a temporary left by a worker killed mid-write (and retried) is an orphan now
+        clean_temporaries(work.clouds)
         summary.duplicates = state.duplicate_count(source)
         summary.manifest_rows, summary.manifests_rewritten = write_manifests(work, state)
     summary.seconds = time.perf_counter() - t0
