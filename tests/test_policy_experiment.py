@@ -348,3 +348,22 @@ def test_every_finetuning_recipe_runs(tmp_path, name):
     s = run_finetune(root, tmp_path / "run", recipe, "none")
     assert s.steps == 6 and all(np.isfinite(v) for _, v in s.losses)
     assert (tmp_path / "run" / "policy.safetensors").exists()
+
+
+def test_finetune_skips_an_unreadable_episode_with_a_failures_row(tmp_path):
+    import pyarrow.parquet as pq
+    from typer.testing import CliRunner
+
+    from mov3d.cli import cli
+
+    root = _synthetic_demos(tmp_path / "demos", episodes=3)
+    bad = sorted(root.rglob("low_dim_obs.pkl"))[1]
+    bad.write_bytes(bad.read_bytes()[:20])  # truncated pickle
+    run = tmp_path / "run"
+    res = CliRunner().invoke(cli, ["train", "finetune", "--demos", str(root), "--encoder", "none", "--config",
+                                   "finetune_tiny", "--out", str(run), "--max-steps", "2", "--set", "policy.img_size=32",
+                                   "--set", "policy.heatmap_size=16"])
+    assert res.exit_code == 0, res.output
+    rows = pq.read_table(run / "failures.parquet").to_pylist()
+    assert len(rows) == 1 and rows[0]["path"] == str(bad.parent) and rows[0]["stage"] == "demos"
+    assert "1 demonstration episode(s) skipped" in res.output and (run / "policy.safetensors").exists()

@@ -50,12 +50,14 @@ class Sample:
 
 
 def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int,
-                 cameras: list[str] | None = None) -> tuple[list[str], list[Sample], list[Sample]]:
-    """(task names, training samples, held-out samples); refuses keyframe targets outside ``bounds``."""
+                 cameras: list[str] | None = None, failures: list | None = None
+                 ) -> tuple[list[str], list[Sample], list[Sample]]:
+    """(task names, training samples, held-out samples); refuses keyframe targets outside ``bounds``. An episode
+    that does not read is skipped, with one row appended to ``failures`` (when given)."""
     from mov3d.demos.format import iter_episodes
 
     by_task: dict[str, list] = {}
-    for ep in iter_episodes(demos, tasks, cameras=cameras or None):  # other tasks' folders are skipped unread
+    for ep in iter_episodes(demos, tasks, cameras=cameras or None, failures=failures):  # other tasks' folders unread
         by_task.setdefault(ep.task, []).append(ep)
     if not by_task:
         raise Mov3dError(f"no episodes under {demos} (expected <task>/all_variations/episodes/episodeN)")
@@ -156,6 +158,7 @@ class FinetuneSummary:
     losses: list = field(default_factory=list)
     offline: dict = field(default_factory=dict)
     run_dir: str = ""
+    failures: list = field(default_factory=list)  # demonstration episodes that did not read (RUN/failures.parquet)
 
 
 def policy_config(recipe: dict, tasks: list[str]) -> PolicyConfig:
@@ -186,8 +189,9 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
 
     fc = recipe["finetune"]
     out = Path(out)
+    failures: list[dict] = []
     tasks, train, val = load_samples(Path(demos), fc["tasks"] or None, recipe["policy"]["bounds"],
-                                     int(fc["val_episodes"]), list(fc["cameras"]))
+                                     int(fc["val_episodes"]), list(fc["cameras"]), failures)
     if not train:
         raise Mov3dError("no training samples: every episode was held out (lower finetune.val_episodes)")
     demos_info = {"path": str(demos), "seeds": demo_seeds(Path(demos), tasks)}  # every episode, held-out ones too
@@ -209,7 +213,10 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(str(out / "tb"), purge_step=step if resume else None)
-    summary = FinetuneSummary(start_step=step, run_dir=str(out))
+    summary = FinetuneSummary(start_step=step, run_dir=str(out), failures=failures)
+    from mov3d.store.manifest import FAILURES_SCHEMA, write_manifest
+
+    write_manifest(out / "failures.parquet", sorted(failures, key=lambda r: r["path"]), FAILURES_SCHEMA)
     aug = {"translate_frac": float(fc["aug_translate_frac"]), "yaw_deg": float(fc["aug_yaw_deg"])} if fc["augment"] else None
     if progress is not None:
         progress.set_total(stop)
