@@ -177,7 +177,8 @@ def test_policy_and_checkpoints_are_safetensors_json_resume_is_exact_and_old_for
     run_finetune(demos, tmp_path / "b", rec, "none", max_steps=4, resume=True)  # optimizer state round trip
     files = sorted(p.relative_to(tmp_path / "a").as_posix() for p in (tmp_path / "a").rglob("*") if p.is_file()
                    and "tb" not in p.parts)
-    assert files == ["checkpoints/last.safetensors", "metrics.json", "policy.json", "policy.safetensors"]
+    assert files == ["checkpoints/last.safetensors", "failures.parquet", "metrics.json", "policy.json",
+                     "policy.safetensors"]
     pa, pb = load_policy(tmp_path / "a"), load_policy(tmp_path / "b" / "policy.safetensors")
     assert pa.encoder is None and pa.meta["kind"] == "mov3d-policy"
     for k, v in pa.state_dict().items():
