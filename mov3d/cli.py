@@ -431,7 +431,7 @@ def train_pretrain(
     to do); other parameters on an existing run are refused unless --rebuild."""
     from mov3d.store import WorkDir
     from mov3d.train.pretrain import run_pretrain
-    from mov3d.train.runs import prepare_run, stage_recipe, with_cpu_hint
+    from mov3d.train.runs import prepare_run, stage_recipe
 
     wd = WorkDir.at(work)
     name = config or stage_recipe(wd, "pretrain_recipe", "pretrain_geolink")
@@ -443,10 +443,7 @@ def train_pretrain(
     inputs = {"shards": Path(shard_spec).resolve() if Path(shard_spec).is_dir() else shard_spec}
     resume = prepare_run(run, "pretrain", recipe, inputs, resume=resume, rebuild=rebuild)
     with _bar("pretrain", "step", batch=int(recipe["pretrain"]["batch_size"]), main_rank_only=True) as bar:
-        try:
-            s = run_pretrain(shard_spec, run, recipe, resume=resume, progress=bar, max_steps=max_steps)
-        except Mov3dError as e:
-            raise with_cpu_hint(e) from None
+        s = run_pretrain(shard_spec, run, recipe, resume=resume, progress=bar, max_steps=max_steps)
     if s.first_loss is None:
         console.print(f"pretrain: the run is complete ({s.steps} steps); nothing to do")
     else:

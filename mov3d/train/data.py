@@ -126,10 +126,14 @@ def steps_per_epoch(shards: ShardList, epoch: int, seed: int, world: int, worker
     return n
 
 
+#: the recipes sized for a CPU (named in the shard-count error on a machine without CUDA)
+CPU_PRETRAIN_RECIPES = ("pretrain_tiny", "pretrain_metaworld_cpu")
+
+
 def _cpu_hint() -> str:
     if torch.cuda.is_available():
         return ""
-    return "; on a machine without CUDA use a CPU recipe: --config pretrain_tiny"
+    return "; this machine has no CUDA GPU: use a CPU recipe, --config " + " or --config ".join(CPU_PRETRAIN_RECIPES)
 
 
 @dataclass

@@ -23,7 +23,6 @@ from mov3d.store.record import RUN_RECORD, check_and_record, flatten, latest_run
 
 _NEW_RUN = " (from step 0), or --out for a new run"
 SECTIONS = {"pretrain": ("model", "loss", "pretrain"), "finetune": ("policy", "finetune")}
-CPU_PRETRAIN_RECIPES = ("pretrain_tiny", "pretrain_metaworld_cpu")
 
 
 def stage_recipe(work, key: str, default: str) -> str:
@@ -105,13 +104,3 @@ def run_tasks(run: Path) -> list[str]:
         return list(json.loads((run / "metrics.json").read_text()).get("tasks", []))
     except (FileNotFoundError, NotADirectoryError, json.JSONDecodeError):
         return []
-
-
-def with_cpu_hint(e: Mov3dError) -> Mov3dError:
-    """The shard-count error of a GPU recipe, with the CPU recipes named when this machine has no CUDA."""
-    import torch
-
-    if "shards are too few" in str(e) and not torch.cuda.is_available():
-        return Mov3dError(f"{e}. This machine has no CUDA GPU: use a CPU recipe, --config "
-                          f"{' or --config '.join(CPU_PRETRAIN_RECIPES)}")
-    return e
