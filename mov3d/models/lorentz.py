@@ -130,11 +130,6 @@ def _dist_from_pairs(x: Tensor, y: Tensor, curv: float | Tensor, eps: float) -> 
     return torch.where(ok, 2.0 / sqrt_c * torch.asinh(sqrt_c * norm / 2.0), torch.zeros_like(sq))
 
 
-def paired_dist(x: Tensor, y: Tensor, curv: float | Tensor = 1.0, eps: float = 1e-6) -> Tensor:
-    """Distances between corresponding points (broadcasting): x (..., d), y (..., d) -> (...)."""
-    return _dist_from_pairs(x, y, curv, eps)
-
-
 def half_aperture(x: Tensor, curv: float | Tensor = 1.0, min_radius: float = 0.1, eps: float = 1e-6) -> Tensor:
     """Half-aperture of the entailment cone at ``x`` (..., d) -> (...):
 

@@ -56,7 +56,12 @@ def hard_ranks_at(d: Tensor, idx: Tensor) -> Tensor:
     """Ascending full-row ranks of the entries ``idx`` (..., P, K) of rows ``d`` (..., P, P): how many entries of
     the row are strictly smaller -> (..., P, K). Equal to argsort applied twice (then gathered) where the row has
     no ties, without sorting."""
-    return (_rank_differences(d, idx) > 0).sum(-1).to(d.dtype)
+    return _count_smaller(_rank_differences(d, idx))
+
+
+def _count_smaller(diff: Tensor) -> Tensor:
+    """Hard ranks from rank differences (..., P, K, P): how many entries of the row are strictly smaller."""
+    return (diff.detach() > 0).sum(-1).to(diff.dtype)
 
 
 def soft_ranks_at(d: Tensor, idx: Tensor, tau: float) -> Tensor:
@@ -129,7 +134,7 @@ def corr_loss(f: Tensor, x: Tensor, k: int, curv: float | Tensor, tau: float = 0
     de, dh = distance_matrices(f, x, curv)  # [..., P, P] each
     idx = topk_neighbours(de, k)  # [..., P, K]
     diff_e, diff_h = _rank_differences(de, idx), _rank_differences(dh, idx)  # [..., P, K, P]
-    hard_e, hard_h = (diff_e.detach() > 0).sum(-1).to(de.dtype), (diff_h.detach() > 0).sum(-1).to(dh.dtype)
+    hard_e, hard_h = _count_smaller(diff_e), _count_smaller(diff_h)
     re = torch.sigmoid(diff_e / _temperature(de, tau)).sum(-1) if soft_euclidean else hard_e
     loss = 1.0 - rank_correlation(re, torch.sigmoid(diff_h / _temperature(dh, tau)).sum(-1)).mean()
     with torch.no_grad():

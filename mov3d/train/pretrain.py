@@ -349,8 +349,8 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
             e += 1
         return e, s
 
-    t_log, n_log, t_start, step0 = time.perf_counter(), 0, time.perf_counter(), step
-    log_every = int(cfg["log_every"])
+    t_log, n_log = time.perf_counter(), 0
+    log_every, share_every = int(cfg["log_every"]), int(cfg["grad_share_every"])
     ddp_model.train()
     while step < stop:
         epoch, in_epoch = locate(step)
@@ -378,7 +378,6 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
             if not torch.isfinite(loss):
                 raise Mov3dError(f"loss is {loss.item()} at step {step}: lower pretrain.lr or check the data")
             logging_step = writer is not None and ((step + 1) % log_every == 0 or step + 1 == stop)
-            share_every = int(cfg["grad_share_every"])
             shares = (gradient_shares(model, out) if writer is not None and dist.world == 1 and share_every > 0
                       and (step + 1) % share_every == 0 else {})
             opt.zero_grad(set_to_none=True)
@@ -408,9 +407,6 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
                     writer.add_scalar("train/alpha", float(model.alpha.detach()), step)
                     watch.check(step)
                 summary.samples_per_s = rate
-                eta = (time.perf_counter() - t_start) / max(1, step - step0) * (stop - step)
-                log.info("pretrain step %d/%d  loss %.4f  %.1f samples/s  ETA %s", step, stop, lv, rate,
-                         datetime.timedelta(seconds=round(eta)))
                 t_log, n_log = time.perf_counter(), 0
             if dist.main and val is not None and (step % int(cfg["val_every"]) == 0 or step == stop):
                 validate(model, val, cfg, mcfg, device, writer, run, step)
@@ -432,7 +428,7 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
     if dist.world > 1:
         import torch.distributed as tdist
 
-        tdist.barrier()
+        _barrier(dist)
         tdist.destroy_process_group()
     return summary
 
