@@ -49,11 +49,14 @@ clean:
 	rm -rf $(WORK)
 
 # ---------------------------------------------------------------------------------------------------------
-# The policy experiment of docs/results.md: one target per step, each resumable (rerun after an interruption).
-# Four conditions x EXP_SEEDS paired training seeds (seed s: the same initialisation of the shared policy, batch
-# order and augmentation in every condition), each evaluated on the same EXP_EPISODES seeded episodes per task.
+# The policy experiment of docs/results.md. Four conditions x EXP_SEEDS paired training seeds (seed s: the same
+# initialisation of the shared policy, batch order and augmentation in every condition), each evaluated on the same
+# EXP_EPISODES seeded episodes per task. Every run and every evaluation is a file target, so
+# `OMP_NUM_THREADS=1 make -j2 exp-all` keeps both cores busy, and a rerun after an interruption continues: a finished
+# finetune (RUN/metrics.json) or evaluation (EVAL/results.json) is skipped, an unfinished finetune resumes from its
+# checkpoint. Runs are ordered seed by seed, so an interrupted experiment already holds whole paired seeds.
 EXP          ?= $(WORK)/experiment
-EXP_TASKS    ?= reach-v3,button-press-v3,drawer-open-v3,pick-place-v3
+EXP_TASKS    ?= button-press-topdown-v3,door-open-v3,window-open-v3,plate-slide-v3
 EXP_SEEDS    ?= 0 1 2 3 4 5 6 7
 EXP_EPISODES ?= 25
 EXP_FT       ?= finetune_metaworld_cpu
@@ -61,85 +64,102 @@ EXP_FT_SET   ?=
 # both encoders at the policy's resolution (224 px, 14 x 14 patches of 16 px), same corpus, same steps
 EXP_PT_SET   ?= --set model.img_size=224 --set model.topk=8
 EXP_BEST     ?= geolink
+EXP_BLANK_SEEDS ?= $(wordlist 1,3,$(EXP_SEEDS))
+EXP_CONDS     = rvt scratch mae geolink
+exp_encoder_rvt     = none
+exp_encoder_scratch = scratch:$(EXP)/runs/pt-geolink/encoder.safetensors
+exp_encoder_mae     = $(EXP)/runs/pt-mae/encoder.safetensors
+exp_encoder_geolink = $(EXP)/runs/pt-geolink/encoder.safetensors
+EXP_RUNS      = $(foreach s,$(EXP_SEEDS),$(foreach c,$(EXP_CONDS),$(c)-s$(s)))
+exp_evals     = $(foreach r,$(1),$(EXP)/eval/$(r)/results.json)
 exp_resume    = $$(test -f $(1)/checkpoints/last.safetensors && echo --resume)
 exp_pt_resume = $$(test -f $(1)/checkpoints/last.pt && echo --resume)
+comma        := ,
+empty        :=
+space        := $(empty) $(empty)
+exp_runs      = $(subst $(space),$(comma),$(foreach s,$(or $(2),$(EXP_SEEDS)),$(EXP)/runs/$(1)-s$(s)))
+# finished runs and evaluations are kept (make would otherwise delete them as intermediate files)
+.PRECIOUS: $(EXP)/runs/%/metrics.json $(EXP)/eval/%/results.json
 
-exp-demos: install  # 20 successful expert episodes per task, each its own seeded layout (seeds < 1,000,000)
+exp-demos: $(EXP)/demos/.done
+$(EXP)/demos/.done: | install  # 20 successful expert episodes per task, each its own seeded layout (seeds < 1,000,000)
 	$(BIN)/mov3d demos generate --sim metaworld --tasks $(EXP_TASKS) --episodes 20 --seed 0 --out $(EXP)/demos
 	$(BIN)/mov3d demos info $(EXP)/demos
+	touch $@
 
-exp-corpus: install  # the pretraining corpus: 500 Meta-World scenes (50 tasks x 10) + the procedural data at n = 32
+exp-corpus: $(EXP)/corpus/.done
+$(EXP)/corpus/.done: | install  # the pretraining corpus: 500 Meta-World scenes (50 tasks x 10) + procedural data, n = 32
 	$(BIN)/mov3d demos scenes --out $(EXP)/scenes --per-task 10 --seed 0
 	$(BIN)/mov3d ingest toscene --root $(EXP)/scenes --variant vanilla --work $(EXP)/corpus
 	$(BIN)/mov3d ingest demo --n 32 --work $(EXP)/corpus
 	$(BIN)/mov3d render --work $(EXP)/corpus
+	touch $@
 
 # $(1) recipe, $(2) run name
 define exp_pretrain
 	$(BIN)/mov3d train pretrain --config $(1) --shards $(EXP)/corpus/shards --out $(EXP)/runs/$(2) $(EXP_PT_SET) \
 	    $(call exp_pt_resume,$(EXP)/runs/$(2))
 endef
-
-exp-pretrain-geolink: install
+exp-pretrain-geolink: $(EXP)/runs/pt-geolink/encoder.safetensors
+exp-pretrain-mae: $(EXP)/runs/pt-mae/encoder.safetensors
+$(EXP)/runs/pt-geolink/encoder.safetensors: | install $(EXP)/corpus/.done
 	$(call exp_pretrain,pretrain_metaworld_cpu,pt-geolink)
-exp-pretrain-mae: install
+$(EXP)/runs/pt-mae/encoder.safetensors: | install $(EXP)/corpus/.done
 	$(call exp_pretrain,pretrain_metaworld_cpu_mae_star,pt-mae)
 
-# $(1) condition, $(2) --encoder: one finetune per training seed at the same budget, then evaluate every seed
-define exp_condition
-	for s in $(EXP_SEEDS); do r=$(EXP)/runs/$(1)-s$$s; \
-	  $(BIN)/mov3d train finetune --config $(EXP_FT) --demos $(EXP)/demos --encoder $(2) --out $$r \
-	      --set finetune.seed=$$s $(EXP_FT_SET) $(call exp_resume,$$r) || exit 1; done
+# one finetune per condition and training seed at the same budget (RUN = CONDITION-sSEED)
+$(EXP)/runs/%/metrics.json: | install $(EXP)/demos/.done $(EXP)/runs/pt-geolink/encoder.safetensors \
+                              $(EXP)/runs/pt-mae/encoder.safetensors
+	$(BIN)/mov3d train finetune --config $(EXP_FT) --demos $(EXP)/demos --out $(EXP)/runs/$* \
+	    --encoder $(exp_encoder_$(firstword $(subst -s, ,$*))) --set finetune.seed=$(lastword $(subst -s, ,$*)) \
+	    $(EXP_FT_SET) $(call exp_resume,$(EXP)/runs/$*)
+$(EXP)/eval/%/results.json: $(EXP)/runs/%/metrics.json | install
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines \
-	    --policy $(call exp_runs,$(1)) --out $(EXP)/eval/$(1)
-endef
-comma        := ,
-empty        :=
-space        := $(empty) $(empty)
-exp_runs      = $(subst $(space),$(comma),$(foreach s,$(EXP_SEEDS),$(EXP)/runs/$(1)-s$(s)))
+	    --policy $(EXP)/runs/$* --out $(EXP)/eval/$*
 
-exp-rvt: install  # RVT alone: no GeoLink branch (the paper's "RVT" row)
-	$(call exp_condition,rvt,none)
-exp-scratch: install  # GeoLink from scratch: random init (the pretrained encoder's architecture), finetuned jointly
-	$(call exp_condition,scratch,scratch:$(EXP)/runs/pt-geolink/encoder.safetensors)
-exp-mae: install  # MAE*-pretrained, finetuned jointly
-	$(call exp_condition,mae,$(EXP)/runs/pt-mae/encoder.safetensors)
-exp-geolink: install  # GeoLink-pretrained, finetuned jointly
-	$(call exp_condition,geolink,$(EXP)/runs/pt-geolink/encoder.safetensors)
-exp-controls: install  # the scripted expert, no-op and the blind average demonstration, on the same episodes
+exp-rvt: $(call exp_evals,$(addprefix rvt-s,$(EXP_SEEDS)))  # RVT alone: no GeoLink branch (the paper's "RVT" row)
+exp-scratch: $(call exp_evals,$(addprefix scratch-s,$(EXP_SEEDS)))  # GeoLink from scratch, finetuned jointly
+exp-mae: $(call exp_evals,$(addprefix mae-s,$(EXP_SEEDS)))  # MAE*-pretrained, finetuned jointly
+exp-geolink: $(call exp_evals,$(addprefix geolink-s,$(EXP_SEEDS)))  # GeoLink-pretrained, finetuned jointly
+exp-controls: $(EXP)/eval/controls/results.json
+$(EXP)/eval/controls/results.json: | install $(EXP)/demos/.done  # expert, keyframe expert, no-op, blind
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 \
-	    --policy expert,noop,open-loop:$(EXP)/demos --no-baselines --out $(EXP)/eval/controls
-exp-blank: install  # every seed of EXP_BEST fed blank images (must fall to the no-op / blind rate)
+	    --policy expert,keyframe-expert,noop,open-loop:$(EXP)/demos --no-baselines --out $(EXP)/eval/controls
+exp-blank: $(EXP)/eval/blank/results.json  # EXP_BLANK_SEEDS of EXP_BEST fed blank images (must fall to the no-op rate)
+$(EXP)/eval/blank/results.json: $(foreach s,$(EXP_BLANK_SEEDS),$(EXP)/runs/$(EXP_BEST)-s$(s)/metrics.json) | install
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines --blank \
-	    --policy $(call exp_runs,$(EXP_BEST)) --out $(EXP)/eval/blank
-exp-results: install  # the tables of docs/results.md from every eval output
-	$(BIN)/mov3d results $(EXP)/eval/*/ --out $(EXP)/results
-exp-all: exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt exp-scratch exp-mae exp-geolink \
-         exp-controls exp-blank exp-results
+	    --policy $(call exp_runs,$(EXP_BEST),$(EXP_BLANK_SEEDS)) --out $(EXP)/eval/blank
+exp-results: $(call exp_evals,$(EXP_RUNS)) exp-controls exp-blank | install  # the tables of docs/results.md
+	$(BIN)/mov3d results $(call exp_evals,$(EXP_RUNS)) $(EXP)/eval/controls $(EXP)/eval/blank --out $(EXP)/results
+exp-all: exp-results
 
 # ---------------------------------------------------------------------------------------------------------
 # Generalisation under perturbation (COLOSSEUM's factors; docs/policy.md "Perturbations", docs/results.md).
 # `make exp-perturb-expert`: the scripted expert under every factor (the table in docs/policy.md).
-# `OMP_NUM_THREADS=1 make -j2 exp-perturb`: every condition's training seeds under each factor
-# (EXP_PERT_EPISODES per task and factor) and under `all` and the clean setting (EXP_EPISODES), then the pooled
-# Fig. 1b table. Each part is skipped once its results.csv exists (rerun = continue).
+# `OMP_NUM_THREADS=1 make -j2 exp-perturb`: EXP_PERT_SEEDS training seeds of every condition under each factor
+# (EXP_PERT_EPISODES per task and factor) and under `all` (EXP_EPISODES); the clean setting is the policy
+# experiment's own evaluation of the same run on the same episodes (not run twice). Then the pooled Fig. 1b table.
+# One file target per run and part, so a rerun continues.
 EXP_FACTORS       = mo_color,mo_texture,mo_size,ro_color,ro_texture,table_color,table_texture,light_color,distractor,background_texture,camera_pose
-EXP_PERT_EPISODES = 10
-EXP_PERT_ROWS     = rvt scratch mae geolink
-.PHONY: exp-perturb exp-perturb-expert $(addprefix exp-perturb-,$(EXP_PERT_ROWS))
+EXP_PERT_EPISODES ?= 10
+EXP_PERT_ROWS     ?= rvt scratch mae geolink
+EXP_PERT_SEEDS    ?= $(wordlist 1,3,$(EXP_SEEDS))
+exp_pert_runs      = $(foreach c,$(EXP_PERT_ROWS),$(foreach s,$(EXP_PERT_SEEDS),$(c)-s$(s)))
+exp_pert_parts     = $(foreach r,$(exp_pert_runs),$(EXP)/eval-perturb/$(r)/all $(EXP)/eval-perturb/$(r)/factors)
+.PRECIOUS: $(EXP)/eval-perturb/%/all/results.json $(EXP)/eval-perturb/%/factors/results.json
+.PHONY: exp-perturb exp-perturb-expert
 
 exp-perturb-expert: install
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_PERT_EPISODES) --seed 0 --no-baselines \
 	    --policy expert --perturb none,$(EXP_FACTORS),all --out $(EXP)/eval-perturb/expert
 
-$(addprefix exp-perturb-,$(EXP_PERT_ROWS)): exp-perturb-%: install
-	test -f $(EXP)/eval-perturb/$*/clean-all/results.csv || $(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) \
-	    --episodes $(EXP_EPISODES) --seed 0 --no-baselines --perturb none,all --policy $(call exp_runs,$*) \
-	    --out $(EXP)/eval-perturb/$*/clean-all
-	test -f $(EXP)/eval-perturb/$*/factors/results.csv || $(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) \
-	    --episodes $(EXP_PERT_EPISODES) --seed 0 --no-baselines --perturb $(EXP_FACTORS) --policy $(call exp_runs,$*) \
-	    --out $(EXP)/eval-perturb/$*/factors
+$(EXP)/eval-perturb/%/all/results.json: $(EXP)/runs/%/metrics.json | install
+	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines \
+	    --perturb all --policy $(EXP)/runs/$* --out $(EXP)/eval-perturb/$*/all
+$(EXP)/eval-perturb/%/factors/results.json: $(EXP)/runs/%/metrics.json | install
+	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_PERT_EPISODES) --seed 0 --no-baselines \
+	    --perturb $(EXP_FACTORS) --policy $(EXP)/runs/$* --out $(EXP)/eval-perturb/$*/factors
 
-exp-perturb: $(addprefix exp-perturb-,$(EXP_PERT_ROWS))
-	$(BIN)/mov3d eval-table $(foreach r,$(EXP_PERT_ROWS),$(EXP)/eval-perturb/$(r)/clean-all $(EXP)/eval-perturb/$(r)/factors) \
+exp-perturb: $(call exp_evals,$(exp_pert_runs)) $(addsuffix /results.json,$(exp_pert_parts)) | install
+	$(BIN)/mov3d eval-table $(foreach r,$(exp_pert_runs),$(EXP)/eval/$(r)) $(exp_pert_parts) \
 	    --out $(EXP)/eval-perturb/table.md

@@ -586,7 +586,7 @@ def demos_info(root: Annotated[Path, typer.Argument(help="A demonstrations folde
 @cli.command("eval")
 @guarded
 def eval_cmd(
-    policy: Annotated[Optional[str], typer.Option("--policy", help="A finetune run folder, expert, noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated [default: the newest finetune run in WORK/runs].", show_default=False)] = None,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="A finetune run folder, expert, keyframe-expert (the expert's own keyframes through the policy's controller: the ceiling of any keyframe policy), noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated [default: the newest finetune run in WORK/runs].", show_default=False)] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for results.csv / results.md (and videos) [default: WORK/eval].", show_default=False)] = None,
     work: WorkOpt = None,
     sim: SimOpt = "metaworld",
@@ -608,7 +608,7 @@ def eval_cmd(
     require_sim(sim)
     import time
 
-    from mov3d.sim.evaluate import evaluate, write_tables
+    from mov3d.sim.evaluate import evaluate, is_control, write_tables
     from mov3d.sim.perturb import load_user_textures, parse_conditions
     from mov3d.sim.perturb_report import write_perturbation_figure
     from mov3d.sim.results import policy_identity, write_results_json
@@ -625,7 +625,7 @@ def eval_cmd(
         console.print(f"policy: {latest} (the newest finetune run)")
     out = out or wd.root / "eval"
     specs = [p.strip() for p in policy.split(",") if p.strip()]
-    learned = [p for p in specs if p not in ("expert", "noop") and not p.startswith("open-loop:")]
+    learned = [p for p in specs if not is_control(p)]
     task_list = _task_list(tasks) if tasks else (run_tasks(Path(learned[0])) if learned else []) or _task_list(DEFAULT_TASKS)
     if baselines:
         specs += [b for b in ("expert", "noop") if b not in specs]
@@ -633,18 +633,17 @@ def eval_cmd(
     with _bar("eval", "episode") as bar:
         bar.set_total(len(specs) * len(conditions) * len(task_list) * episodes)
         for spec in specs:
-            fixed = spec in ("expert", "noop") or spec.startswith("open-loop:")
-            ident = policy_identity(spec, blank and not fixed)
+            ident = policy_identity(spec, blank and not is_control(spec))
             label = ident["label"]
             t0, results[label] = time.perf_counter(), []
             for cond in conditions:
-                results[label] += evaluate(spec, task_list, episodes, seed, blank=blank and not fixed, progress=bar,
-                                           video=video, video_dir=out / "videos", perturbation=cond, textures=images,
+                results[label] += evaluate(spec, task_list, episodes, seed, blank=blank and not is_control(spec),
+                                           progress=bar, video=video, video_dir=out / "videos", perturbation=cond, textures=images,
                                            first_episode=first_episode)
             idents.append(ident)
             n = sum(r.episodes for r in results[label])
             timing[label] = (time.perf_counter() - t0) / max(n, 1)
-            if not fixed and figure_policy is None:
+            if not is_control(spec) and figure_policy is None:
                 figure_policy = spec  # the figure shows the first learned policy's views
     csv_path, md_path = write_tables(results, out)
     write_results_json(out, idents, list(results.values()), seed, first_episode, episodes, task_list)

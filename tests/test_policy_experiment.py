@@ -115,6 +115,24 @@ def test_eval_refuses_an_episode_range_that_overlaps_the_demonstrations(tmp_path
         evaluate(f"open-loop:{demos}", ["reach-v3"], 2, 0, first_episode=1000 - EVAL_SEED_OFFSET)
 
 
+def test_the_keyframe_expert_replays_the_experts_keyframes_through_the_policy_controller(monkeypatch):
+    """The ceiling control: reach and button-press are keyframe tasks (the replay succeeds); a replay that lost
+    the keyframes (only the first one driven) fails on button-press, so the count is not a free pass."""
+    from mov3d.sim import evaluate as ev
+    from mov3d.sim.results import policy_identity
+
+    got = {t: r.successes for t in ("reach-v3", "button-press-v3") for r in ev.evaluate("keyframe-expert", [t], 3, 0)}
+    assert got == {"reach-v3": 3, "button-press-v3": 3}
+    assert policy_identity("keyframe-expert", blank=True) == {"label": "keyframe-expert", "condition": "keyframe-expert",
+                                                            "train_seed": None, "spec": "keyframe-expert",
+                                                            "blank": False}
+    import mov3d.demos.keyframes as kf
+
+    every = kf.keyframe_indices
+    monkeypatch.setattr(kf, "keyframe_indices", lambda ee, grip, **kw: every(ee, grip, **kw)[:1])
+    assert ev.evaluate("keyframe-expert", ["button-press-v3"], 3, 0)[0].successes == 0
+
+
 # ------------------------------------------------------------------------------- finetune and artefacts
 
 

@@ -24,6 +24,12 @@ from mov3d.store.atomic import atomic_write_bytes
 from mov3d.sim.metaworld import DEMO_SEEDS, EVAL_SEEDS
 
 EVAL_SEED_OFFSET = EVAL_SEEDS[0]  # evaluation episode e resets with seed 1,000,000 + e; demos use [0, 1,000,000)
+FIXED_POLICIES = ("expert", "keyframe-expert", "noop")  # controls that learn nothing (and `open-loop:DEMOS`)
+
+
+def is_control(spec: str) -> bool:
+    """A fixed control (no policy folder): the expert, the keyframe expert, the no-op or ``open-loop:DEMOS``."""
+    return spec in FIXED_POLICIES or spec.startswith("open-loop:")
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -57,6 +63,29 @@ def run_expert(sim, episode: int) -> bool:
     pol = sim.expert()
     for _ in range(sim.max_steps):
         obs, ok = sim.step(np.clip(pol.get_action(obs), -1, 1))
+        if ok:
+            return True
+    return False
+
+
+def run_keyframe_expert(sim, episode: int, **control) -> bool:
+    """The ceiling of every keyframe policy on this episode: the scripted expert's own keyframes in this scene
+    (found on its trajectory as ``demos generate`` finds them: ``rollout_expert`` -> ``keyframe_indices``),
+    replayed from the same reset through ``execute_keyframe``, the controller a learned policy's predictions go
+    through. A task where this fails is one the keyframe controller cannot do, whatever a policy predicts
+    (a learned policy on it measures nothing)."""
+    from mov3d.demos.keyframes import keyframe_indices
+    from mov3d.sim.generate import rollout_expert
+
+    _, ee, grip_open, success = rollout_expert(sim, EVAL_SEED_OFFSET + episode)
+    if success is None:
+        return False
+    sim.reset(EVAL_SEED_OFFSET + episode)
+    steps, grip = 0, -1.0
+    for k in keyframe_indices(ee, grip_open):
+        new_grip = -1.0 if grip_open[k] > 0.5 else 1.0
+        n, ok = execute_keyframe(sim, ee[k], new_grip, grip, sim.max_steps - steps, **control)
+        steps, grip = steps + n, new_grip
         if ok:
             return True
     return False
@@ -205,8 +234,9 @@ def check_disjoint(demo_seeds: dict, tasks: list[str], seed: int, first_episode:
 def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank: bool = False, progress=None,
              video: int = 0, video_dir: Path | None = None, perturbation: str = "none",
              textures: list | None = None, first_episode: int = 0) -> list[TaskResult]:
-    """Success per task for ``policy_spec``: a policy run folder, ``expert``, ``noop`` or ``open-loop:DEMOS``
-    (the average demonstration of each task in DEMOS, executed blind). ``perturbation``:
+    """Success per task for ``policy_spec``: a policy run folder, ``expert``, ``keyframe-expert`` (the expert's
+    own keyframes through the policy's controller), ``noop`` or ``open-loop:DEMOS`` (the average demonstration
+    of each task in DEMOS, executed blind). ``perturbation``:
     ``none`` or one condition of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode; a task it does
     not apply to gets a result with ``applicable=False`` and no episodes. Episodes ``first_episode`` ..
     ``first_episode + episodes - 1`` (reset seeds 1,000,000 + e); a policy (or DEMOS) whose demonstrations
@@ -221,7 +251,7 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
         demos = Path(policy_spec.split(":", 1)[1])
         check_disjoint(demo_seeds(demos, tasks), tasks, seed, first_episode, episodes,
                        f"the demonstrations in {demos} contain")
-    elif policy_spec not in ("expert", "noop"):
+    elif policy_spec not in FIXED_POLICIES:
         from mov3d.policy.io import load_policy
 
         policy = load_policy(Path(policy_spec))
@@ -246,6 +276,8 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
                 ok = run_open_loop(sim, e, plan)
             elif policy_spec == "expert":
                 ok = run_expert(sim, e)
+            elif policy_spec == "keyframe-expert":
+                ok = run_keyframe_expert(sim, e)
             elif policy_spec == "noop":
                 ok = run_noop(sim, e)
             else:

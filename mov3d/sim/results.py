@@ -3,8 +3,8 @@
 Each ``mov3d eval --out EVAL`` writes ``EVAL/results.json``: the episodes it ran (sim seed, first episode,
 episodes per task, tasks) and, per policy, its condition, training seed and every episode's outcome. A
 condition is a run folder's name without its ``-s<seed>`` suffix (``ft-geolink-s3`` -> ``ft-geolink``; the
-training seed is read from the policy's recipe, ``finetune.seed``); the controls (``expert``, ``noop``,
-``open-loop``, a policy fed ``--blank`` images) are conditions of their own. Outputs that ran other episodes
+training seed is read from the policy's recipe, ``finetune.seed``); the controls (``expert``,
+``keyframe-expert``, ``noop``, ``open-loop``, a policy fed ``--blank`` images) are conditions of their own. Outputs that ran other episodes
 are refused: every number compares policies on the same seeded layouts.
 
 Tables (``results.md``, ``results.csv``, ``paired.csv``):
@@ -44,7 +44,9 @@ BLANK = " [blank]"
 
 def policy_identity(spec: str, blank: bool) -> dict:
     """label, condition and training seed of an eval ``--policy`` entry (reads policy.json, not the weights)."""
-    if spec in ("expert", "noop") or spec.startswith("open-loop:"):
+    from mov3d.sim.evaluate import is_control
+
+    if is_control(spec):
         name = spec.split(":")[0]
         return {"label": name, "condition": name, "train_seed": None, "spec": spec, "blank": False}
     from mov3d.policy.io import policy_paths
