@@ -56,7 +56,7 @@ clean:
 # finetune (RUN/metrics.json) or evaluation (EVAL/results.json) is skipped, an unfinished finetune resumes from its
 # checkpoint. Runs are ordered seed by seed, so an interrupted experiment already holds whole paired seeds.
 EXP          ?= $(WORK)/experiment
-EXP_TASKS    ?= button-press-topdown-v3,door-open-v3,window-open-v3,plate-slide-v3
+EXP_TASKS    ?= button-press-wall-v3,handle-press-side-v3,reach-wall-v3,button-press-v3
 EXP_SEEDS    ?= 0 1 2 3 4 5 6 7
 EXP_EPISODES ?= 25
 EXP_FT       ?= finetune_metaworld_cpu
