@@ -8,7 +8,7 @@ WORK   ?= mov3d-work
 DEMO_TASKS = reach-v3,button-press-v3
 
 .PHONY: demo test install system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
-        exp-scratch exp-mae exp-geolink exp-controls exp-blank exp-results exp-all
+        exp-scratch exp-mae exp-geolink exp-controls exp-blank exp-results exp-all exp-pilot
 
 system:
 	@PYTHON=$(PYTHON) bash .ci/system-packages
@@ -132,6 +132,32 @@ $(EXP)/eval/blank/results.json: $(foreach s,$(EXP_BLANK_SEEDS),$(EXP)/runs/$(EXP
 exp-results: $(call exp_evals,$(EXP_RUNS)) exp-controls exp-blank | install  # the tables of docs/results.md
 	$(BIN)/mov3d results $(call exp_evals,$(EXP_RUNS)) $(EXP)/eval/controls $(EXP)/eval/blank --out $(EXP)/results
 exp-all: exp-results
+
+# The task choice (docs/results.md "Tasks"): RVT alone, training seed 0, on groups of four candidate tasks at the
+# experiment's budget, and the keyframe expert (the ceiling of any keyframe policy) on the same 25 episodes.
+# `OMP_NUM_THREADS=1 make -j2 exp-pilot`; each group's tables in EXP/pilot/g<N>/{eval,ceiling}/results.md.
+EXP_PILOT_GROUPS = reach-v3,button-press-v3,drawer-open-v3,pick-place-v3 \
+                   button-press-topdown-v3,door-open-v3,window-open-v3,plate-slide-v3 \
+                   drawer-close-v3,handle-press-v3,coffee-button-v3,window-close-v3 \
+                   door-close-v3,faucet-open-v3,button-press-wall-v3,reach-wall-v3 \
+                   handle-press-side-v3,door-lock-v3,faucet-close-v3,lever-pull-v3
+exp_pilot_n      = $(shell seq $(words $(EXP_PILOT_GROUPS)))
+.PRECIOUS: $(EXP)/pilot/g%/demos/.done $(EXP)/pilot/g%/rvt/metrics.json
+$(EXP)/pilot/g%/demos/.done: | install
+	$(BIN)/mov3d demos generate --sim metaworld --tasks $(word $*,$(EXP_PILOT_GROUPS)) --episodes 20 --seed 0 \
+	    --out $(EXP)/pilot/g$*/demos
+	touch $@
+$(EXP)/pilot/g%/rvt/metrics.json: $(EXP)/pilot/g%/demos/.done | install
+	$(BIN)/mov3d train finetune --config $(EXP_FT) --demos $(EXP)/pilot/g$*/demos --out $(EXP)/pilot/g$*/rvt \
+	    --encoder none --set finetune.seed=0 $(call exp_resume,$(EXP)/pilot/g$*/rvt)
+$(EXP)/pilot/g%/eval/results.json: $(EXP)/pilot/g%/rvt/metrics.json | install
+	$(BIN)/mov3d eval --sim metaworld --tasks $(word $*,$(EXP_PILOT_GROUPS)) --episodes $(EXP_EPISODES) --seed 0 \
+	    --no-baselines --policy $(EXP)/pilot/g$*/rvt --out $(EXP)/pilot/g$*/eval
+$(EXP)/pilot/g%/ceiling/results.json: | install
+	$(BIN)/mov3d eval --sim metaworld --tasks $(word $*,$(EXP_PILOT_GROUPS)) --episodes $(EXP_EPISODES) --seed 0 \
+	    --no-baselines --policy keyframe-expert --out $(EXP)/pilot/g$*/ceiling
+exp-pilot: $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.json $(EXP)/pilot/g$(n)/ceiling/results.json)
+	cat $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.md $(EXP)/pilot/g$(n)/ceiling/results.md)
 
 # ---------------------------------------------------------------------------------------------------------
 # Generalisation under perturbation (COLOSSEUM's factors; docs/policy.md "Perturbations", docs/results.md).
