@@ -640,9 +640,9 @@ def eval_cmd(
                 results[label] += evaluate(spec, task_list, episodes, seed, blank=blank and not is_control(spec),
                                            progress=bar, video=video, video_dir=out / "videos", perturbation=cond, textures=images,
                                            first_episode=first_episode)
-            idents.append(ident)
             n = sum(r.episodes for r in results[label])
             timing[label] = (time.perf_counter() - t0) / max(n, 1)
+            idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})
             if not is_control(spec) and figure_policy is None:
                 figure_policy = spec  # the figure shows the first learned policy's views
     csv_path, md_path = write_tables(results, out)

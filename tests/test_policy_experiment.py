@@ -255,13 +255,18 @@ def test_targets_outside_the_policy_bounds_are_refused_and_finetune_rlbench_take
 # ------------------------------------------------------------------------------------------- results
 
 
-def _eval_json(folder: Path, policies: list[tuple[str, int | None, dict]], episodes=25, tasks=("t1", "t2"), seed=0):
+def _eval_json(folder: Path, policies: list[tuple[str, int | None, dict]], episodes=25, tasks=("t1", "t2"), seed=0,
+               runs: Path | None = None):
+    """An eval output; with ``runs``, each learned policy's spec is RUNS/<cond>-s<seed> (whatever is there)."""
     from mov3d.sim.results import write_results_json
     from mov3d.sim.evaluate import TaskResult
 
     idents, results = [], []
     for cond, s, succ in policies:
-        idents.append({"label": cond if s is None else f"{cond}-s{s}", "condition": cond, "train_seed": s})
+        idents.append({"label": cond if s is None else f"{cond}-s{s}", "condition": cond, "train_seed": s,
+                       "wall_s_per_episode": 1.5})
+        if runs is not None and s is not None:
+            idents[-1]["spec"] = str(runs / f"{cond}-s{s}")
         res = []
         for t in tasks:
             r = TaskResult(t, cond, succ[t], episodes, [1] * succ[t] + [0] * (episodes - succ[t]))
@@ -279,12 +284,18 @@ def test_results_tables_pool_wilson_and_pair_over_seeds_against_a_float64_refere
     rng = np.random.default_rng(0)
     a_k = rng.integers(5, 22, (8, 2))
     b_k = np.clip(a_k - rng.integers(-2, 6, (8, 2)), 0, 25)
-    _eval_json(tmp_path / "A", [("A", s, {"t1": int(a_k[s, 0]), "t2": int(a_k[s, 1])}) for s in range(8)])
+    for s in range(8):  # A's finetunes: CPU seconds of a resumed run = last sitting's per-step cost x all steps
+        (tmp_path / "runs" / f"A-s{s}").mkdir(parents=True)
+        (tmp_path / "runs" / f"A-s{s}" / "metrics.json").write_text(json.dumps(
+            {"steps": 500, "train_time_this_sitting": {"cpu_s": 100.0 + s, "steps": 250}}))
+    _eval_json(tmp_path / "A", [("A", s, {"t1": int(a_k[s, 0]), "t2": int(a_k[s, 1])}) for s in range(8)],
+               runs=tmp_path / "runs")
     _eval_json(tmp_path / "B", [("B", s, {"t1": int(b_k[s, 0]), "t2": int(b_k[s, 1])}) for s in range(8)]
                + [("expert", None, {"t1": 25, "t2": 25})])
     md, conds = write_results([tmp_path / "A", tmp_path / "B"], tmp_path / "out")
     text = md.read_text()
     assert set(conds) == {"A", "B", "expert"}
+    assert "| A | 207 (200–214) | 1.50 |" in text and "| B | – | 1.50 |" in text
     # pooled Wilson interval of A on t1, by the closed form in float64
     k, n, z = int(a_k[:, 0].sum()), 200, 1.96
     p = k / n

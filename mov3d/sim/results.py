@@ -84,6 +84,21 @@ def write_results_json(out: Path, identities: list[dict], results: list[list], s
 class Condition:
     name: str
     seeds: dict = field(default_factory=dict)  # train seed (or None) -> {task: (successes, episodes)}
+    finetune_cpu_s: dict = field(default_factory=dict)  # train seed -> CPU seconds of its finetune (RUN/metrics.json)
+    eval_s: list = field(default_factory=list)  # wall seconds per evaluated episode, one per eval output
+
+
+def finetune_cpu_seconds(run: Path) -> float | None:
+    """CPU seconds of a finetune's training loop, from ``RUN/metrics.json``: the last sitting's CPU seconds per
+    step times the run's steps (a resumed run records only its last sitting); None without the file."""
+    path = Path(run) / "metrics.json"
+    if not path.is_file():
+        return None
+    m = json.loads(path.read_text())
+    t = m.get("train_time_this_sitting") or {}
+    if not t.get("steps"):
+        return None
+    return float(t["cpu_s"]) / int(t["steps"]) * int(m["steps"])
 
 
 def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
@@ -109,6 +124,12 @@ def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
                 raise Mov3dError(f"{p['condition']} training seed {s} appears twice ({src[(c.name, s)]} and {path})")
             src[(c.name, s)] = path
             c.seeds[s] = {t: (int(v["successes"]), int(v["episodes"])) for t, v in p["tasks"].items()}
+            if s is not None and not p.get("blank"):
+                cpu = finetune_cpu_seconds(Path(p["spec"])) if p.get("spec") else None
+                if cpu is not None:
+                    c.finetune_cpu_s[s] = cpu
+            if p.get("wall_s_per_episode") is not None:
+                c.eval_s.append(float(p["wall_s_per_episode"]))
     if ref is None:
         raise Mov3dError("no eval outputs given")
     # learned conditions first (in the order given), then blank-image controls, then the fixed controls
@@ -229,6 +250,15 @@ def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], lis
             sd = f"{100 * np.std(list(avg.values()), ddof=1):.1f}" if len(avg) > 1 else "–"
             lines.append(f"| {name} | " + " | ".join(_pct(avg[s]) if s in avg else "–" for s in all_seeds)
                          + f" | {100 * np.mean(list(avg.values())):.1f}% | {sd} |")
+    costs = [(n, c) for n, c in conds.items() if c.finetune_cpu_s or c.eval_s]
+    if costs:
+        lines += ["", "### Cost", "", "| condition | CPU-s per finetune, mean (min–max) | wall s per evaluated episode |",
+                  "|---|---|---|"]
+        for name, c in costs:
+            ft = list(c.finetune_cpu_s.values())
+            ft_text = f"{np.mean(ft):.0f} ({min(ft):.0f}–{max(ft):.0f})" if ft else "–"
+            ev = f"{np.mean(c.eval_s):.2f}" if c.eval_s else "–"
+            lines.append(f"| {name} | {ft_text} | {ev} |")
     prs = []
     for (na, a), (nb, b) in combinations(learned.items(), 2):
         if (na.endswith(BLANK) or nb.endswith(BLANK)) and na.removesuffix(BLANK) != nb.removesuffix(BLANK):
