@@ -134,8 +134,9 @@ exp-results: $(call exp_evals,$(EXP_RUNS)) exp-controls exp-blank | install  # t
 exp-all: exp-results
 
 # The task choice (docs/results.md "Tasks"): RVT alone, training seed 0, on groups of four candidate tasks at the
-# experiment's budget, and the keyframe expert (the ceiling of any keyframe policy) on the same 25 episodes.
-# `OMP_NUM_THREADS=1 make -j2 exp-pilot`; each group's tables in EXP/pilot/g<N>/{eval,ceiling}/results.md.
+# experiment's budget, and the keyframe expert (the demonstrated keyframes replayed once: can the controller do the
+# task at all) on the same 25 episodes.
+# `OMP_NUM_THREADS=1 make -j2 exp-pilot`; each group's tables in EXP/pilot/g<N>/{eval,replay}/results.md.
 EXP_PILOT_GROUPS = reach-v3,button-press-v3,drawer-open-v3,pick-place-v3 \
                    button-press-topdown-v3,door-open-v3,window-open-v3,plate-slide-v3 \
                    drawer-close-v3,handle-press-v3,coffee-button-v3,window-close-v3 \
@@ -153,11 +154,11 @@ $(EXP)/pilot/g%/rvt/metrics.json: $(EXP)/pilot/g%/demos/.done | install
 $(EXP)/pilot/g%/eval/results.json: $(EXP)/pilot/g%/rvt/metrics.json | install
 	$(BIN)/mov3d eval --sim metaworld --tasks $(word $*,$(EXP_PILOT_GROUPS)) --episodes $(EXP_EPISODES) --seed 0 \
 	    --no-baselines --policy $(EXP)/pilot/g$*/rvt --out $(EXP)/pilot/g$*/eval
-$(EXP)/pilot/g%/ceiling/results.json: | install
+$(EXP)/pilot/g%/replay/results.json: | install
 	$(BIN)/mov3d eval --sim metaworld --tasks $(word $*,$(EXP_PILOT_GROUPS)) --episodes $(EXP_EPISODES) --seed 0 \
-	    --no-baselines --policy keyframe-expert --out $(EXP)/pilot/g$*/ceiling
-exp-pilot: $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.json $(EXP)/pilot/g$(n)/ceiling/results.json)
-	cat $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.md $(EXP)/pilot/g$(n)/ceiling/results.md)
+	    --no-baselines --policy keyframe-expert --out $(EXP)/pilot/g$*/replay
+exp-pilot: $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.json $(EXP)/pilot/g$(n)/replay/results.json)
+	cat $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.md $(EXP)/pilot/g$(n)/replay/results.md)
 
 # ---------------------------------------------------------------------------------------------------------
 # Generalisation under perturbation (COLOSSEUM's factors; docs/policy.md "Perturbations", docs/results.md).

@@ -586,7 +586,7 @@ def demos_info(root: Annotated[Path, typer.Argument(help="A demonstrations folde
 @cli.command("eval")
 @guarded
 def eval_cmd(
-    policy: Annotated[Optional[str], typer.Option("--policy", help="A finetune run folder, expert, keyframe-expert (the expert's own keyframes through the policy's controller: the ceiling of any keyframe policy), noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated [default: the newest finetune run in WORK/runs].", show_default=False)] = None,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="A finetune run folder, expert, keyframe-expert (the expert's keyframes replayed once through the policy's controller: is the task feasible for it), noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated [default: the newest finetune run in WORK/runs].", show_default=False)] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for results.csv / results.md (and videos) [default: WORK/eval].", show_default=False)] = None,
     work: WorkOpt = None,
     sim: SimOpt = "metaworld",

@@ -138,7 +138,8 @@ def test_expert_succeeds_under_the_physical_factors_and_visual_ones_leave_physic
     from mov3d.sim.evaluate import EVAL_SEED_OFFSET, run_expert
     from mov3d.sim.metaworld import MetaWorldTask
 
-    tasks = ("reach-v3", "button-press-v3", "drawer-open-v3", "pick-place-v3")
+    tasks = ("reach-v3", "button-press-v3", "drawer-open-v3", "pick-place-v3",  # the first pilot's tasks
+             "button-press-wall-v3", "handle-press-side-v3", "reach-wall-v3")  # the experiment's (with button-press)
     wins = {f: [0, 0] for f in ("mo_size", "distractor", "all")}
     for task in tasks:
         sim = MetaWorldTask(task, seed=0, perturbation=Perturbation("all"))

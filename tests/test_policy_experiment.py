@@ -116,7 +116,7 @@ def test_eval_refuses_an_episode_range_that_overlaps_the_demonstrations(tmp_path
 
 
 def test_the_keyframe_expert_replays_the_experts_keyframes_through_the_policy_controller(monkeypatch):
-    """The ceiling control: reach and button-press are keyframe tasks (the replay succeeds); a replay that lost
+    """The keyframe replay control: reach and button-press are keyframe tasks (the replay succeeds); a replay that lost
     the keyframes (only the first one driven) fails on button-press, so the count is not a free pass."""
     from mov3d.sim import evaluate as ev
     from mov3d.sim.results import policy_identity

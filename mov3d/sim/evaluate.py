@@ -69,11 +69,11 @@ def run_expert(sim, episode: int) -> bool:
 
 
 def run_keyframe_expert(sim, episode: int, **control) -> bool:
-    """The ceiling of every keyframe policy on this episode: the scripted expert's own keyframes in this scene
-    (found on its trajectory as ``demos generate`` finds them: ``rollout_expert`` -> ``keyframe_indices``),
-    replayed from the same reset through ``execute_keyframe``, the controller a learned policy's predictions go
-    through. A task where this fails is one the keyframe controller cannot do, whatever a policy predicts
-    (a learned policy on it measures nothing)."""
+    """The demonstrated keyframes of this episode, executed once: the scripted expert runs in this scene, its
+    keyframes are found on its trajectory as ``demos generate`` finds them (``rollout_expert`` ->
+    ``keyframe_indices``) and replayed from the same reset through ``execute_keyframe``, the controller a learned
+    policy's predictions go through. Where this fails, the task's motion lies between keyframes and the controller,
+    not the policy, decides the outcome. Not a bound: a learned policy re-decides after each keyframe and may retry."""
     from mov3d.demos.keyframes import keyframe_indices
     from mov3d.sim.generate import rollout_expert
 
@@ -235,7 +235,7 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
              video: int = 0, video_dir: Path | None = None, perturbation: str = "none",
              textures: list | None = None, first_episode: int = 0) -> list[TaskResult]:
     """Success per task for ``policy_spec``: a policy run folder, ``expert``, ``keyframe-expert`` (the expert's
-    own keyframes through the policy's controller), ``noop`` or ``open-loop:DEMOS`` (the average demonstration
+    keyframes replayed once through the policy's controller), ``noop`` or ``open-loop:DEMOS`` (the average demonstration
     of each task in DEMOS, executed blind). ``perturbation``:
     ``none`` or one condition of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode; a task it does
     not apply to gets a result with ``applicable=False`` and no episodes. Episodes ``first_episode`` ..

@@ -6,8 +6,8 @@ model of a Meta-World task, so anyone with ``pip install metaworld`` can run the
 
 Factors (COLOSSEUM's names, lower case) and what each changes, drawn per episode:
 
-- ``mo_color`` / ``mo_texture`` / ``mo_size``: the manipulated object (``MANIPULATED``: button, drawer, puck;
-  reach has none: ``n/a``). Colour: one of COLOSSEUM's 20 palette colours, shown plain (the geom's material and
+- ``mo_color`` / ``mo_texture`` / ``mo_size``: the manipulated object (``MANIPULATED``: button, drawer, puck,
+  handle; reach and reach-wall have none: ``n/a``). Colour: one of COLOSSEUM's 20 palette colours, shown plain (the geom's material and
   its texture are dropped); texture: a procedural (or user) image on the object's own material; size: one
   uniform scale ``s`` per episode, ``p -> c + s (p - c)`` for geoms, collision geoms and meshes, about the
   body origin or the point the expert aims at (``SIZE_CENTRE``), within ``SIZE_RANGE`` where the scripted
@@ -71,12 +71,15 @@ PALETTE = {
 #: The manipulated object's bodies per task (the geoms of these bodies are recoloured / retextured / scaled).
 #: Reach has none: the gripper itself is what moves to the goal, so mo_* are n/a there.
 MANIPULATED = {"button-press-v3": ("button",), "drawer-open-v3": ("drawer_link",), "pick-place-v3": ("obj",),
-               "reach-v3": ()}
+               "reach-v3": (), "button-press-wall-v3": ("button",), "handle-press-side-v3": ("handle_link",),
+               "reach-wall-v3": ()}
 #: mo_size ranges within which the scripted expert still succeeds (tests/test_perturb.py checks >= 90 %).
-SIZE_RANGE = {"pick-place-v3": (0.8, 1.2), "button-press-v3": (0.8, 1.2), "drawer-open-v3": (0.8, 1.0)}
+SIZE_RANGE = {"pick-place-v3": (0.8, 1.2), "button-press-v3": (0.8, 1.2), "drawer-open-v3": (0.8, 1.0),
+              "button-press-wall-v3": (0.8, 1.2)}
 DEFAULT_SIZE_RANGE = (0.85, 1.15)
 #: mo_size's centre per task: "reported" (the point ``_get_pos_objects`` gives the expert) or the body origin.
-SIZE_CENTRE = {"button-press-v3": "reported", "drawer-open-v3": "reported"}
+SIZE_CENTRE = {"button-press-v3": "reported", "drawer-open-v3": "reported", "button-press-wall-v3": "reported",
+               "handle-press-side-v3": "reported"}
 TABLE_COLOR_RANGE = (0.25, 1.0)
 LIGHT_COLOR_RANGE = (0.0, 0.5)
 HEADLIGHT_SCALE = (0.5, 1.5)
