@@ -117,6 +117,12 @@ $(EXP)/eval/%/results.json: $(EXP)/runs/%/metrics.json | install
 	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines \
 	    --policy $(EXP)/runs/$* --out $(EXP)/eval/$*
 
+# A condition's next seed waits for its previous seed's evaluation (order only), so make -j interleaves the
+# evaluations with the finetunes instead of running every finetune first.
+exp_seed_pairs = $(join $(wordlist 1,$(words $(EXP_SEEDS)),x $(EXP_SEEDS)),$(addprefix :,$(EXP_SEEDS)))
+$(foreach c,$(EXP_CONDS),$(foreach p,$(filter-out x:%,$(exp_seed_pairs)),$(eval \
+  $(EXP)/runs/$(c)-s$(lastword $(subst :, ,$(p)))/metrics.json: | $(EXP)/eval/$(c)-s$(firstword $(subst :, ,$(p)))/results.json)))
+
 exp-rvt: $(call exp_evals,$(addprefix rvt-s,$(EXP_SEEDS)))  # RVT alone: no GeoLink branch (the paper's "RVT" row)
 exp-scratch: $(call exp_evals,$(addprefix scratch-s,$(EXP_SEEDS)))  # GeoLink from scratch, finetuned jointly
 exp-mae: $(call exp_evals,$(addprefix mae-s,$(EXP_SEEDS)))  # MAE*-pretrained, finetuned jointly
