@@ -321,6 +321,12 @@ def test_results_tables_pool_wilson_and_pair_over_seeds_against_a_float64_refere
     assert math.isclose(float(paired[0]["mdd"]), delta, rel_tol=1e-5)
     rows = list(__import__("csv").DictReader(open(tmp_path / "out" / "results.csv")))
     assert len(rows) == 8 * 2 * 2 + 2
+    # every seed differing by the same amount (coarse 25-episode rates): no t-test, not p = 0
+    from mov3d.sim.results import paired
+
+    same = paired(np.array([0.48, 0.52]), np.array([0.52, 0.56]))
+    assert same["sd"] == 0.0 and math.isnan(same["p"]) and math.isclose(same["mean"], -0.04)
+    assert paired(np.array([0.4, 0.6]), np.array([0.4, 0.6]))["p"] == 1.0
 
 
 def test_results_refuses_outputs_that_ran_other_episodes_or_repeat_a_seed(tmp_path):

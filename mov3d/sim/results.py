@@ -157,7 +157,11 @@ def paired(a: np.ndarray, b: np.ndarray, alpha: float = 0.05, power: float = 0.8
     mean, sd = float(d.mean()), float(d.std(ddof=1))
     tcrit = float(stats.t.ppf(1 - alpha / 2, n - 1))
     half = tcrit * sd / math.sqrt(n)
-    p = float(stats.ttest_rel(a, b).pvalue) if sd > 0 else (1.0 if mean == 0 else 0.0)
+    if sd > 1e-9:
+        p = float(stats.ttest_rel(a, b).pvalue)
+    else:  # every seed differs by the same amount (25-episode rates are coarse): the t-test is undefined
+        sd, half = 0.0, 0.0
+        p = 1.0 if abs(mean) < 1e-9 else float("nan")
     return {"n": n, "mean": mean, "sd": sd, "ci_low": mean - half, "ci_high": mean + half, "p": p,
             "mdd": mdd(sd, n, alpha, power), "seeds_needed": seeds_needed(abs(mean), sd, alpha, power)}
 
@@ -204,6 +208,11 @@ def seeds_needed(delta: float, sd: float, alpha: float = 0.05, power: float = 0.
         if t_power(delta, sd, n, alpha) >= power:
             return n
     return None
+
+
+def _p(p: float, digits: int) -> str:
+    """A p-value, or "n/a" where the paired t-test is undefined (every seed's difference the same, not zero)."""
+    return f"{p:.{digits}f}" if math.isfinite(p) else "n/a"
 
 
 def _pct(x: float) -> str:
@@ -280,11 +289,11 @@ def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], lis
         for r in (x for x in prs if x["task"] == "average"):
             need = "–" if r["seeds_needed"] is None else str(r["seeds_needed"])
             lines.append(f"| {r['a']} | {r['b']} | {r['n']} | {100 * r['mean']:+.1f} [{100 * r['ci_low']:+.1f}, "
-                         f"{100 * r['ci_high']:+.1f}] | {100 * r['sd']:.1f} | {r['p']:.3f} | ±{100 * r['mdd']:.1f} | {need} |")
+                         f"{100 * r['ci_high']:+.1f}] | {100 * r['sd']:.1f} | {_p(r['p'], 3)} | ±{100 * r['mdd']:.1f} | {need} |")
         lines += ["", "Per task (mean difference, p):", "", "| A | B | " + " | ".join(tasks) + " |",
                   "|---|---|" + "---|" * len(tasks)]
         for (na, nb) in dict.fromkeys((x["a"], x["b"]) for x in prs):
-            cells = [next((f"{100 * x['mean']:+.1f} (p {x['p']:.2f})" for x in prs
+            cells = [next((f"{round(100 * x['mean'], 1) + 0.0:+.1f} (p {_p(x['p'], 2)})" for x in prs
                            if x["a"] == na and x["b"] == nb and x["task"] == t), "n/a") for t in tasks]
             lines.append(f"| {na} | {nb} | " + " | ".join(cells) + " |")
     lines += ["", f"With {ref['episodes']} episodes a single task's interval spans roughly "
