@@ -1,6 +1,7 @@
 """COLOSSEUM's perturbation factors in Meta-World (mov3d.sim.perturb) and `mov3d eval --perturb`."""
 
 import hashlib
+import json
 import subprocess
 import sys
 
@@ -217,3 +218,8 @@ def test_pooled_table_pools_training_seeds_and_reports_paired_drops(tmp_path):
     # pooled: none 14/20, all 9/20 (-25 points); per seed: 4/10 - 8/10 = -40, 5/10 - 6/10 = -10
     assert row == "| ft-a | 2 | 70% [48, 85] | 45% [26, 66] -25 (-40…-10) |"
     assert "mo_color" not in table  # n/a everywhere: no column
+    for name, secs in (("s0", 1.25), ("s1", 1.75)):  # eval's results.json records seconds per episode
+        (tmp_path / name / "results.json").write_text(json.dumps(
+            {"policies": [{"perturbation": c, "wall_s_per_episode": secs} for c in ("none", "all", "mo_color")]}))
+    assert "perturbation set: 3 factors 1.50 s." in pooled_perturbation_table(
+        [tmp_path / "s0" / "results.csv", tmp_path / "s1" / "results.csv"])

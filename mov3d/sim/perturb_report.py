@@ -146,4 +146,27 @@ def pooled_perturbation_table(csv_paths: list[Path]) -> str:
     lines += ["", "Success pooled over the training seeds and the tasks each factor applies to [95% Wilson interval]; "
               "then the change from `none` on the same tasks in points, and in parentheses its range over the "
               "training seeds (each seed against its own clean episodes)."]
+    timing = episode_seconds(csv_paths)
+    if timing:
+        lines += ["", "Wall seconds per evaluated episode (task setup included), mean over the evaluations of each "
+                  "perturbation set: " + "; ".join(f"{k} {v:.2f} s" for k, v in timing.items()) + "."]
     return "\n".join(lines) + "\n"
+
+
+def episode_seconds(csv_paths: list[Path]) -> dict[str, float]:
+    """Mean wall seconds per evaluated episode per perturbation set (``none``, ``all``, ``none,all``, or "N
+    factors" for the factors an evaluation ran together; eval records one time per policy over its whole set), from the results.json beside each results.csv (where it records them)."""
+    import json
+
+    got: dict[str, list[float]] = {}
+    for p in csv_paths:
+        meta = Path(p).with_name("results.json")
+        if not meta.is_file():
+            continue
+        doc = json.loads(meta.read_text())
+        conds = list(dict.fromkeys(q.get("perturbation", "none") for q in doc.get("policies", [])))
+        key = ",".join(conds) if len(conds) <= 2 else f"{len(conds)} factors"
+        for q in doc.get("policies", []):
+            if q.get("wall_s_per_episode") is not None and q.get("perturbation", "none") == conds[0]:
+                got.setdefault(key, []).append(float(q["wall_s_per_episode"]))
+    return {k: sum(v) / len(v) for k, v in got.items()}
