@@ -72,6 +72,8 @@ exp_encoder_mae     = $(EXP)/runs/pt-mae/encoder.safetensors
 exp_encoder_geolink = $(EXP)/runs/pt-geolink/encoder.safetensors
 EXP_RUNS      = $(foreach s,$(EXP_SEEDS),$(foreach c,$(EXP_CONDS),$(c)-s$(s)))
 exp_evals     = $(foreach r,$(1),$(EXP)/eval/$(r)/results.json)
+# $(1) tasks, $(2) episodes per task: every evaluation of the experiment runs the same seeded episodes
+exp_eval      = $(BIN)/mov3d eval --sim metaworld --tasks $(1) --episodes $(2) --seed 0 --no-baselines
 exp_resume    = $$(test -f $(1)/checkpoints/last.safetensors && echo --resume)
 exp_pt_resume = $$(test -f $(1)/checkpoints/last.pt && echo --resume)
 comma        := ,
@@ -114,7 +116,7 @@ $(EXP)/runs/%/metrics.json: | install $(EXP)/demos/.done $(EXP)/runs/pt-geolink/
 	    --encoder $(exp_encoder_$(firstword $(subst -s, ,$*))) --set finetune.seed=$(lastword $(subst -s, ,$*)) \
 	    $(EXP_FT_SET) $(call exp_resume,$(EXP)/runs/$*)
 $(EXP)/eval/%/results.json: $(EXP)/runs/%/metrics.json | install
-	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines \
+	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) \
 	    --policy $(EXP)/runs/$* --out $(EXP)/eval/$*
 
 # A condition's next seed waits for its previous seed's evaluation (order only), so make -j interleaves the
@@ -129,11 +131,11 @@ exp-mae: $(call exp_evals,$(addprefix mae-s,$(EXP_SEEDS)))  # MAE*-pretrained, f
 exp-geolink: $(call exp_evals,$(addprefix geolink-s,$(EXP_SEEDS)))  # GeoLink-pretrained, finetuned jointly
 exp-controls: $(EXP)/eval/controls/results.json
 $(EXP)/eval/controls/results.json: | install $(EXP)/demos/.done  # expert, keyframe expert, no-op, blind
-	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 \
-	    --policy expert,keyframe-expert,noop,open-loop:$(EXP)/demos --no-baselines --out $(EXP)/eval/controls
+	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) \
+	    --policy expert,keyframe-expert,noop,open-loop:$(EXP)/demos --out $(EXP)/eval/controls
 exp-blank: $(EXP)/eval/blank/results.json  # EXP_BLANK_SEEDS of EXP_BEST fed blank images (must fall to the no-op rate)
 $(EXP)/eval/blank/results.json: $(foreach s,$(EXP_BLANK_SEEDS),$(EXP)/runs/$(EXP_BEST)-s$(s)/metrics.json) | install
-	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines --blank \
+	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) --blank \
 	    --policy $(call exp_runs,$(EXP_BEST),$(EXP_BLANK_SEEDS)) --out $(EXP)/eval/blank
 exp-results: $(call exp_evals,$(EXP_RUNS)) exp-controls exp-blank | install  # the tables of docs/results.md
 	$(BIN)/mov3d results $(call exp_evals,$(EXP_RUNS)) $(EXP)/eval/controls $(EXP)/eval/blank --out $(EXP)/results
@@ -158,11 +160,11 @@ $(EXP)/pilot/g%/rvt/metrics.json: $(EXP)/pilot/g%/demos/.done | install
 	$(BIN)/mov3d train finetune --config $(EXP_FT) --demos $(EXP)/pilot/g$*/demos --out $(EXP)/pilot/g$*/rvt \
 	    --encoder none --set finetune.seed=0 $(call exp_resume,$(EXP)/pilot/g$*/rvt)
 $(EXP)/pilot/g%/eval/results.json: $(EXP)/pilot/g%/rvt/metrics.json | install
-	$(BIN)/mov3d eval --sim metaworld --tasks $(word $*,$(EXP_PILOT_GROUPS)) --episodes $(EXP_EPISODES) --seed 0 \
-	    --no-baselines --policy $(EXP)/pilot/g$*/rvt --out $(EXP)/pilot/g$*/eval
+	$(call exp_eval,$(word $*,$(EXP_PILOT_GROUPS)),$(EXP_EPISODES)) \
+	    --policy $(EXP)/pilot/g$*/rvt --out $(EXP)/pilot/g$*/eval
 $(EXP)/pilot/g%/replay/results.json: | install
-	$(BIN)/mov3d eval --sim metaworld --tasks $(word $*,$(EXP_PILOT_GROUPS)) --episodes $(EXP_EPISODES) --seed 0 \
-	    --no-baselines --policy keyframe-expert --out $(EXP)/pilot/g$*/replay
+	$(call exp_eval,$(word $*,$(EXP_PILOT_GROUPS)),$(EXP_EPISODES)) \
+	    --policy keyframe-expert --out $(EXP)/pilot/g$*/replay
 exp-pilot: $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.json $(EXP)/pilot/g$(n)/replay/results.json)
 	cat $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.md $(EXP)/pilot/g$(n)/replay/results.md)
 
@@ -183,14 +185,14 @@ exp_pert_parts     = $(foreach r,$(exp_pert_runs),$(EXP)/eval-perturb/$(r)/all $
 .PHONY: exp-perturb exp-perturb-expert
 
 exp-perturb-expert: install
-	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_PERT_EPISODES) --seed 0 --no-baselines \
+	$(call exp_eval,$(EXP_TASKS),$(EXP_PERT_EPISODES)) \
 	    --policy expert --perturb none,$(EXP_FACTORS),all --out $(EXP)/eval-perturb/expert
 
 $(EXP)/eval-perturb/%/all/results.json: $(EXP)/runs/%/metrics.json | install
-	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_EPISODES) --seed 0 --no-baselines \
+	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) \
 	    --perturb all --policy $(EXP)/runs/$* --out $(EXP)/eval-perturb/$*/all
 $(EXP)/eval-perturb/%/factors/results.json: $(EXP)/runs/%/metrics.json | install
-	$(BIN)/mov3d eval --sim metaworld --tasks $(EXP_TASKS) --episodes $(EXP_PERT_EPISODES) --seed 0 --no-baselines \
+	$(call exp_eval,$(EXP_TASKS),$(EXP_PERT_EPISODES)) \
 	    --perturb $(EXP_FACTORS) --policy $(EXP)/runs/$* --out $(EXP)/eval-perturb/$*/factors
 
 exp-perturb: $(call exp_evals,$(exp_pert_runs)) $(addsuffix /results.json,$(exp_pert_parts)) | install

@@ -633,17 +633,18 @@ def eval_cmd(
     with _bar("eval", "episode") as bar:
         bar.set_total(len(specs) * len(conditions) * len(task_list) * episodes)
         for spec in specs:
-            ident = policy_identity(spec, blank and not is_control(spec))
+            control = is_control(spec)
+            ident = policy_identity(spec, blank and not control)
             label = ident["label"]
             t0, results[label] = time.perf_counter(), []
             for cond in conditions:
-                results[label] += evaluate(spec, task_list, episodes, seed, blank=blank and not is_control(spec),
-                                           progress=bar, video=video, video_dir=out / "videos", perturbation=cond, textures=images,
-                                           first_episode=first_episode)
+                results[label] += evaluate(spec, task_list, episodes, seed, blank=blank and not control,
+                                           progress=bar, video=video, video_dir=out / "videos", perturbation=cond,
+                                           textures=images, first_episode=first_episode)
             n = sum(r.episodes for r in results[label])
             timing[label] = (time.perf_counter() - t0) / max(n, 1)
             idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})
-            if not is_control(spec) and figure_policy is None:
+            if not control and figure_policy is None:
                 figure_policy = spec  # the figure shows the first learned policy's views
     csv_path, md_path = write_tables(results, out)
     write_results_json(out, idents, list(results.values()), seed, first_episode, episodes, task_list)

@@ -80,15 +80,9 @@ def run_keyframe_expert(sim, episode: int, **control) -> bool:
     _, ee, grip_open, success = rollout_expert(sim, EVAL_SEED_OFFSET + episode)
     if success is None:
         return False
+    plan = [(ee[k], -1.0 if grip_open[k] > 0.5 else 1.0) for k in keyframe_indices(ee, grip_open)]
     sim.reset(EVAL_SEED_OFFSET + episode)
-    steps, grip = 0, -1.0
-    for k in keyframe_indices(ee, grip_open):
-        new_grip = -1.0 if grip_open[k] > 0.5 else 1.0
-        n, ok = execute_keyframe(sim, ee[k], new_grip, grip, sim.max_steps - steps, **control)
-        steps, grip = steps + n, new_grip
-        if ok:
-            return True
-    return False
+    return execute_plan(sim, plan, **control)
 
 
 def run_noop(sim, episode: int) -> bool:
@@ -204,6 +198,12 @@ def run_open_loop(sim, episode: int, plan: list[tuple[np.ndarray, float]], **con
     """A blind baseline: the task's average demonstration keyframes, executed without looking. Whatever it
     achieves is achievable with no observation at all (e.g. a button whose placement varies little)."""
     sim.reset(EVAL_SEED_OFFSET + episode)
+    return execute_plan(sim, plan, **control)
+
+
+def execute_plan(sim, plan: list[tuple[np.ndarray, float]], **control) -> bool:
+    """Execute keyframes [(position, +1 close / -1 open)] in order from the current state (the gripper starts
+    open), each through ``execute_keyframe`` within the episode's step budget; True at the first success."""
     steps, grip = 0, -1.0
     for target, new_grip in plan:
         n, ok = execute_keyframe(sim, target, new_grip, grip, sim.max_steps - steps, **control)
@@ -235,8 +235,8 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
              video: int = 0, video_dir: Path | None = None, perturbation: str = "none",
              textures: list | None = None, first_episode: int = 0) -> list[TaskResult]:
     """Success per task for ``policy_spec``: a policy run folder, ``expert``, ``keyframe-expert`` (the expert's
-    keyframes replayed once through the policy's controller), ``noop`` or ``open-loop:DEMOS`` (the average demonstration
-    of each task in DEMOS, executed blind). ``perturbation``:
+    keyframes replayed once through the policy's controller), ``noop`` or ``open-loop:DEMOS`` (the average
+    demonstration of each task in DEMOS, executed blind). ``perturbation``:
     ``none`` or one condition of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode; a task it does
     not apply to gets a result with ``applicable=False`` and no episodes. Episodes ``first_episode`` ..
     ``first_episode + episodes - 1`` (reset seeds 1,000,000 + e); a policy (or DEMOS) whose demonstrations

@@ -155,7 +155,8 @@ def pooled_perturbation_table(csv_paths: list[Path]) -> str:
 
 def episode_seconds(csv_paths: list[Path]) -> dict[str, float]:
     """Mean wall seconds per evaluated episode per perturbation set (``none``, ``all``, ``none,all``, or "N
-    factors" for the factors an evaluation ran together; eval records one time per policy over its whole set), from the results.json beside each results.csv (where it records them)."""
+    factors" for the factors an evaluation ran together; eval records one time per policy over its whole set),
+    from the results.json beside each results.csv (where it records them)."""
     import json
 
     got: dict[str, list[float]] = {}

@@ -4,8 +4,8 @@ Each ``mov3d eval --out EVAL`` writes ``EVAL/results.json``: the episodes it ran
 episodes per task, tasks) and, per policy, its condition, training seed and every episode's outcome. A
 condition is a run folder's name without its ``-s<seed>`` suffix (``ft-geolink-s3`` -> ``ft-geolink``; the
 training seed is read from the policy's recipe, ``finetune.seed``); the controls (``expert``,
-``keyframe-expert``, ``noop``, ``open-loop``, a policy fed ``--blank`` images) are conditions of their own. Outputs that ran other episodes
-are refused: every number compares policies on the same seeded layouts.
+``keyframe-expert``, ``noop``, ``open-loop``, a policy fed ``--blank`` images) are conditions of their own.
+Outputs that ran other episodes are refused: every number compares policies on the same seeded layouts.
 
 Tables (``results.md``, ``results.csv``, ``paired.csv``):
 
@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.errors import Mov3dError
-from mov3d.sim.evaluate import wilson
+from mov3d.sim.evaluate import is_control, wilson
 from mov3d.store.atomic import atomic_write_bytes
 
 RESULTS_KIND = "mov3d-eval"
@@ -44,8 +44,6 @@ BLANK = " [blank]"
 
 def policy_identity(spec: str, blank: bool) -> dict:
     """label, condition and training seed of an eval ``--policy`` entry (reads policy.json, not the weights)."""
-    from mov3d.sim.evaluate import is_control
-
     if is_control(spec):
         name = spec.split(":")[0]
         return {"label": name, "condition": name, "train_seed": None, "spec": spec, "blank": False}
