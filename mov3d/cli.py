@@ -6,13 +6,12 @@ with ``--debug`` showing the traceback.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import logging
 import time
 from pathlib import Path
 from typing import Annotated, Optional
-
-import contextlib
-import functools
 
 import typer
 from rich.console import Console
@@ -495,9 +494,9 @@ def train_finetune(
     with _bar("finetune", "step", batch=int(recipe["finetune"]["batch_size"])) as bar:
         s = run_finetune(demos, run, recipe, encoder, resume=resume, progress=bar, max_steps=max_steps)
     if s.failures:
-        console.print(f"[yellow]{len(s.failures)} demonstration episode(s) skipped[/yellow] (rows in "
+        console.print(f"{len(s.failures)} demonstration episode(s) skipped (rows in "
                       f"{run / 'failures.parquet'}), e.g. {s.failures[0]['path']}: {s.failures[0]['error_type']}: "
-                      f"{s.failures[0]['message']}", highlight=False)
+                      f"{s.failures[0]['message']}", style="yellow")
     if s.losses:
         console.print(f"finetune: steps {s.start_step} -> {s.steps}; loss {s.losses[0][1]:.3f} -> {s.losses[-1][1]:.3f}")
     if s.offline:

@@ -402,4 +402,5 @@ def test_finetune_skips_an_unreadable_episode_with_a_failures_row(tmp_path):
     assert res.exit_code == 0, res.output
     rows = pq.read_table(run / "failures.parquet").to_pylist()
     assert len(rows) == 1 and rows[0]["path"] == str(bad.parent) and rows[0]["stage"] == "demos"
-    assert "1 demonstration episode(s) skipped" in res.output and (run / "policy.safetensors").exists()
+    assert "1 demonstration episode(s) skipped (rows in" in res.output and (run / "policy.safetensors").exists()
+    assert "[yellow]" not in res.output  # the console prints text as is: no markup tags
