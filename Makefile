@@ -55,7 +55,12 @@ clean:
 # `OMP_NUM_THREADS=1 make -j2 exp-all` keeps both cores busy, and a rerun after an interruption continues: a finished
 # finetune (RUN/metrics.json) or evaluation (EVAL/results.json) is skipped, an unfinished finetune resumes from its
 # checkpoint. Runs are ordered seed by seed, so an interrupted experiment already holds whole paired seeds.
-EXP          ?= $(WORK)/experiment
+# The experiment behind docs/results.md lives in experiments/policy: its small outputs (every run's metrics.json
+# and config, every evaluation's results.json/csv/md) are committed, its large ones (demonstrations, corpus,
+# weights, checkpoints) are not (.gitignore). An output counts as finished by existing (an evaluation depends on
+# its run order-only), because a fresh clone gives committed files checkout times, not build order; so
+# `make exp-all` in a clone continues the committed experiment and reruns nothing it holds.
+EXP          ?= experiments/policy
 EXP_TASKS    ?= button-press-wall-v3,handle-press-side-v3,reach-wall-v3,button-press-v3
 EXP_SEEDS    ?= 0 1 2 3 4 5 6 7
 EXP_EPISODES ?= 25
@@ -115,7 +120,7 @@ $(EXP)/runs/%/metrics.json: | install $(EXP)/demos/.done $(EXP)/runs/pt-geolink/
 	$(BIN)/mov3d train finetune --config $(EXP_FT) --demos $(EXP)/demos --out $(EXP)/runs/$* \
 	    --encoder $(exp_encoder_$(firstword $(subst -s, ,$*))) --set finetune.seed=$(lastword $(subst -s, ,$*)) \
 	    $(EXP_FT_SET) $(call exp_resume,$(EXP)/runs/$*)
-$(EXP)/eval/%/results.json: $(EXP)/runs/%/metrics.json | install
+$(EXP)/eval/%/results.json: | install $(EXP)/runs/%/metrics.json
 	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) \
 	    --policy $(EXP)/runs/$* --out $(EXP)/eval/$*
 
@@ -134,7 +139,7 @@ $(EXP)/eval/controls/results.json: | install $(EXP)/demos/.done  # expert, keyfr
 	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) \
 	    --policy expert,keyframe-expert,noop,open-loop:$(EXP)/demos --out $(EXP)/eval/controls
 exp-blank: $(EXP)/eval/blank/results.json  # EXP_BLANK_SEEDS of EXP_BEST fed blank images (must fall to the no-op rate)
-$(EXP)/eval/blank/results.json: $(foreach s,$(EXP_BLANK_SEEDS),$(EXP)/runs/$(EXP_BEST)-s$(s)/metrics.json) | install
+$(EXP)/eval/blank/results.json: | install $(foreach s,$(EXP_BLANK_SEEDS),$(EXP)/runs/$(EXP_BEST)-s$(s)/metrics.json)
 	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) --blank \
 	    --policy $(call exp_runs,$(EXP_BEST),$(EXP_BLANK_SEEDS)) --out $(EXP)/eval/blank
 exp-results: $(call exp_evals,$(EXP_RUNS)) exp-controls exp-blank | install  # the tables of docs/results.md
@@ -188,10 +193,10 @@ exp-perturb-expert: install
 	$(call exp_eval,$(EXP_TASKS),$(EXP_PERT_EPISODES)) \
 	    --policy expert --perturb none,$(EXP_FACTORS),all --out $(EXP)/eval-perturb/expert
 
-$(EXP)/eval-perturb/%/all/results.json: $(EXP)/runs/%/metrics.json | install
+$(EXP)/eval-perturb/%/all/results.json: | install $(EXP)/runs/%/metrics.json
 	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) \
 	    --perturb all --policy $(EXP)/runs/$* --out $(EXP)/eval-perturb/$*/all
-$(EXP)/eval-perturb/%/factors/results.json: $(EXP)/runs/%/metrics.json | install
+$(EXP)/eval-perturb/%/factors/results.json: | install $(EXP)/runs/%/metrics.json
 	$(call exp_eval,$(EXP_TASKS),$(EXP_PERT_EPISODES)) \
 	    --perturb $(EXP_FACTORS) --policy $(EXP)/runs/$* --out $(EXP)/eval-perturb/$*/factors
 
