@@ -56,8 +56,9 @@ clean:
 # finetune (RUN/metrics.json) or evaluation (EVAL/results.json) is skipped, an unfinished finetune resumes from its
 # checkpoint. Runs are ordered seed by seed, so an interrupted experiment already holds whole paired seeds.
 # The experiment behind docs/results.md lives in experiments/policy: its small outputs (every run's metrics.json
-# and config, every evaluation's results.json/csv/md) are committed, its large ones (demonstrations, corpus,
-# weights, checkpoints) are not (.gitignore). An output counts as finished by existing (an evaluation depends on
+# and config, every evaluation's results.json/csv/md, the two pretrained encoders) are committed, its large ones
+# (demonstrations, corpus, checkpoints, policy weights) are not (.gitignore) — except, force-added while the run
+# is under way, the weights of runs whose evaluations are still to run. An output counts as finished by existing (an evaluation depends on
 # its run order-only), because a fresh clone gives committed files checkout times, not build order; so
 # `make exp-all` in a clone continues the committed experiment and reruns nothing it holds.
 EXP          ?= experiments/policy
