@@ -329,6 +329,21 @@ def test_results_tables_pool_wilson_and_pair_over_seeds_against_a_float64_refere
     assert paired(np.array([0.4, 0.6]), np.array([0.4, 0.6]))["p"] == 1.0
 
 
+def test_seeds_needed_is_the_fewest_seeds_with_the_power():
+    """seeds_needed(delta, sd) is the smallest n whose paired t-test power reaches 80 %, by bisection; checked
+    against the power at n and n - 1 (and the closed-form normal approximation for a large n)."""
+    from scipy import stats
+
+    from mov3d.sim.results import seeds_needed, t_power
+
+    for delta, sd in ((1.0, 1.0), (0.5, 1.0), (3.0, 1.0), (0.05, 1.0)):
+        n = seeds_needed(delta, sd)
+        assert t_power(delta, sd, n) >= 0.8 > (t_power(delta, sd, n - 1) if n > 2 else 0.0), (delta, n)
+    z = stats.norm.ppf(0.975) + stats.norm.ppf(0.8)
+    assert abs(seeds_needed(0.05, 1.0) - (z / 0.05) ** 2) < 5  # ~ 3,140: t and normal agree at large n
+    assert seeds_needed(0.001, 1.0) is None and seeds_needed(0.0, 1.0) is None
+
+
 def test_results_refuses_outputs_that_ran_other_episodes_or_repeat_a_seed(tmp_path):
     from mov3d.sim.results import write_results
 

@@ -199,13 +199,22 @@ def mdd(sd: float, n: int, alpha: float = 0.05, power: float = 0.8) -> float:
 
 
 def seeds_needed(delta: float, sd: float, alpha: float = 0.05, power: float = 0.8, most: int = 10_000) -> int | None:
-    """The fewest paired seeds that detect a true difference ``delta`` with ``power`` (None if > ``most``)."""
+    """The fewest paired seeds that detect a true difference ``delta`` with ``power`` (None if > ``most``).
+
+    Power grows with n (nc = delta sqrt(n) / sd grows, t_crit shrinks), so the answer is found by doubling and
+    bisection: O(log n) power integrals rather than one per n (a linear scan took minutes for small deltas)."""
     if delta <= 0:
         return None
-    for n in range(2, most + 1):
-        if t_power(delta, sd, n, alpha) >= power:
-            return n
-    return None
+    detects = lambda n: t_power(delta, sd, n, alpha) >= power  # noqa: E731
+    lo, hi = 1, 2  # invariant: lo does not detect (a test needs n >= 2), hi is the candidate
+    while not detects(hi):
+        if hi >= most:
+            return None
+        lo, hi = hi, min(2 * hi, most)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if detects(mid) else (mid, hi)
+    return hi
 
 
 def _p(p: float, digits: int) -> str:
