@@ -661,7 +661,8 @@ def eval_table_cmd(
     results: Annotated[list[Path], typer.Argument(help="results.csv files (or folders holding one) of `mov3d eval --perturb`.")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Also write the table to this markdown file.", show_default=False)] = None,
 ) -> None:
-    """COLOSSEUM's Fig. 1b: success per condition and perturbation, training seeds (policies named <condition>-s<seed>) pooled."""
+    """COLOSSEUM's Fig. 1b: success per condition and perturbation, training seeds (policies named <condition>-s<seed>) pooled;
+    then each condition's drop from clean against the first condition's, paired over training seeds (t-interval, minimal detectable difference)."""
     from mov3d.sim.perturb_report import pooled_perturbation_table
     from mov3d.store.atomic import atomic_write_bytes
 

@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+import math
 import subprocess
 import sys
 
@@ -223,3 +224,14 @@ def test_pooled_table_pools_training_seeds_and_reports_paired_drops(tmp_path):
             {"policies": [{"perturbation": c, "wall_s_per_episode": secs} for c in ("none", "all", "mo_color")]}))
     assert "perturbation set: 3 factors 1.50 s." in pooled_perturbation_table(
         [tmp_path / "s0" / "results.csv", tmp_path / "s1" / "results.csv"])
+    # a second condition, paired with ft-a by training seed: its drops -20 (s0) and 0 (s1) against ft-a's
+    # -40 and -10 give d = +20, +10: mean +15, SD 7.07, t-interval 15 ± 12.706 * 7.07 / sqrt(2) = [-49, +79]
+    write_tables({"ft-b-s0": [res("reach-v3", "none", 5, 10), res("reach-v3", "all", 3, 10)]}, tmp_path / "b0")
+    write_tables({"ft-b-s1": [res("reach-v3", "none", 9, 10), res("reach-v3", "all", 9, 10)]}, tmp_path / "b1")
+    table = pooled_perturbation_table([tmp_path / d / "results.csv" for d in ("s0", "s1", "b0", "b1")])
+    from mov3d.sim.results import mdd
+
+    sd = math.sqrt(50.0)
+    assert f"| ft-b − ft-a | +15 [-49, +79] (MDD {mdd(sd, 2):.0f}) |" in table, table
+    assert "| conditions | all |" in table
+    assert "−" not in pooled_perturbation_table([tmp_path / "s0" / "results.csv", tmp_path / "s1" / "results.csv"])

@@ -116,6 +116,7 @@ def pooled_perturbation_table(csv_paths: list[Path]) -> str:
         s, n = cell.get(k, (0, 0))
         cell[k] = (s + int(r["successes"]), n + int(r["episodes"]))
     groups = list(dict.fromkeys(group(r["policy"]) for r in rows))
+    drops: dict[tuple[str, str], dict[str, float]] = {}  # (condition, factor) -> {training seed: drop, points}
     lines = ["| condition | seeds | " + " | ".join(conds) + " |", "|---|---|" + "---|" * len(conds)]
     for g in groups:
         pols = sorted({r["policy"] for r in rows if group(r["policy"]) == g})
@@ -138,6 +139,7 @@ def pooled_perturbation_table(csv_paths: list[Path]) -> str:
                         a = sum(cell[k][0] for k in mine) / sum(cell[k][1] for k in mine)
                         b = sum(cell[(p, "none", k[2])][0] for k in mine) / sum(cell[(p, "none", k[2])][1] for k in mine)
                         per_seed.append(100 * (a - b))
+                        drops.setdefault((g, c), {})[_seed(p)] = 100 * (a - b)
                 text += f" {100 * (k_ / n_ - kb / nb):+.0f}"
                 if len(per_seed) > 1:
                     text += f" ({min(per_seed):+.0f}…{max(per_seed):+.0f})"
@@ -146,11 +148,53 @@ def pooled_perturbation_table(csv_paths: list[Path]) -> str:
     lines += ["", "Success pooled over the training seeds and the tasks each factor applies to [95% Wilson interval]; "
               "then the change from `none` on the same tasks in points, and in parentheses its range over the "
               "training seeds (each seed against its own clean episodes)."]
+    lines += paired_drop_table(groups, [c for c in conds if c != "none"], drops)
     timing = episode_seconds(csv_paths)
     if timing:
         lines += ["", "Wall seconds per evaluated episode (task setup included), mean over the evaluations of each "
                   "perturbation set: " + "; ".join(f"{k} {v:.2f} s" for k, v in timing.items()) + "."]
     return "\n".join(lines) + "\n"
+
+
+def _seed(policy: str) -> str:
+    """The training seed of a policy named ``<condition>-s<seed>`` (the whole name where there is none)."""
+    import re
+
+    m = re.search(r"-s(\d+)$", policy)
+    return m.group(1) if m else policy
+
+
+def paired_drop_table(groups: list[str], factors: list[str], drops: dict[tuple[str, str], dict[str, float]]) -> list[str]:
+    """Does a condition lose less under a factor than the reference (the first condition)? Per factor, the
+    paired difference over the shared training seeds s of the drops from clean, d_s = drop(A)_s - drop(ref)_s
+    (points; > 0: A loses less), its mean [95 % t-interval] and the minimal detectable difference at 80 %
+    power from the observed SD of d_s (``mov3d.sim.results.paired``). Empty with one condition or < 2 seeds."""
+    import numpy as np
+
+    from mov3d.sim.results import paired
+
+    if len(groups) < 2:
+        return []
+    ref = groups[0]
+    out = []
+    for g in groups[1:]:
+        cells = []
+        for c in factors:
+            a, b = drops.get((g, c), {}), drops.get((ref, c), {})
+            shared = sorted(set(a) & set(b))
+            if len(shared) < 2:
+                cells.append("–")
+                continue
+            r = paired(np.array([a[s] for s in shared]), np.array([b[s] for s in shared]))
+            pts = lambda x: f"{round(x):+d}"  # noqa: E731  (an int: never "-0")
+            cells.append(f"{pts(r['mean'])} [{pts(r['ci_low'])}, {pts(r['ci_high'])}] (MDD {r['mdd']:.0f})")
+        out.append(f"| {g} − {ref} | " + " | ".join(cells) + " |")
+    if not out:
+        return []
+    return ["", f"Drop from clean, each condition against {ref}, paired over the shared training seeds (points; > 0: "
+            "it loses less): mean [95% t-interval] (MDD: the smallest true difference a paired t-test detects with "
+            "80% power at the observed seed-to-seed SD).", "",
+            "| conditions | " + " | ".join(factors) + " |", "|---|" + "---|" * len(factors)] + out
 
 
 def episode_seconds(csv_paths: list[Path]) -> dict[str, float]:
