@@ -342,6 +342,10 @@ def test_seeds_needed_is_the_fewest_seeds_with_the_power():
     z = stats.norm.ppf(0.975) + stats.norm.ppf(0.8)
     assert abs(seeds_needed(0.05, 1.0) - (z / 0.05) ** 2) < 5  # ~ 3,140: t and normal agree at large n
     assert seeds_needed(0.001, 1.0) is None and seeds_needed(0.0, 1.0) is None
+    for delta, n in ((1.0, 8), (0.4, 30), (2.5, 3)):  # the power integral against scipy's noncentral t (df >= 2)
+        tc, nc = stats.t.ppf(0.975, n - 1), delta * n ** 0.5
+        ref = stats.nct.sf(tc, n - 1, nc) + stats.nct.cdf(-tc, n - 1, nc)
+        assert abs(t_power(delta, 1.0, n) - ref) < 1e-7, (delta, n)
 
 
 def test_results_refuses_outputs_that_ran_other_episodes_or_repeat_a_seed(tmp_path):

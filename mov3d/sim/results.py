@@ -170,15 +170,19 @@ def t_power(delta: float, sd: float, n: int, alpha: float = 0.05) -> float:
     P(|T| > t_crit) = E_V[Phi(nc - t_crit sqrt(V/df)) + Phi(-nc - t_crit sqrt(V/df))], integrated over V
     (scipy's noncentral t returns NaN at some df / nc, e.g. df = 1)."""
     from scipy import integrate, stats
+    from scipy.special import ndtr
 
     if sd <= 0:
         return 1.0 if delta != 0 else alpha
     df, nc = n - 1, delta * math.sqrt(n) / sd
     tcrit = stats.t.ppf(1 - alpha / 2, df)
+    log_norm = -(df / 2) * math.log(2.0) - math.lgamma(df / 2)  # chi2(df) density, in closed form: scipy.stats'
+    # per-call overhead made each integral ~100x slower
 
     def f(v: float) -> float:
         s = tcrit * math.sqrt(v / df)
-        return (stats.norm.cdf(nc - s) + stats.norm.cdf(-nc - s)) * stats.chi2.pdf(v, df)
+        chi2_pdf = math.exp(log_norm + (df / 2 - 1) * math.log(v) - v / 2)
+        return (ndtr(nc - s) + ndtr(-nc - s)) * chi2_pdf
 
     lo, hi = stats.chi2.ppf([1e-12, 1 - 1e-12], df)
     return float(min(1.0, integrate.quad(f, lo, hi, limit=200, points=[float(df)])[0]))
