@@ -57,8 +57,8 @@ clean:
 # checkpoint. Runs are ordered seed by seed, so an interrupted experiment already holds whole paired seeds.
 # The experiment behind docs/results.md lives in experiments/policy: its small outputs (every run's metrics.json
 # and config, every evaluation's results.json/csv/md, the two pretrained encoders) are committed, its large ones
-# (demonstrations, corpus, checkpoints, policy weights) are not (.gitignore) — except, force-added while the run
-# is under way, the weights of runs whose evaluations are still to run. An output counts as finished by existing (an evaluation depends on
+# (demonstrations, corpus, checkpoints, policy weights) are not (.gitignore) — except, force-added while a run
+# is under way (and removed once done), the weights of runs whose evaluations are still to run. An output counts as finished by existing (an evaluation depends on
 # its run order-only), because a fresh clone gives committed files checkout times, not build order; so
 # `make exp-all` in a clone continues the committed experiment and reruns nothing it holds.
 EXP          ?= experiments/policy
@@ -139,7 +139,7 @@ exp-controls: $(EXP)/eval/controls/results.json
 $(EXP)/eval/controls/results.json: | install $(EXP)/demos/.done  # expert, keyframe expert, no-op, blind
 	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) \
 	    --policy expert,keyframe-expert,noop,open-loop:$(EXP)/demos --out $(EXP)/eval/controls
-exp-blank: $(EXP)/eval/blank/results.json  # EXP_BLANK_SEEDS of EXP_BEST fed blank images (must fall to the no-op rate)
+exp-blank: $(EXP)/eval/blank/results.json  # EXP_BLANK_SEEDS of EXP_BEST fed blank images (must fall to the blind plan's rate or below)
 $(EXP)/eval/blank/results.json: | install $(foreach s,$(EXP_BLANK_SEEDS),$(EXP)/runs/$(EXP_BEST)-s$(s)/metrics.json)
 	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) --blank \
 	    --policy $(call exp_runs,$(EXP_BEST),$(EXP_BLANK_SEEDS)) --out $(EXP)/eval/blank
