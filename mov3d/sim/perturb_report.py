@@ -97,7 +97,7 @@ def pooled_perturbation_table(csv_paths: list[Path]) -> str:
     change from ``none`` in points (pooled) and, in parentheses, the range of that change over the training
     seeds (each seed against its own clean episodes on the same tasks): seed-to-seed spread, which episode
     intervals do not show."""
-    import re
+    from mov3d.sim.results import SEED_SUFFIX
 
     rows = []
     for p in csv_paths:
@@ -107,7 +107,7 @@ def pooled_perturbation_table(csv_paths: list[Path]) -> str:
         from mov3d.errors import Mov3dError
 
         raise Mov3dError(f"no evaluated episodes in {', '.join(map(str, csv_paths))}")
-    group = lambda pol: re.sub(r"-s\d+$", "", pol)  # noqa: E731
+    group = lambda pol: SEED_SUFFIX.sub("", pol)  # noqa: E731
     conds = list(dict.fromkeys(r["perturbation"] for r in rows))
     conds = (["none"] if "none" in conds else []) + [c for c in conds if c != "none"]
     cell = {}  # (policy, perturbation, task) -> (successes, episodes)
@@ -132,15 +132,14 @@ def pooled_perturbation_table(csv_paths: list[Path]) -> str:
             base = [(p, "none", t) for p, _, t in keys]
             if c != "none" and all(b in cell for b in base):
                 kb, nb = sum(cell[b][0] for b in base), sum(cell[b][1] for b in base)
-                per_seed = []
                 for p in pols:
                     mine = [k for k in keys if k[0] == p]
                     if mine:
                         a = sum(cell[k][0] for k in mine) / sum(cell[k][1] for k in mine)
                         b = sum(cell[(p, "none", k[2])][0] for k in mine) / sum(cell[(p, "none", k[2])][1] for k in mine)
-                        per_seed.append(100 * (a - b))
                         drops.setdefault((g, c), {})[_seed(p)] = 100 * (a - b)
                 text += f" {100 * (k_ / n_ - kb / nb):+.0f}"
+                per_seed = list(drops.get((g, c), {}).values())
                 if len(per_seed) > 1:
                     text += f" ({min(per_seed):+.0f}…{max(per_seed):+.0f})"
             cells.append(text)
@@ -158,9 +157,9 @@ def pooled_perturbation_table(csv_paths: list[Path]) -> str:
 
 def _seed(policy: str) -> str:
     """The training seed of a policy named ``<condition>-s<seed>`` (the whole name where there is none)."""
-    import re
+    from mov3d.sim.results import SEED_SUFFIX
 
-    m = re.search(r"-s(\d+)$", policy)
+    m = SEED_SUFFIX.search(policy)
     return m.group(1) if m else policy
 
 
@@ -176,6 +175,7 @@ def paired_drop_table(groups: list[str], factors: list[str], drops: dict[tuple[s
     if len(groups) < 2:
         return []
     ref = groups[0]
+    pts = lambda x: f"{round(x):+d}"  # noqa: E731  (an int: never "-0")
     out = []
     for g in groups[1:]:
         cells = []
@@ -186,7 +186,6 @@ def paired_drop_table(groups: list[str], factors: list[str], drops: dict[tuple[s
                 cells.append("–")
                 continue
             r = paired(np.array([a[s] for s in shared]), np.array([b[s] for s in shared]))
-            pts = lambda x: f"{round(x):+d}"  # noqa: E731  (an int: never "-0")
             cells.append(f"{pts(r['mean'])} [{pts(r['ci_low'])}, {pts(r['ci_high'])}] (MDD {r['mdd']:.0f})")
         out.append(f"| {g} − {ref} | " + " | ".join(cells) + " |")
     if not out:
