@@ -174,6 +174,20 @@ $(EXP)/pilot/g%/replay/results.json: | install
 exp-pilot: $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.json $(EXP)/pilot/g$(n)/replay/results.json)
 	cat $(foreach n,$(exp_pilot_n),$(EXP)/pilot/g$(n)/eval/results.md $(EXP)/pilot/g$(n)/replay/results.md)
 
+# Held-out confirmation (docs/results.md "Held-out episodes"): every policy of the experiment on fresh episodes
+# EXP_HELDOUT_FIRST.. of the same tasks, which the task choice never saw (it looked at episodes 0..24).
+# EXP_HELDOUT_RUNS holds the policies: the experiment's runs, or (the committed experiment) the retrained ones of
+# EXP/retrain/runs, each of which reproduces its committed episodes 0..24 exactly (EXP/retrain/README.md).
+EXP_HELDOUT_FIRST ?= 25
+EXP_HELDOUT_RUNS  ?= $(EXP)/runs
+.PRECIOUS: $(EXP)/eval-heldout/%/results.json
+.PHONY: exp-heldout
+$(EXP)/eval-heldout/%/results.json: | install $(EXP_HELDOUT_RUNS)/%/metrics.json
+	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) --first-episode $(EXP_HELDOUT_FIRST) \
+	    --policy $(EXP_HELDOUT_RUNS)/$* --out $(EXP)/eval-heldout/$*
+exp-heldout: $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)/results.json) | install
+	$(BIN)/mov3d results $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)) --out $(EXP)/results-heldout
+
 # ---------------------------------------------------------------------------------------------------------
 # Generalisation under perturbation (COLOSSEUM's factors; docs/policy.md "Perturbations", docs/results.md).
 # `make exp-perturb-expert`: the scripted expert under every factor (the table in docs/policy.md).

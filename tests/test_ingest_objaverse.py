@@ -15,7 +15,7 @@ from formats import (
 )
 
 from mov3d.ingest import ingest
-from mov3d.ingest.common import sha256_file
+from mov3d.store.hashing import sha256_file
 from mov3d.store import read_cloud
 
 

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from mov3d.errors import Mov3dError
 from mov3d.executor import Executor, make_executor
-from mov3d.ingest.common import sha256_file
+from mov3d.store.hashing import sha256_file
 from mov3d.ingest.runner import IngestSummary, run_ingest
 from mov3d.progress import Progress
 from mov3d.store.layout import WorkDir

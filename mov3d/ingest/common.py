@@ -15,6 +15,7 @@ import numpy as np
 from mov3d import SCHEMA_VERSION
 from mov3d.errors import InputError
 from mov3d.store.clouds import Cloud, cloud_relpath, write_cloud
+from mov3d.store.hashing import json_hash
 
 #: Bump when ingest code changes what it writes for the same inputs and parameters (forces re-ingest).
 INGEST_CODE_VERSION = 2
@@ -47,15 +48,7 @@ def params_hash(source: str, params: dict) -> str:
     """
     kept = {k: v for k, v in params.items() if not k.startswith("_")}
     doc = {"source": source, "params": kept, "code": INGEST_CODE_VERSION, "schema": SCHEMA_VERSION}
-    return hashlib.sha256(json.dumps(doc, sort_keys=True, default=str).encode()).hexdigest()[:16]
-
-
-def sha256_file(path: str | os.PathLike, chunk: int = 1 << 20) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(chunk), b""):
-            h.update(block)
-    return h.hexdigest()
+    return json_hash(doc)
 
 
 def fingerprint(*paths: str | os.PathLike) -> str:

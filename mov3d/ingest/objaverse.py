@@ -33,7 +33,8 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.errors import InputError, Mov3dError
-from mov3d.ingest.common import Task, derive_seed, drop_nonfinite, finish_cloud, fingerprint, iter_files, sha256_file, to_z_up
+from mov3d.ingest.common import Task, derive_seed, drop_nonfinite, finish_cloud, fingerprint, iter_files, to_z_up
+from mov3d.store.hashing import sha256_file
 from mov3d.ingest.state import ItemResult
 from mov3d.store.clouds import Cloud
 

@@ -39,10 +39,10 @@ from mov3d.ingest.common import (
     downsample_indices,
     finish_cloud,
     fingerprint,
-    sha256_file,
 )
 from mov3d.ingest.state import ItemResult
 from mov3d.ingest.surface import sample_triangles
+from mov3d.store.hashing import sha256_file
 from mov3d.store.clouds import Cloud
 
 NAME = "scannet"

@@ -29,10 +29,10 @@ from mov3d.ingest.common import (
     fingerprint,
     iter_files,
     safe_id_part,
-    sha256_file,
 )
 from mov3d.ingest.state import ItemResult
 from mov3d.store.clouds import Cloud
+from mov3d.store.hashing import sha256_file
 
 NAME = "toscene"
 VARIANTS = ("vanilla", "crowd")

@@ -20,7 +20,6 @@ cloud) become failures rows (stage ``render``) and the sample is left out of its
 
 from __future__ import annotations
 
-import hashlib
 import json
 import logging
 import time
@@ -37,6 +36,7 @@ from mov3d.errors import Mov3dError
 from mov3d.executor import Executor, LocalExecutor, report_progress
 from mov3d.store.atomic import atomic_write_bytes, clean_temporaries
 from mov3d.store.failures import merge_failures, write_stage_failures
+from mov3d.store.hashing import json_hash, sha256_bytes, sha256_text
 from mov3d.store.layout import WorkDir
 from mov3d.store.manifest import write_manifest
 
@@ -85,7 +85,7 @@ class RenderSpec:
     @property
     def hash(self) -> str:
         doc = {"spec": self.to_dict(), "code": RENDER_CODE_VERSION, "schema": SCHEMA_VERSION}
-        return hashlib.sha256(json.dumps(doc, sort_keys=True).encode()).hexdigest()[:16]
+        return json_hash(doc)
 
 
 @dataclass(frozen=True)
@@ -131,10 +131,6 @@ class RenderSummary:
         return sum(self.failures.values())
 
 
-def _h(text: str) -> str:
-    return hashlib.sha256(text.encode()).hexdigest()
-
-
 # ---------------------------------------------------------------------------------------------- planning
 
 
@@ -147,7 +143,7 @@ def assign_splits(sample_ids: list[str], group_ids: list[str], n_val: int) -> di
         members.setdefault(g or s, []).append(s)
     split = {s: "train" for s in sample_ids}
     count = 0
-    for g in sorted(members, key=_h):
+    for g in sorted(members, key=sha256_text):
         if count >= target:
             break
         for s in members[g]:
@@ -192,7 +188,7 @@ class ShardPlan:
             rows = batch.to_pylist()
             total += len(rows)
             self.db.executemany("INSERT INTO s (sh, gh, sample_id, sha, row) VALUES (?,?,?,?,?)", [
-                (_h(r["sample_id"]), _h(r.get("group_id") or r["sample_id"]), r["sample_id"], r["cloud_sha256"],
+                (sha256_text(r["sample_id"]), sha256_text(r.get("group_id") or r["sample_id"]), r["sample_id"], r["cloud_sha256"],
                  json.dumps(r, sort_keys=True)) for r in rows])
         self.db.execute("CREATE INDEX s_gh ON s (gh)")
         target = min(n_val, max(1, total // 10)) if total >= 2 and n_val > 0 else 0
@@ -216,7 +212,7 @@ class ShardPlan:
                 chunk = cur.fetchmany(shard_size)
                 if not chunk:
                     break
-                content = _h("\n".join(f"{sid}:{sha}" for _, sid, sha in chunk))
+                content = sha256_text("\n".join(f"{sid}:{sha}" for _, sid, sha in chunk))
                 self.tasks.append(ShardTask(f"{split}-{k:06d}", split, None, str(work.clouds), str(work.shards),
                                             spec, content, (shard_no,), str(self.path)))
                 self.sizes.append(len(chunk))
@@ -297,7 +293,7 @@ def load_checked_cloud(clouds_dir: Path, row: dict):
         data = path.read_bytes()
     except FileNotFoundError:
         raise RenderFailure("missing_file", f"cloud file {row['cloud_path']} is missing") from None
-    if hashlib.sha256(data).hexdigest() != row["cloud_sha256"]:
+    if sha256_bytes(data) != row["cloud_sha256"]:
         raise RenderFailure("sha256_mismatch", f"cloud file {row['cloud_path']} does not match its manifest sha256")
     try:
         import io

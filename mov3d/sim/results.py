@@ -43,20 +43,23 @@ BLANK = " [blank]"
 
 
 def policy_identity(spec: str, blank: bool) -> dict:
-    """label, condition and training seed of an eval ``--policy`` entry (reads policy.json, not the weights)."""
+    """label, condition, training seed and the weights' sha256 of an eval ``--policy`` entry (policy.json and a
+    hash of policy.safetensors: the weights themselves are loaded by the evaluation)."""
     if is_control(spec):
         name = spec.split(":")[0]
         return {"label": name, "condition": name, "train_seed": None, "spec": spec, "blank": False}
     from mov3d.policy.io import policy_paths
+    from mov3d.store.hashing import sha256_file
 
-    _, meta_path = policy_paths(Path(spec))
+    weights, meta_path = policy_paths(Path(spec))
     meta = json.loads(meta_path.read_text())
     name = meta_path.parent.name
     seed = meta.get("recipe", {}).get("finetune", {}).get("seed")
     cond = SEED_SUFFIX.sub("", name)
     tag = BLANK if blank else ""
     return {"label": name + tag, "condition": cond + tag, "train_seed": None if seed is None else int(seed),
-            "spec": spec, "blank": bool(blank), "encoder": meta.get("encoder", {})}
+            "spec": spec, "blank": bool(blank), "encoder": meta.get("encoder", {}),
+            "weights_sha256": sha256_file(weights)}  # which weights were evaluated, checkable against any copy
 
 
 def write_results_json(out: Path, identities: list[dict], results: list[list], seed: int, first_episode: int,

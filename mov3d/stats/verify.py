@@ -8,7 +8,6 @@ or two shards. Returns the list of problems (empty = the build is sound).
 
 from __future__ import annotations
 
-import hashlib
 import json
 import tarfile
 from collections import Counter
@@ -17,15 +16,8 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from mov3d.store.hashing import sha256_file
 from mov3d.store.layout import WorkDir
-
-
-def _sha(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for b in iter(lambda: f.read(1 << 20), b""):
-            h.update(b)
-    return h.hexdigest()
 
 
 def _check_member(name: str, data: bytes) -> str | None:
@@ -78,7 +70,7 @@ def verify(work: WorkDir, progress=None, counts: dict | None = None) -> list[str
         counts["bytes"] += path.stat().st_size
         if path.stat().st_size != s["bytes"]:
             problems.append(f"{s['shard']}: {path.stat().st_size} bytes, manifest says {s['bytes']}")
-        if _sha(path) != s["sha256"]:
+        if sha256_file(path) != s["sha256"]:
             problems.append(f"{s['shard']}: sha256 differs from shards.parquet")
         members: dict[str, set] = {}
         views_of: dict[str, list] = {}

@@ -10,7 +10,6 @@ change is not rewritten at all.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import tempfile
@@ -22,6 +21,7 @@ import pyarrow.parquet as pq
 
 from mov3d import SCHEMA_VERSION
 from mov3d.store.atomic import TMP_PREFIX
+from mov3d.store.hashing import sha256_file
 
 ROW_GROUP = 1024  # rows buffered as Python objects while writing: bounds the writer's memory
 
@@ -133,16 +133,8 @@ def _batches(rows: Iterable[dict], schema: pa.Schema) -> Iterator[list[dict]]:
         yield batch
 
 
-def _sha(path: str | os.PathLike) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _same_file(a: str | os.PathLike, b: str | os.PathLike) -> bool:
-    return os.path.getsize(a) == os.path.getsize(b) and _sha(a) == _sha(b)
+    return os.path.getsize(a) == os.path.getsize(b) and sha256_file(a) == sha256_file(b)
 
 
 def schema_json(schema: pa.Schema) -> list[dict]:
