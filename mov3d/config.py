@@ -10,6 +10,7 @@ wrong type, fails at once with the key's name (before any work starts).
 from __future__ import annotations
 
 import copy
+import functools
 import tomllib
 from importlib import resources
 from pathlib import Path
@@ -129,6 +130,18 @@ def parse_override(item: str) -> dict:
     except tomllib.TOMLDecodeError:
         value = raw
     return nest(key.strip(), value)
+
+
+@functools.lru_cache(maxsize=1)
+def _base_recipe() -> dict:
+    return load_recipe(_BASE)
+
+
+def base_default(dotted: str) -> Any:
+    """The default of recipe key ``dotted`` (``"policy.bounds"``): base.toml's value, read on first use (never at
+    import time) and cached. Code that needs a recipe default outside a recipe (a config dataclass's field default,
+    a library function's keyword default) asks here, so base.toml stays the one place every default is written."""
+    return copy.deepcopy(get(_base_recipe(), dotted))
 
 
 def get(recipe: dict, dotted: str) -> Any:

@@ -55,9 +55,6 @@ from mov3d.models import lorentz as L
 from mov3d.models.layers import Block, CrossBlock, PatchEmbed, init_weights, sincos_pos_embed_2d
 from mov3d.models.losses import corr_loss, masked_mse
 
-PAPER_VIEWS = ("top", "front", "back", "left", "right")
-
-
 def _recipe_defaults() -> dict:
     """base.toml's [model] and [loss] tables, as GeoLinkConfig fields (loss weights prefixed ``w_``): the one
     place every default of the model lives."""

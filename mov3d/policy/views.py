@@ -10,9 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from mov3d.render import render_views
-
-POLICY_VIEWS = ("top", "front", "back", "left", "right")
+from mov3d.render import PAPER_VIEWS, render_views
 
 
 def frames_to_cloud(cameras: dict, bounds) -> tuple[np.ndarray, np.ndarray]:
@@ -47,7 +45,7 @@ def augment(xyz: np.ndarray, target: np.ndarray, bounds, rng: np.random.Generato
     return f(xyz).astype(np.float32), f(target)
 
 
-def render_policy_views(xyz: np.ndarray, rgb: np.ndarray, bounds, views=POLICY_VIEWS, size: int = 224,
+def render_policy_views(xyz: np.ndarray, rgb: np.ndarray, bounds, views=PAPER_VIEWS, size: int = 224,
                         radius: int = 1, blank: bool = False):
     """(rgb uint8 [V, S, S, 3], depth uint16 [V, S, S], cameras) of the cloud in fixed workspace bounds.
     ``blank``: all-empty images with the same cameras (the blank-image control)."""
