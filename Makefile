@@ -81,7 +81,7 @@ exp_evals     = $(foreach r,$(1),$(EXP)/eval/$(r)/results.json)
 # $(1) tasks, $(2) episodes per task: every evaluation of the experiment runs the same seeded episodes
 exp_eval      = $(BIN)/mov3d eval --sim metaworld --tasks $(1) --episodes $(2) --seed 0 --no-baselines
 exp_resume    = $$(test -f $(1)/checkpoints/last.safetensors && echo --resume)
-exp_pt_resume = $$(test -f $(1)/checkpoints/last.pt && echo --resume)
+exp_pt_resume = $$(test -f $(1)/checkpoints/last.safetensors && echo --resume)
 comma        := ,
 empty        :=
 space        := $(empty) $(empty)
@@ -193,7 +193,9 @@ exp-heldout: $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)/results.json) | in
 # `make exp-perturb-expert`: the scripted expert under every factor (the table in docs/policy.md).
 # `OMP_NUM_THREADS=1 make -j2 exp-perturb`: EXP_PERT_SEEDS training seeds of every condition under each factor
 # (EXP_PERT_EPISODES per task and factor) and under `all` (EXP_EPISODES); the clean setting is the policy
-# experiment's own evaluation of the same run on the same episodes (not run twice). Then the pooled Fig. 1b table.
+# experiment's own evaluation of the same run on the same episodes (not run twice). Then the pooled Fig. 1b table:
+# every drop paired with the clean outcomes of the same episodes; --pixels renders the first 3 episodes per task
+# clean and perturbed as the policy sees them (a few minutes) and reports the share of its pixels each factor changes.
 # One file target per run and part, so a rerun continues.
 EXP_FACTORS       = mo_color,mo_texture,mo_size,ro_color,ro_texture,table_color,table_texture,light_color,distractor,background_texture,camera_pose
 EXP_PERT_EPISODES ?= 10
@@ -217,4 +219,37 @@ $(EXP)/eval-perturb/%/factors/results.json: | install $(EXP)/runs/%/metrics.json
 
 exp-perturb: $(call exp_evals,$(exp_pert_runs)) $(addsuffix /results.json,$(exp_pert_parts)) | install
 	$(BIN)/mov3d eval-table $(foreach r,$(exp_pert_runs),$(EXP)/eval/$(r)) $(exp_pert_parts) \
-	    --out $(EXP)/eval-perturb/table.md
+	    --pixels --out $(EXP)/eval-perturb/table.md
+
+# ---------------------------------------------------------------------------------------------------------
+# What the encoders learned (docs/results.md "What the encoders learned: a linear probe"): `mov3d probe`, ridge
+# regression of the object, goal and gripper positions from frozen encoder features of Meta-World scenes rendered
+# as the policy sees them, R² on held-out episodes (settings: [probe] of pipelines/base.toml; EXP_PROBE_SET adds
+# options, e.g. EXP_PROBE_SET="--episodes 20").
+# `make exp-probe`: random init (pt-geolink's architecture), MAE*, GeoLink and the encoder inside every finetuned
+# policy under EXP_PROBE_POLICIES (RVT alone has none) -> EXP/probe/encoders/probe.{md,csv,png}.
+# `make exp-probe-curve`: GeoLink pretrained again as pt-geolink was (recipe, corpus, steps), with an encoder
+# snapshot every EXP_PROBE_EVERY steps (RUN/encoders/), then the probe over a random init (@0) and every snapshot
+# -> EXP/probe/curve/probe.{md,csv,png}.
+EXP_PROBE_SET      ?=
+EXP_PROBE_EVERY    ?= 250
+EXP_PROBE_POLICIES ?= $(EXP)/retrain/runs
+exp_probe          = $(BIN)/mov3d probe --tasks $(EXP_TASKS) $(EXP_PROBE_SET)
+exp_probe_policies = $(filter-out rvt-%,$(notdir $(patsubst %/,%,$(dir $(wildcard $(EXP_PROBE_POLICIES)/*/policy.safetensors)))))
+.PHONY: exp-probe exp-probe-curve
+.PRECIOUS: $(EXP)/runs/pt-geolink-curve/encoder.safetensors
+
+exp-probe: | install $(EXP)/runs/pt-geolink/encoder.safetensors $(EXP)/runs/pt-mae/encoder.safetensors
+	$(exp_probe) --out $(EXP)/probe/encoders \
+	    --encoder random=scratch:$(EXP)/runs/pt-geolink/encoder.safetensors \
+	    --encoder mae=$(EXP)/runs/pt-mae/encoder.safetensors --encoder geolink=$(EXP)/runs/pt-geolink/encoder.safetensors \
+	    $(foreach r,$(exp_probe_policies),--encoder policy-$(r)=$(EXP_PROBE_POLICIES)/$(r))
+
+$(EXP)/runs/pt-geolink-curve/encoder.safetensors: | install $(EXP)/corpus/.done
+	$(BIN)/mov3d train pretrain --config pretrain_metaworld_cpu --shards $(EXP)/corpus/shards \
+	    --out $(EXP)/runs/pt-geolink-curve $(EXP_PT_SET) --set pretrain.encoder_every=$(EXP_PROBE_EVERY)
+exp-probe-curve: | install $(EXP)/runs/pt-geolink-curve/encoder.safetensors
+	$(exp_probe) --out $(EXP)/probe/curve \
+	    --encoder geolink@0=scratch:$(EXP)/runs/pt-geolink-curve/encoder.safetensors \
+	    $$(for f in $(EXP)/runs/pt-geolink-curve/encoders/step-*.safetensors; do \
+	        s=$${f##*step-}; echo "--encoder geolink@$$(expr $${s%.safetensors} + 0)=$$f"; done)

@@ -29,11 +29,11 @@ def main() -> None:
 
     from mov3d.sim.evaluate import run_expert, run_policy
     from mov3d.sim.metaworld import MetaWorldTask
-    from mov3d.sim.perturb import Perturbation, parse_conditions
+    from mov3d.sim.perturb import Perturbation, parse_settings
 
     torch.set_num_threads(1)
     tasks = [t for t in a.tasks.split(",") if t]
-    conds = ["none"] + [c for c in parse_conditions(a.conditions) if c != "none"]
+    conds = ["none"] + [c for c in parse_settings(a.conditions) if c != "none"]
     runners = {"expert": lambda sim, e, task: run_expert(sim, e)}
     if a.policy is not None:
         from mov3d.policy.io import load_policy

@@ -73,12 +73,12 @@ def loader_throughput(shards: Path, seconds: float = 8.0) -> tuple[float, int]:
 
 def demo_shards(tmp: Path) -> Path:
     from mov3d.config import load_recipe
-    from mov3d.ingest.demo import ingest_demo
+    from mov3d.ingest.procedural import ingest_procedural
     from mov3d.render.stage import RenderSpec, run_render
     from mov3d.store import WorkDir
 
     work = WorkDir(tmp / "work")
-    ingest_demo(work, load_recipe("demo"), n=8)
+    ingest_procedural(work, load_recipe("demo"), n=8)
     run_render(work, RenderSpec(), n_val=1, shard_size=16)
     return work.shards
 

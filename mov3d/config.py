@@ -10,8 +10,10 @@ wrong type, fails at once with the key's name (before any work starts).
 from __future__ import annotations
 
 import copy
+import dataclasses
 import functools
 import tomllib
+import typing
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -153,18 +155,46 @@ def get(recipe: dict, dotted: str) -> Any:
     return cur
 
 
+def recipe_field(dotted: str, cast=None):
+    """A config dataclass field whose default is base.toml's value of recipe key ``dotted`` (``cast`` applied,
+    e.g. ``tuple`` for a TOML list), read when an instance is made, never at import time. The key travels in the
+    field's metadata (``"recipe"``), so ``DictConfig.recipe_values`` builds the config of any recipe from the same
+    field list."""
+    def default():
+        value = base_default(dotted)
+        return cast(value) if cast is not None else value
+
+    return dataclasses.field(default_factory=default, metadata={"recipe": dotted, "cast": cast})
+
+
 class DictConfig:
-    """``to_dict`` / ``from_dict`` for a config dataclass saved beside weights as JSON: tuple fields travel as
-    lists and come back as tuples; keys the class does not know (a newer file) are ignored; missing keys take
-    the field's default."""
+    """``to_dict`` / ``from_dict`` for a config dataclass saved beside weights as JSON: tuple fields (annotated
+    ``tuple``) travel as lists and come back as tuples; keys the class does not know (a newer file) are ignored;
+    missing keys take the field's default. ``recipe_values``: the fields declared with ``recipe_field``, read
+    from a resolved recipe."""
 
     def to_dict(self) -> dict:
-        from dataclasses import asdict
-
-        return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(self).items()}
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
 
     @classmethod
     def from_dict(cls, d: dict):
         fields = cls.__dataclass_fields__
-        tuples = {k for k, f in fields.items() if isinstance(f.default, tuple)}
+        tuples = _tuple_fields(cls)
         return cls(**{k: tuple(v) if k in tuples else v for k, v in d.items() if k in fields})
+
+    @classmethod
+    def recipe_values(cls, recipe: dict) -> dict:
+        """``{field: recipe value}`` for every field declared with ``recipe_field`` (its ``cast`` applied)."""
+        out = {}
+        for f in dataclasses.fields(cls):
+            if "recipe" in f.metadata:
+                value = get(recipe, f.metadata["recipe"])
+                out[f.name] = f.metadata["cast"](value) if f.metadata["cast"] is not None else value
+        return out
+
+
+def _tuple_fields(cls) -> set[str]:
+    """The fields of dataclass ``cls`` annotated ``tuple`` (or ``tuple[...]``), whatever their default."""
+    hints = typing.get_type_hints(cls)
+    return {f.name for f in dataclasses.fields(cls)
+            if hints.get(f.name) is tuple or typing.get_origin(hints.get(f.name)) is tuple}

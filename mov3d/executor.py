@@ -39,6 +39,7 @@ class Executor(Protocol):
 
 
 _reporter: Callable[[int], None] | None = None
+_reported = 0  # in a pool worker: what the current task has reported so far
 
 
 def report_progress(n: int = 1) -> None:
@@ -47,13 +48,33 @@ def report_progress(n: int = 1) -> None:
         _reporter(n)
 
 
+class _QueueReporter:
+    """A pool worker's reporter: counts what the running task reports and sends it to the driver at once."""
+
+    def __init__(self, queue):
+        self.queue = queue
+
+    def __call__(self, n: int) -> None:
+        global _reported
+        _reported += n
+        self.queue.put_nowait(n)
+
+
 def _init_worker(queue=None) -> None:
     global _reporter
     # One process per core: keep BLAS/OpenMP pools from oversubscribing the machine.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
     if queue is not None:
-        _reporter = queue.put_nowait
+        _reporter = _QueueReporter(queue)
+
+
+def _counted(fn, task):
+    """Run ``fn(task)`` in a pool worker -> (result, the items it reported): the driver tops its count up from
+    this when the queue's messages lag behind the result (they travel on another pipe)."""
+    global _reported
+    _reported = 0
+    return fn(task), _reported
 
 
 class LocalExecutor:
@@ -89,12 +110,17 @@ class LocalExecutor:
         ctx = mp.get_context("spawn")  # fork after threads (tqdm, pyarrow) is unsafe
         queue = ctx.Queue() if on_progress else None
 
+        received = reported = 0  # items reported live (through the queue), and by finished tasks' results
+
         def drain() -> None:
+            nonlocal received
             while queue is not None:
                 try:
-                    on_progress(queue.get_nowait())
+                    n = queue.get_nowait()
                 except Exception:  # queue.Empty
                     return
+                received += n
+                on_progress(n)
 
         with cf.ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as pool:
             pending: set[cf.Future[Any]] = set()
@@ -103,17 +129,21 @@ class LocalExecutor:
             while True:
                 while not exhausted and len(pending) < self.in_flight:
                     try:
-                        pending.add(pool.submit(fn, next(it)))
+                        pending.add(pool.submit(_counted, fn, next(it)))
                     except StopIteration:
                         exhausted = True
                 if not pending:
                     drain()
+                    if on_progress and reported > received:  # messages still in flight: every item counts once
+                        on_progress(reported - received)
                     return
                 done, pending = cf.wait(pending, timeout=0.2 if queue else None,
                                         return_when=cf.FIRST_COMPLETED)
                 drain()
                 for fut in done:
-                    yield fut.result()
+                    result, n = fut.result()
+                    reported += n
+                    yield result
 
 
 def _ray_call(fn, task):  # runs on a Ray worker

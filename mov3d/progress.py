@@ -1,7 +1,8 @@
-"""Progress reporting shared by every stage (beside ``mov3d.executor``, which forwards worker counts to it).
+"""Progress reporting: the one protocol every stage reports to (``mov3d.executor`` forwards workers' counts to it).
 
-The library takes a ``Progress`` (``set_total``, ``update``, ``set_postfix_str``) and never prints; the CLI
-passes a ``StepProgress``:
+The library takes a ``Progress`` and never prints: ``set_total``, ``update``, ``set_postfix_str`` for the steps of
+one piece of work, and ``stage(name)`` for work made of named parts (a build's stages, the demo's sources), which
+returns the reporter of that part. The CLI renders it: a ``StepProgress`` for one piece of work,
 
 * on a terminal it is a tqdm bar (on stderr);
 * otherwise (a pipe, a CI log, ``make demo > log``) it writes one INFO line to the ``mov3d.progress`` logger
@@ -12,8 +13,8 @@ passes a ``StepProgress``:
 (``episodes/s``). An update arriving before any work was timed (a resumed run reporting the steps already
 done) is an offset, not counted in the rate.
 
-``Bars`` is the factory of one bar per sub-stage (``ingest demo/objaverse``, ``render``, ...), closing the
-previous bar when the next one opens. ``show_warnings_once`` makes a repeating third-party warning (Meta-World's
+``Stages`` renders work made of parts: each ``stage(name)`` (``ingest demo/objaverse``, ``render``, ...) closes
+the previous part's ``StepProgress`` and opens the next (announcing it first, when given an ``announce``). ``show_warnings_once`` makes a repeating third-party warning (Meta-World's
 ``UserWarning: Constant(s) may be too high``) print once per process.
 """
 
@@ -38,8 +39,14 @@ class Progress:
 
     def set_postfix_str(self, s: str) -> None: ...
 
+    def stage(self, name: str) -> "Progress":
+        """The reporter of a named part of this work (one per part, in order); here, one that does nothing."""
+        return Progress()
 
-ProgressFactory = Callable[[str], Progress]  # one reporter per named sub-stage (Bars is one)
+
+def stage_of(progress: Progress | None, name: str) -> Progress | None:
+    """``progress.stage(name)``, or None without a reporter (library functions take ``progress=None``)."""
+    return None if progress is None else progress.stage(name)
 
 
 def format_duration(seconds: float) -> str:
@@ -152,17 +159,20 @@ class StepProgress(Progress):
         self.close()
 
 
-class Bars:
-    """``bars("ingest demo/objaverse")`` -> a new ``StepProgress`` (the previous one is closed). A context
-    manager: leaving it closes the last bar. Pass it wherever the library takes a ``progress_factory``."""
+class Stages(Progress):
+    """Work made of named parts: ``stage("ingest demo/objaverse")`` closes the previous part's ``StepProgress``,
+    calls ``announce(name)`` (the CLI prints ``[build] render``) and opens a new one. A context manager: leaving
+    it closes the last bar."""
 
-    def __init__(self, unit: str = "file", tty: bool | None = None):
-        self.unit, self.tty = unit, tty
+    def __init__(self, unit: str = "file", tty: bool | None = None, announce: Callable[[str], None] | None = None):
+        self.unit, self.tty, self.announce = unit, tty, announce
         self.current: StepProgress | None = None
 
-    def __call__(self, desc: str) -> StepProgress:
+    def stage(self, name: str) -> StepProgress:
         self.close()
-        self.current = StepProgress(desc, self.unit, tty=self.tty)
+        if self.announce is not None:
+            self.announce(name)
+        self.current = StepProgress(name, self.unit, tty=self.tty)
         return self.current
 
     def close(self) -> None:
@@ -170,7 +180,7 @@ class Bars:
             self.current.close()
             self.current = None
 
-    def __enter__(self) -> "Bars":
+    def __enter__(self) -> "Stages":
         return self
 
     def __exit__(self, *exc) -> None:

@@ -26,11 +26,11 @@ def recipe():
 def demo_shards(tmp_path_factory):
     """A demo build (n=6: 20 clouds) rendered into shards of 8 samples: WorkDir."""
     from mov3d.config import load_recipe
-    from mov3d.ingest.demo import ingest_demo
+    from mov3d.ingest.procedural import ingest_procedural
     from mov3d.render.stage import RenderSpec, run_render
     from mov3d.store import WorkDir
 
     work = WorkDir(tmp_path_factory.mktemp("demo-shards") / "work")
-    ingest_demo(work, load_recipe("demo"), n=6)
+    ingest_procedural(work, load_recipe("demo"), n=6)
     run_render(work, RenderSpec(), n_val=4, shard_size=8)
     return work

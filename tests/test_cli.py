@@ -24,9 +24,24 @@ def _commands(group, prefix=()):
 
 @pytest.mark.parametrize("path", _commands(cli))
 def test_every_command_has_complete_help(path):
+    """--help of every command: exit 0, the usage line names the command, every option and argument is listed with a
+    help text of its own, and the command's own description is shown."""
+    import typer.main
+
     r = runner.invoke(cli, [*path, "--help"])
     assert r.exit_code == 0, r.output
-    assert "Usage" in r.output and len(r.output.strip().splitlines()) > 3
+    assert r.output.startswith("Usage: ") and " ".join(("root", *path)).replace("root", "").strip() in r.output.splitlines()[0]
+    cmd = typer.main.get_command(cli)
+    for name in path:
+        cmd = cmd.commands[name]
+    assert (cmd.help or "").strip(), f"{path}: no description"
+    assert " ".join(cmd.help.split()[:4]) in " ".join(r.output.split())  # the description is printed
+    for param in cmd.params:
+        if param.param_type_name == "option":
+            assert param.opts[0] in r.output, f"{path}: {param.opts[0]} missing from --help"
+            assert param.help and param.help.strip(), f"{path}: {param.opts[0]} has no help text"
+        else:
+            assert param.name.upper() in r.output or param.name in r.output
 
 
 def test_missing_root_is_one_clear_line(tmp_path, monkeypatch):
@@ -81,3 +96,10 @@ def test_unexpected_error_is_one_line_and_debug_shows_traceback(tmp_path, monkey
     assert r.exit_code == 1 and "error: RuntimeError: kaput" in r.output and "Traceback" not in r.output
     r = runner.invoke(cli, ["--debug", "ingest", "objaverse", "--root", str(tmp_path / "o"), "--work", str(tmp_path / "w")])
     assert isinstance(r.exception, RuntimeError)
+
+
+def test_version_answers_without_a_command():
+    from mov3d import __version__
+
+    r = runner.invoke(cli, ["--version"])
+    assert r.exit_code == 0 and r.output.strip() == f"mov3d {__version__}"

@@ -21,7 +21,7 @@ from typer.testing import CliRunner
 
 from mov3d.cli import app
 from mov3d.fetch import fetch_objaverse, select_objects
-from mov3d.fetch.objaverse import DEFAULT_FILE_TYPES, read_ids
+from mov3d.fetch.objaverse import read_ids
 from mov3d.store import WorkDir
 
 REPO = Path(__file__).resolve().parents[1]
@@ -178,7 +178,9 @@ def test_selection_is_deterministic_nested_and_order_free(tmp_path):
     assert got.no_sha256 == 2
     from mov3d.ingest.objaverse import SUPPORTED
 
-    assert set(DEFAULT_FILE_TYPES) == set(SUPPORTED) - {"gltf"}  # what ingest reads from one file
+    from mov3d.config import base_default
+
+    assert set(base_default("fetch.objaverse.file_types")) == set(SUPPORTED) - {"gltf"}  # what ingest reads from one file
     no_ext = df.assign(fileIdentifier=df["fileIdentifier"].str.removesuffix(".glb"), fileType="FBX")
     assert select_objects(no_ext).rows == [] and len(select_objects(no_ext, file_types=["fbx"]).rows) == 200
     dup = pd.concat([df, df.assign(fileIdentifier=df["fileIdentifier"] + "?copy")])

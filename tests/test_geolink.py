@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from mov3d.models import GeoLinkConfig, geolink_tiny
-from mov3d.models.geolink import GeoLink, _nearest_known_view
+from mov3d.models.geolink import GeoLink, nearest_known_view
 
 V5 = ("top", "front", "back", "left", "right")
 
@@ -66,16 +66,24 @@ def test_forward_backward_with_any_number_of_views(v):
     assert enc["patches"].shape == (1, v, 49, 96) and enc["cls"].shape == (1, v, 96)
 
 
-def test_unseen_views_use_the_nearest_rotation_and_can_be_added():
-    assert _nearest_known_view("bottom", list(V5)) == "back"  # 90 deg about x away; top is 180 deg away
-    assert _nearest_known_view("top_front_left", list(V5)) in ("top", "front", "left")
-    m = geolink_tiny()
-    row = m.view_indices(["top_front_left"])
-    assert int(row) in (m.view_names.index("top"), m.view_names.index("front"), m.view_names.index("left"))
-    before = m.view_embed.data.clone()
-    m.add_views(["top_front_left"])
-    assert m.view_embed.shape[0] == 6 and torch.equal(m.view_embed.data[5], before[int(row)])
-    assert m.view_indices(["top_front_left"]).item() == 5
+def test_unseen_views_use_the_nearest_rotation():
+    """A view never seen in pretraining is encoded exactly as its nearest known view (same embedding row), and
+    nothing else changes: the known views keep their rows, and an unknown name is refused."""
+    assert nearest_known_view("bottom", list(V5)) == "back"  # 90 deg about x away; top is 180 deg away
+    assert nearest_known_view("top_front_left", list(V5)) in ("top", "front", "left")
+    assert nearest_known_view("front", list(V5)) == "front"  # a known view is its own nearest
+    m = geolink_tiny().eval()
+    near = nearest_known_view("top_front_left", list(V5))
+    assert m.view_indices(["top_front_left", *V5]).tolist() == [V5.index(near), 0, 1, 2, 3, 4]
+    x = _x(b=2, v=2)
+    with torch.no_grad():
+        unseen = m.encode(x, ("top_front_left", "bottom"))
+        known = m.encode(x, (near, "back"))
+    for k in ("cls", "patches", "h_cls", "h_patches"):
+        assert torch.equal(unseen[k], known[k]), k
+    assert unseen["patches"].shape == (2, 2, 49, 96)
+    with pytest.raises(ValueError, match="unknown view 'sideways'"):
+        m.view_indices(["sideways"])
 
 
 def test_masking_is_independent_per_view_and_75_percent():
@@ -116,6 +124,8 @@ def test_config_fields_are_the_recipe_tables_keys():
     base = load_recipe("base")
     names = {f.name for f in fields(GeoLinkConfig)} - {"in_chans", "extra"}
     assert names == set(base["model"]) | {f"w_{k}" for k in base["loss"]}
+    backed = {f.name: f.metadata["recipe"] for f in fields(GeoLinkConfig) if "recipe" in f.metadata}
+    assert backed == {**{k: f"model.{k}" for k in base["model"]}, **{f"w_{k}": f"loss.{k}" for k in base["loss"]}}
     tiny = load_recipe("pretrain_tiny", ["model.topk=5", "loss.inter=0.25"])
     cfg = GeoLinkConfig.from_recipe(tiny)
     assert (cfg.embed_dim, cfg.topk, cfg.w_inter, cfg.views) == (96, 5, 0.25, tuple(tiny["model"]["views"]))

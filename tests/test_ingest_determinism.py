@@ -11,7 +11,7 @@ from pathlib import Path
 import trimesh
 
 from mov3d.ingest import ingest
-from mov3d.ingest.demo import ingest_demo, write_demo_sources
+from mov3d.ingest.procedural import ingest_procedural, write_procedural_sources
 from mov3d.store import WorkDir
 
 
@@ -38,9 +38,9 @@ def test_workers_and_order_do_not_change_bytes_and_rerun_writes_nothing(tmp_path
 
     recipe = load_recipe("demo")
     a = WorkDir(tmp_path / "a")
-    ingest_demo(a, recipe, n=6, workers=1)
+    ingest_procedural(a, recipe, n=6, workers=1)
     b = WorkDir(tmp_path / "b")
-    ingest_demo(b, recipe, n=6, workers=2)
+    ingest_procedural(b, recipe, n=6, workers=2)
     assert _digest(a) == _digest(b) and len(_digest(a)) > 20
 
     # reversed listing and processing order
@@ -52,11 +52,11 @@ def test_workers_and_order_do_not_change_bytes_and_rerun_writes_nothing(tmp_path
         orig = mod.discover
         monkeypatch.setattr(mod, "discover", lambda root, params, _o=orig: reversed(list(_o(root, params))))
     c = WorkDir(tmp_path / "c")
-    ingest_demo(c, recipe, n=6, workers=1)
+    ingest_procedural(c, recipe, n=6, workers=1)
     assert _digest(c) == _digest(a)
 
     before = _stat(a)
-    summaries = ingest_demo(a, recipe, n=6, workers=2)
+    summaries = ingest_procedural(a, recipe, n=6, workers=2)
     assert all(s.processed == 0 and s.skipped == s.discovered for s in summaries)
     assert _stat(a) == before  # not a single file rewritten
 
@@ -66,9 +66,9 @@ def test_changing_a_parameter_reingests_only_what_it_affects(tmp_path):
 
     recipe = load_recipe("demo")
     w = WorkDir(tmp_path / "w")
-    ingest_demo(w, recipe, n=4)
+    ingest_procedural(w, recipe, n=4)
     recipe["sources"]["objaverse"]["points"] = 1234
-    summaries = {s.source: s for s in ingest_demo(w, recipe, n=4)}
+    summaries = {s.source: s for s in ingest_procedural(w, recipe, n=4)}
     assert summaries["objaverse"].processed == 4
     assert summaries["toscene"].processed == 0 and summaries["scannet"].processed == 0
 
@@ -112,11 +112,11 @@ def test_kill_minus_nine_then_rerun_is_byte_identical(tmp_path):
 
 
 def test_demo_sources_are_deterministic(tmp_path):
-    write_demo_sources(tmp_path / "x", n=5, seed=3)
-    write_demo_sources(tmp_path / "y", n=5, seed=3)
+    write_procedural_sources(tmp_path / "x", n=5, seed=3)
+    write_procedural_sources(tmp_path / "y", n=5, seed=3)
     files = sorted(p.relative_to(tmp_path / "x") for p in (tmp_path / "x").rglob("*") if p.is_file())
     assert len(files) > 10
     for f in files:
         assert (tmp_path / "x" / f).read_bytes() == (tmp_path / "y" / f).read_bytes(), f
-    write_demo_sources(tmp_path / "z", n=5, seed=4)
+    write_procedural_sources(tmp_path / "z", n=5, seed=4)
     assert any((tmp_path / "z" / f).read_bytes() != (tmp_path / "x" / f).read_bytes() for f in files)

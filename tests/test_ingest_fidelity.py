@@ -74,7 +74,7 @@ def test_scannet_faces_sampled_to_the_recipe_density_deterministically(tmp_path,
 def test_scannet_scan_at_real_density_renders_with_at_most_2_percent_holes(tmp_path, work, recipe):
     """A demo room meshed at ScanNet's vertex density (~120K vertices): every partition view <= 2 % holes;
     its vertices alone (the old ingest) leave several times that."""
-    from mov3d.ingest.demo import _room, _scan_bytes
+    from mov3d.ingest.procedural import _room, _scan_bytes
     from mov3d.render import render_views
     from mov3d.render.holes import hole_fractions
 

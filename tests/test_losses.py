@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from mov3d.models import lorentz as L
-from mov3d.models.losses import (_paper_correlation, corr_loss, distance_matrices, hard_ranks, rank_correlation, soft_ranks, soft_ranks_at,
+from mov3d.models.losses import (paper_correlation, corr_loss, distance_matrices, hard_ranks, rank_correlation, soft_ranks, soft_ranks_at,
                                  topk_neighbours, topk_rank_correlation)
 
 
@@ -77,7 +77,7 @@ def test_paper_metric_equals_a_naive_loop_of_full_row_ranks():
     dh = torch.tensor([[[0.0, 10.0, 1.0, 2.0, 3.0, 4.0]]])
     idx = topk_neighbours(torch.tensor([[[0.0, 1, 2, 3, 4, 5]] * 6]), 3)[:, :1]  # row 0's Top-3: patches 1, 2, 3
     assert idx.tolist() == [[[1, 2, 3]]]
-    full = float(_paper_correlation(de, dh, idx))
+    full = float(paper_correlation(de, dh, idx))
     within = float(rank_correlation(hard_ranks(torch.gather(de, -1, idx)), hard_ranks(torch.gather(dh, -1, idx))).mean())
     assert full == pytest.approx(-0.7206, abs=1e-3) and within == pytest.approx(-0.5, abs=1e-5)
 

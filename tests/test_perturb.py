@@ -11,7 +11,7 @@ import pytest
 from PIL import Image
 
 from mov3d.errors import Mov3dError
-from mov3d.sim.perturb import FACTORS, PALETTE, Perturbation, load_user_textures, parse_conditions, procedural_texture
+from mov3d.sim.perturb import FACTORS, PALETTE, Perturbation, load_user_textures, parse_settings, procedural_texture
 
 EP = 1_000_003  # an evaluation episode seed
 VISUAL = ("mo_color", "mo_texture", "ro_color", "ro_texture", "table_color", "table_texture", "light_color",
@@ -29,12 +29,12 @@ def _digest(images) -> str:
     return h.hexdigest()
 
 
-def test_conditions_parse_and_unknown_factor_is_an_error():
-    assert parse_conditions("none") == ["none"]
-    assert parse_conditions("mo_color, all,mo_color") == ["mo_color", "all"]
-    assert parse_conditions("") == ["none"]
+def test_settings_parse_and_unknown_factor_is_an_error():
+    assert parse_settings("none") == ["none"]
+    assert parse_settings("mo_color, all,mo_color") == ["mo_color", "all"]
+    assert parse_settings("") == ["none"]
     with pytest.raises(Mov3dError, match="mo_colour"):
-        parse_conditions("mo_colour")
+        parse_settings("mo_colour")
     with pytest.raises(Mov3dError):
         Perturbation("none")  # the clean setting is no perturbation: MetaWorldTask without one
 
@@ -203,35 +203,150 @@ def test_eval_cli_perturbation_column_na_and_figure(tmp_path):
     assert np.any(row(2) != row(0))  # the goal's colour changed in the policy's views
 
 
-def test_pooled_table_pools_training_seeds_and_reports_paired_drops(tmp_path):
-    from mov3d.sim.evaluate import TaskResult, write_tables
-    from mov3d.sim.perturb_report import pooled_perturbation_table
+def _eval_out(folder, label, outcomes: dict, first_episode=0, seed=0, sha=None, wall=None):
+    """A synthetic `mov3d eval` output: results.json (and results.csv) of policy ``label`` with the per-episode
+    ``outcomes`` {setting: {task: [1/0 per episode from first_episode]}}."""
+    from mov3d.sim.outcomes import TaskResult, condition_of, train_seed_of, write_results_json
+    from mov3d.sim.tables import write_tables
 
-    def res(task, cond, k, n, ok=True):
-        return TaskResult(task, "x", successes=k, episodes=n, perturbation=cond, applicable=ok)
+    res = [TaskResult(t, label, sum(o), len(o), list(o), perturbation=c) for c, per in outcomes.items()
+           for t, o in per.items()]
+    ident = {"label": label, "condition": condition_of(label), "train_seed": int(train_seed_of(label)),
+             "spec": f"runs/{label}", "blank": False, "weights_sha256": sha or f"sha-{label}", "wall_s_per_episode": wall}
+    n = max(len(o) for per in outcomes.values() for o in per.values())
+    tasks = list(dict.fromkeys(t for per in outcomes.values() for t in per))
+    write_tables({label: res}, folder)
+    write_results_json(folder, [ident], [res], seed, first_episode, n, tasks)
+    return folder
 
-    write_tables({"ft-a-s0": [res("reach-v3", "none", 8, 10), res("reach-v3", "all", 4, 10),
-                              res("reach-v3", "mo_color", 0, 0, ok=False)]}, tmp_path / "s0")
-    write_tables({"ft-a-s1": [res("reach-v3", "none", 6, 10), res("reach-v3", "all", 5, 10),
-                              res("reach-v3", "mo_color", 0, 0, ok=False)]}, tmp_path / "s1")
-    table = pooled_perturbation_table([tmp_path / "s0" / "results.csv", tmp_path / "s1" / "results.csv"])
-    row = next(line for line in table.splitlines() if line.startswith("| ft-a |"))
-    # pooled: none 14/20, all 9/20 (-25 points); per seed: 4/10 - 8/10 = -40, 5/10 - 6/10 = -10
-    assert row == "| ft-a | 2 | 70% [48, 85] | 45% [26, 66] -25 (-40…-10) |"
-    assert "mo_color" not in table  # n/a everywhere: no column
-    for name, secs in (("s0", 1.25), ("s1", 1.75)):  # eval's results.json records seconds per episode
-        (tmp_path / name / "results.json").write_text(json.dumps(
-            {"policies": [{"perturbation": c, "wall_s_per_episode": secs} for c in ("none", "all", "mo_color")]}))
-    assert "perturbation set: 3 factors 1.50 s." in pooled_perturbation_table(
-        [tmp_path / "s0" / "results.csv", tmp_path / "s1" / "results.csv"])
-    # a second condition, paired with ft-a by training seed: its drops -20 (s0) and 0 (s1) against ft-a's
-    # -40 and -10 give d = +20, +10: mean +15, SD 7.07, t-interval 15 ± 12.706 * 7.07 / sqrt(2) = [-49, +79]
-    write_tables({"ft-b-s0": [res("reach-v3", "none", 5, 10), res("reach-v3", "all", 3, 10)]}, tmp_path / "b0")
-    write_tables({"ft-b-s1": [res("reach-v3", "none", 9, 10), res("reach-v3", "all", 9, 10)]}, tmp_path / "b1")
-    table = pooled_perturbation_table([tmp_path / d / "results.csv" for d in ("s0", "s1", "b0", "b1")])
-    from mov3d.sim.results import mdd
 
-    sd = math.sqrt(50.0)
-    assert f"| ft-b − ft-a | +15 [-49, +79] (MDD {mdd(sd, 2):.0f}) |" in table, table
-    assert "| conditions | all |" in table
-    assert "−" not in pooled_perturbation_table([tmp_path / "s0" / "results.csv", tmp_path / "s1" / "results.csv"])
+def _row(table, setting):
+    return next(line for line in table.splitlines() if line.startswith(f"| {setting}"))
+
+
+# clean episodes 0..24: episodes 0..9 differ from the rest, so pairing a 10-episode factor with all 25 clean
+# episodes (or with the wrong 10) gives another drop than pairing it with its own episodes
+CLEAN_S0 = [1, 1, 1, 1, 1, 0, 0, 0, 0, 0] + [1] * 15  # 0..9: 50 %, all 25: 80 %
+CLEAN_S1 = [1, 1, 1, 1, 1, 1, 1, 1, 0, 0] + [0] * 15  # 0..9: 80 %, all 25: 32 %
+
+
+def _two_seeds(tmp_path, pert_s0, pert_s1, factor="table_color", first_episode=0, cond="ft-a"):
+    dirs = []
+    for s, clean, pert in ((0, CLEAN_S0, pert_s0), (1, CLEAN_S1, pert_s1)):
+        dirs.append(_eval_out(tmp_path / f"{cond}-s{s}", f"{cond}-s{s}", {"none": {"reach-v3": clean}}))
+        dirs.append(_eval_out(tmp_path / f"{cond}-s{s}-f", f"{cond}-s{s}", {factor: {"reach-v3": pert}},
+                              first_episode=first_episode))
+    return dirs
+
+
+def test_eval_table_pairs_each_perturbation_episode_with_the_same_clean_episode(tmp_path):
+    """The drop of a 10-episode factor is taken against the clean outcomes of those 10 episodes, never against
+    the clean run's 25 (which would give -30 and +28 per seed here, not 0 and -20)."""
+    from mov3d.sim.stats import paired
+    from mov3d.sim.tables import eval_table
+
+    pert_s0 = CLEAN_S0[:10]  # the same outcomes as clean, episode by episode: drop 0 (against all 25: -30)
+    pert_s1 = [1, 1, 1, 1, 1, 1, 0, 0, 0, 0]  # 60 % vs 80 % on the same episodes: -20 (against all 25: +28)
+    table = eval_table(_two_seeds(tmp_path, pert_s0, pert_s1))
+    r = paired(np.array([50.0, 60.0]), np.array([50.0, 80.0]))  # per-seed rates, perturbed vs the same episodes
+    assert (r["mean"], round(r["ci_low"]), round(r["ci_high"])) == (-10.0, -137, 117)
+    want = f"| table_color | 1 × 10 | 55% [34, 74] vs 65%: -10 [-137, +117] p {r['p']:.3f} |"
+    assert _row(table, "table_color") == want, table
+    assert _row(table, "none") == "| none | 1 × 25 | 56% [42, 69] |"  # 28 / 50: the clean run, all its episodes
+    # results.csv paths name the same outputs (their results.json is read)
+    assert eval_table([d / "results.csv" for d in _two_seeds(tmp_path / "csv", pert_s0, pert_s1)]) == table
+
+
+def test_eval_table_pairs_by_episode_index_not_by_position(tmp_path):
+    """A factor evaluated on episodes 5..14 pairs with clean episodes 5..14 (not 0..9)."""
+    from mov3d.sim.tables import eval_table
+
+    pert_s0 = CLEAN_S0[5:15]  # identical to clean on 5..14: drop 0 (paired by position, with 0..9: 50 % vs 50 %)
+    pert_s1 = CLEAN_S1[5:15]  # drop 0 (by position: 30 % vs 80 %, -50)
+    table = eval_table(_two_seeds(tmp_path, pert_s0, pert_s1, first_episode=5))
+    assert " (no visible effect)" in _row(table, "table_color")
+    assert _row(table, "table_color").endswith("vs 40%: +0 [+0, +0] p 1.000 |"), table  # 8 / 20 on 5..14
+
+
+def test_eval_table_refuses_episodes_without_a_clean_counterpart(tmp_path):
+    from mov3d.sim.tables import eval_table
+
+    cases = {  # what differs from the clean evaluation -> the error
+        "outside": (dict(first_episode=20), "have no clean counterpart"),  # 20..29 against clean 0..24
+        "seed": (dict(seed=1), "other episodes"),
+        "weights": (dict(sha="sha-other"), "other weights"),
+    }
+    for name, (kw, msg) in cases.items():
+        clean = _eval_out(tmp_path / name / "c", "ft-a-s0", {"none": {"reach-v3": CLEAN_S0}})
+        pert = _eval_out(tmp_path / name / "p", "ft-a-s0", {"mo_size": {"reach-v3": [1] * 10}}, **kw)
+        with pytest.raises(Mov3dError, match=msg):
+            eval_table([clean, pert])
+    other = _eval_out(tmp_path / "task" / "c", "ft-a-s0", {"none": {"button-press-v3": CLEAN_S0}})
+    pert = _eval_out(tmp_path / "task" / "p", "ft-a-s0", {"mo_size": {"reach-v3": [1] * 10}})
+    with pytest.raises(Mov3dError, match="has no clean evaluation"):  # another task (or policy) is no counterpart
+        eval_table([other, pert])
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "results.csv").write_text((clean / "results.csv").read_text())
+    with pytest.raises(Mov3dError, match="no results.json"):  # results.csv alone records no episodes
+        eval_table([clean, tmp_path / "old"])
+
+
+def test_eval_table_marks_a_setting_without_visible_effect_from_its_pixels(tmp_path):
+    from mov3d.sim.outcomes import read_outcomes
+    from mov3d.sim.tables import pooled_perturbation_table, results_json_paths
+    from mov3d.sim.visibility import ViewChange
+
+    dirs = [_eval_out(tmp_path / f"s{s}", f"ft-a-s{s}", {"none": {"reach-v3": c}}) for s, c in enumerate((CLEAN_S0, CLEAN_S1))]
+    dirs += [_eval_out(tmp_path / f"p{s}", f"ft-a-s{s}", {"background_texture": {"reach-v3": c[:10]},
+                                                          "light_color": {"reach-v3": c[:10]},
+                                                          "mo_color": {"reach-v3": [0] * 10}})
+             for s, c in enumerate((CLEAN_S0, CLEAN_S1))]
+    records = read_outcomes(results_json_paths(dirs))
+    table = pooled_perturbation_table(records)
+    assert "| background_texture (no visible effect) |" in table and "| mo_color | 1 × 10 |" in table
+    assert "**background_texture: no visible effect.** Its outcomes equal clean on every paired episode of every " \
+           "policy (20 pairs) (why: `mov3d eval-table ... --pixels`)." in table
+    changes = {"background_texture": ViewChange("background_texture", ["reach-v3"], [0, 1, 2], 0, 1000, 50, 400, 0, 3),
+               "light_color": ViewChange("light_color", ["reach-v3"], [0, 1, 2], 100, 1000, 80, 400, 3, 3),
+               "mo_color": ViewChange("mo_color", ["reach-v3"], [0, 1, 2], 10, 1000, 8, 400, 3, 3)}
+    table = pooled_perturbation_table(records, changes)
+    assert _row(table, "background_texture").startswith("| background_texture (no visible effect) | 1 × 10 | 0.0 % | 12.5 % |")
+    assert ("0.0 % of the policy's pixels change, while 12.5 % of the cameras' pixels do: every change lies outside "
+            "the policy's cropped workspace (the cropped cloud is identical).") in table
+    # the same outcomes as clean but pixels the policy sees change: not "no visible effect"
+    assert _row(table, "light_color").startswith("| light_color (outcomes as clean) | 1 × 10 | 10.0 % |")
+    assert "**light_color: outcomes as clean.**" in table and "light_color: no visible effect" not in table
+
+
+def test_eval_table_second_table_pairs_same_episode_drops_over_seeds(tmp_path):
+    from mov3d.sim.stats import mdd, paired
+    from mov3d.sim.tables import eval_table
+
+    a = _two_seeds(tmp_path, CLEAN_S0[:10], [1, 1, 1, 1, 1, 1, 0, 0, 0, 0], cond="ft-a")  # drops 0, -20
+    b = _two_seeds(tmp_path, [1, 1, 0, 0, 0, 0, 0, 0, 0, 0], [1, 1, 1, 1, 1, 1, 1, 1, 0, 0], cond="ft-b")  # -30, 0
+    table = eval_table(a + b)
+    r = paired(np.array([-30.0, 0.0]), np.array([0.0, -20.0]))  # D_s = d_s(b) - d_s(a) = -30, +20
+    assert r["mean"] == -5.0
+    cell = f"-5 [{round(r['ci_low']):+d}, {round(r['ci_high']):+d}] p {r['p']:.3f} (MDD {mdd(r['sd'], 2):.0f})"
+    assert f"| ft-b − ft-a | {cell} |" in table, table
+    assert "| conditions | table_color |" in table
+    for d in a:  # eval's results.json records seconds per episode
+        doc = json.loads((d / "results.json").read_text())
+        doc["policies"][0]["wall_s_per_episode"] = 1.5
+        (d / "results.json").write_text(json.dumps(doc))
+    assert "perturbation set: none 1.50 s; table_color 1.50 s." in eval_table(a)
+
+
+def test_background_texture_changes_none_of_the_policys_pixels_and_table_color_does():
+    """The floor and the sky lie outside the policy's cropped workspace: the cameras see background_texture, the
+    policy's views (the experiment's bounds, views and image size) do not."""
+    from pathlib import Path
+
+    from mov3d.sim.visibility import changed_pixel_fraction, invisible_reason, view_change
+
+    c = json.loads((Path(__file__).parents[1] / "experiments/policy/runs/rvt-s0/policy.json").read_text())["config"]
+    cfg = (c["bounds"], c["views"], c["img_size"])
+    vc = view_change("button-press-v3", "background_texture", [0], 0, *cfg)
+    assert vc.renders == 1 and vc.policy_changed == 0 and vc.camera_changed > 0 and vc.cloud_changed == 0
+    assert "outside the policy's cropped workspace" in invisible_reason(vc)
+    assert changed_pixel_fraction("button-press-v3", "table_color", [0], 0, *cfg) > 0.01

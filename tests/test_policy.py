@@ -124,14 +124,82 @@ def test_depth_packing_round_trip():
 
 @pytest.mark.parametrize("v", [3, 5, 7])
 def test_policy_forward_backward_any_number_of_views(v):
+    """Any number of views. Shapes; finite, non-flat values; each token's head output lands on its own 4 x 4 block
+    of the heatmap (pixel shuffle); a sample's outputs do not depend on the rest of its batch; the joint attention
+    sees the views as a set told apart by their names (images and names permuted together permute the heatmaps and
+    keep the gripper; names alone permuted change them); the task id matters; and the gradient reaches every
+    trainable parameter — in the view-embedding table, exactly the rows of the views used."""
     views = ("top", "front", "back", "left", "right", "top_front_left", "top_back_right")[:v]
+    torch.manual_seed(0)
     m = MultiviewPolicy(PolicyConfig(views=views, dim=32, heads=2, tasks=("a", "b")))
-    rgb = torch.randint(0, 255, (2, v, 3, 224, 224), dtype=torch.uint8)
-    dep = torch.randint(0, 65535, (2, v, 224, 224), dtype=torch.int32)
-    o = m(rgb, dep, torch.tensor([0, 1]), views)
-    assert o["heatmap"].shape == (2, v, 56, 56) and o["gripper"].shape == (2, 2)
-    (o["heatmap"].mean() + o["gripper"].mean()).backward()
-    assert m.stem.weight.grad.abs().sum() > 0
+    g = torch.Generator().manual_seed(v)
+    rgb = torch.randint(0, 255, (2, v, 3, 224, 224), dtype=torch.uint8, generator=g)
+    dep = torch.randint(0, 65535, (2, v, 224, 224), dtype=torch.int32, generator=g)
+    task = torch.tensor([0, 1])
+    head = []
+    hook = m.heat.register_forward_hook(lambda mod, inp, out: head.append(out.detach()))
+    o = m(rgb, dep, task, views)
+    hook.remove()
+    heat, grip = o["heatmap"], o["gripper"]
+    assert heat.shape == (2, v, 56, 56) and grip.shape == (2, 2) and "rotation" not in o
+    assert torch.isfinite(heat).all() and torch.isfinite(grip).all()
+    assert heat.flatten(-2).std(-1).min() > 1e-3  # no view's heatmap is flat
+    # pixel shuffle: token (i, j) of the 14 x 14 grid predicts cells [4i:4i+4, 4j:4j+4], row-major within the block
+    h = head[0].reshape(2, v, 14, 14, 4, 4)  # [B, V, i, j, a, c]
+    assert torch.equal(heat.detach().reshape(2, v, 14, 4, 14, 4).permute(0, 1, 2, 4, 3, 5), h)
+
+    with torch.no_grad():
+        alone = m(rgb[1:], dep[1:], task[1:], views)  # sample 1 without sample 0
+        perm = list(range(v))[::-1]
+        permuted = m(rgb[:, perm], dep[:, perm], task, tuple(views[i] for i in perm))
+        renamed = m(rgb, dep, task, tuple(views[i] for i in perm))
+        other_task = m(rgb, dep, task.flip(0), views)
+    close = dict(atol=1e-4, rtol=1e-4)
+    torch.testing.assert_close(alone["heatmap"][0], heat[1].detach(), **close)
+    torch.testing.assert_close(alone["gripper"][0], grip[1].detach(), **close)
+    torch.testing.assert_close(permuted["heatmap"], heat[:, perm].detach(), **close)
+    torch.testing.assert_close(permuted["gripper"], grip.detach(), **close)
+    assert (renamed["heatmap"] - heat).abs().max() > 1e-2  # the view embeddings tell the views apart
+    assert (other_task["gripper"] - grip).abs().max() > 1e-3 and (other_task["heatmap"] - heat).abs().max() > 1e-3
+
+    (heat.mean() + grip.mean()).backward()
+    for name, prm in m.named_parameters():
+        assert prm.grad is not None and torch.isfinite(prm.grad).all(), name
+        if name != "view_embed.weight":
+            assert prm.grad.abs().sum() > 0, name
+    used = torch.zeros(len(m.view_names), dtype=torch.bool)
+    used[m.view_index(views)] = True
+    row_grad = m.view_embed.weight.grad.abs().sum(-1)  # [known views]
+    assert (row_grad[used] > 0).all() and (row_grad[~used] == 0).all() and (~used).any()
+
+
+def test_policy_config_defaults_are_base_toml_and_from_recipe_builds_the_same_fields():
+    """One source of defaults: PolicyConfig's recipe-backed fields are exactly base.toml's [policy] keys,
+    ``PolicyConfig()`` equals the base recipe's config, and a policy.json written before the defaults moved
+    (this config dict, as mov3d wrote it) loads to the same config."""
+    import json
+    from dataclasses import fields
+
+    from mov3d.config import load_recipe
+
+    base = load_recipe("base")
+    backed = {f.name: f.metadata["recipe"] for f in fields(PolicyConfig) if "recipe" in f.metadata}
+    assert backed == {k: f"policy.{k}" for k in base["policy"]}
+    assert {f.name for f in fields(PolicyConfig)} - set(backed) == {"patch_size", "tasks", "rot_bins", "extra"}
+    assert PolicyConfig() == PolicyConfig.from_recipe(base, ())
+    assert PolicyConfig().bounds == tuple(base["policy"]["bounds"]) == BOUNDS
+    rl = load_recipe("finetune_rlbench", ["policy.dim=48"])
+    cfg = PolicyConfig.from_recipe(rl, ["t1", "t2"])
+    assert (cfg.dim, cfg.tasks, cfg.bounds, cfg.views) == (48, ("t1", "t2"), tuple(rl["policy"]["bounds"]),
+                                                           tuple(rl["policy"]["views"]))
+    assert PolicyConfig.from_dict(json.loads(json.dumps(cfg.to_dict()))) == cfg
+    written = {"bounds": [-0.55, 0.25, -0.05, 0.55, 1.05, 0.55], "dim": 32, "encoder_mode": "finetune", "extra": {},
+               "heads": 2, "heatmap_size": 56, "img_size": 112, "joint_depth": 1, "patch_size": 16,
+               "per_view_depth": 1, "rot_bins": 0, "tasks": ["reach-v3"], "use_depth": True,
+               "views": ["top", "front", "back", "left", "right"]}
+    old = PolicyConfig.from_dict(written)
+    assert old == PolicyConfig(img_size=112, dim=32, heads=2, joint_depth=1, tasks=("reach-v3",))
+    assert old.to_dict() == written and isinstance(old.views, tuple) and isinstance(old.bounds, tuple)
 
 
 def test_policy_with_geolink_encoder_fuses_and_freezes():

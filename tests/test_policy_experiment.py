@@ -119,7 +119,7 @@ def test_the_keyframe_expert_replays_the_experts_keyframes_through_the_policy_co
     """The keyframe replay control: reach and button-press are keyframe tasks (the replay succeeds); a replay that lost
     the keyframes (only the first one driven) fails on button-press, so the count is not a free pass."""
     from mov3d.sim import evaluate as ev
-    from mov3d.sim.results import policy_identity
+    from mov3d.sim.outcomes import policy_identity
 
     got = {t: r.successes for t in ("reach-v3", "button-press-v3") for r in ev.evaluate("keyframe-expert", [t], 3, 0)}
     assert got == {"reach-v3": 3, "button-press-v3": 3}
@@ -211,13 +211,13 @@ def test_policy_and_checkpoints_are_safetensors_json_resume_is_exact_and_old_for
             load_policy(p)
     (old / "checkpoints").mkdir()
     torch.save({}, old / "checkpoints" / "last.pt")
-    with pytest.raises(Mov3dError, match="old format"):
+    with pytest.raises(Mov3dError, match="old format .*--rebuild.*another --out"):
         run_finetune(demos, old, rec, "none", max_steps=2, resume=True)
 
 
 def test_no_pickle_loading_in_the_policy_the_finetune_or_the_simulator():
     files = [*(ROOT / "mov3d" / "policy").glob("*.py"), ROOT / "mov3d" / "train" / "finetune.py",
-             *(ROOT / "mov3d" / "sim").glob("*.py")]
+             ROOT / "mov3d" / "train" / "checkpoint.py", *(ROOT / "mov3d" / "sim").glob("*.py")]
     for f in files:
         text = f.read_text()
         assert "weights_only=False" not in text and "torch.load(" not in text, f
@@ -258,8 +258,7 @@ def test_targets_outside_the_policy_bounds_are_refused_and_finetune_rlbench_take
 def _eval_json(folder: Path, policies: list[tuple[str, int | None, dict]], episodes=25, tasks=("t1", "t2"), seed=0,
                runs: Path | None = None):
     """An eval output; with ``runs``, each learned policy's spec is RUNS/<cond>-s<seed> (whatever is there)."""
-    from mov3d.sim.results import write_results_json
-    from mov3d.sim.evaluate import TaskResult
+    from mov3d.sim.outcomes import TaskResult, write_results_json
 
     idents, results = [], []
     for cond, s, succ in policies:
@@ -279,7 +278,8 @@ def _eval_json(folder: Path, policies: list[tuple[str, int | None, dict]], episo
 def test_results_tables_pool_wilson_and_pair_over_seeds_against_a_float64_reference(tmp_path):
     from scipy import stats
 
-    from mov3d.sim.results import mdd, write_results
+    from mov3d.sim.stats import mdd
+    from mov3d.sim.tables import write_results
 
     rng = np.random.default_rng(0)
     a_k = rng.integers(5, 22, (8, 2))
@@ -322,7 +322,7 @@ def test_results_tables_pool_wilson_and_pair_over_seeds_against_a_float64_refere
     rows = list(__import__("csv").DictReader(open(tmp_path / "out" / "results.csv")))
     assert len(rows) == 8 * 2 * 2 + 2
     # every seed differing by the same amount (coarse 25-episode rates): no t-test, not p = 0
-    from mov3d.sim.results import paired
+    from mov3d.sim.stats import paired
 
     same = paired(np.array([0.48, 0.52]), np.array([0.52, 0.56]))
     assert same["sd"] == 0.0 and math.isnan(same["p"]) and math.isclose(same["mean"], -0.04)
@@ -334,7 +334,7 @@ def test_seeds_needed_is_the_fewest_seeds_with_the_power():
     against the power at n and n - 1 (and the closed-form normal approximation for a large n)."""
     from scipy import stats
 
-    from mov3d.sim.results import seeds_needed, t_power
+    from mov3d.sim.stats import seeds_needed, t_power
 
     for delta, sd in ((1.0, 1.0), (0.5, 1.0), (3.0, 1.0), (0.05, 1.0)):
         n = seeds_needed(delta, sd)
@@ -349,7 +349,7 @@ def test_seeds_needed_is_the_fewest_seeds_with_the_power():
 
 
 def test_results_refuses_outputs_that_ran_other_episodes_or_repeat_a_seed(tmp_path):
-    from mov3d.sim.results import write_results
+    from mov3d.sim.tables import write_results
 
     _eval_json(tmp_path / "A", [("A", 0, {"t1": 3, "t2": 4})])
     _eval_json(tmp_path / "B", [("B", 0, {"t1": 3, "t2": 4})], seed=1)
@@ -423,3 +423,91 @@ def test_finetune_skips_an_unreadable_episode_with_a_failures_row(tmp_path):
     assert len(rows) == 1 and rows[0]["path"] == str(bad.parent) and rows[0]["stage"] == "demos"
     assert "1 demonstration episode(s) skipped (rows in" in res.output and (run / "policy.safetensors").exists()
     assert "[yellow]" not in res.output  # the console prints text as is: no markup tags
+
+
+# ------------------------------------------------------------------------------------------- structure
+
+
+def _sim_imports() -> dict[str, set[str]]:
+    """mov3d module -> the mov3d modules it imports (module- and function-level), from the source's AST."""
+    import ast
+
+    mods = {".".join(p.relative_to(ROOT).with_suffix("").parts).removesuffix(".__init__"): p
+            for p in (ROOT / "mov3d").rglob("*.py")}
+
+    def resolve(name):
+        while name and name not in mods:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph = {}
+    for m, p in mods.items():
+        deps = set()
+        for node in ast.walk(ast.parse(p.read_text())):
+            if isinstance(node, ast.Import):
+                deps |= {resolve(a.name) for a in node.names if a.name.startswith("mov3d")}
+            elif isinstance(node, ast.ImportFrom) and (node.module or "").startswith("mov3d") and not node.level:
+                deps |= {f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in mods else resolve(node.module)
+                         for a in node.names}
+        graph[m] = deps - {None, m}
+    return graph
+
+
+def test_the_simulator_has_no_import_cycle_and_only_the_cli_imports_evaluate():
+    graph = _sim_imports()
+
+    def reaches(a, b):  # breadth first over the import edges
+        todo, seen = list(graph.get(a, ())), set()
+        while todo:
+            m = todo.pop()
+            if m == b:
+                return True
+            if m not in seen:
+                seen.add(m)
+                todo += graph.get(m, ())
+        return False
+
+    sim = sorted(m for m in graph if m.startswith("mov3d.sim"))
+    assert {"mov3d.sim.stats", "mov3d.sim.outcomes", "mov3d.sim.tables", "mov3d.sim.figure"} <= set(sim)
+    assert not [m for m in sim if reaches(m, m)]  # no module imports itself through others
+    assert sorted(m for m, d in graph.items() if "mov3d.sim.evaluate" in d) == ["mov3d.cli"]
+    assert not {d for d in graph["mov3d.sim.stats"] if d.startswith("mov3d")}  # pure: numbers in, numbers out
+
+
+def test_outcomes_pair_by_episode_and_one_rate_cell():
+    from mov3d.sim.outcomes import pair_by_episode
+    from mov3d.sim.tables import rate_cell
+
+    ep, a, b = pair_by_episode([1, 0, 1, 1], [0, 0, 1], first_a=3, first_b=5)  # episodes 3..6 and 5..7
+    assert ep.tolist() == [5, 6] and a.tolist() == [1, 1] and b.tolist() == [0, 0]
+    ep, a, b = pair_by_episode([1, 0], [1, 1], first_a=0, first_b=2)
+    assert len(ep) == len(a) == len(b) == 0
+    assert rate_cell(56.0, 52.6, 59.4) == "56% [53, 59]"
+    # the callers' arithmetic decides an exact half point: kept as published (rate_cell's docstring)
+    assert rate_cell(100 * 23 / 40, 0, 100) == "58% [0, 100]" and rate_cell(100 * (23 / 40), 0, 100) == "57% [0, 100]"
+
+
+def test_eval_and_demos_defaults_are_base_tomls_and_the_evaluated_near_plane_drops_no_pixel():
+    """`mov3d eval` / `demos generate` read their defaults from base.toml ([eval], [demonstrations]); their help
+    texts state the same values. Demonstrations and evaluation keep depth beyond one CAMERA_NEAR: MuJoCo's own
+    near clip lies beyond it, so no rendered pixel is at or below it (the evaluated clouds are the ones of near 0)."""
+    from typer.testing import CliRunner
+
+    from mov3d.cli import cli
+    from mov3d.config import base_default
+    from mov3d.sim.metaworld import CAMERA_NEAR, MetaWorldTask
+
+    r = CliRunner()
+    for cmd, table in ((["eval"], "eval"), (["demos", "generate"], "demonstrations")):
+        text = " ".join(r.invoke(cli, [*cmd, "--help"], terminal_width=1000).output.split())
+        assert ",".join(base_default(f"{table}.tasks")) in text, cmd
+        for key in ("episodes", "seed"):
+            assert f"[default: {base_default(f'{table}.{key}')}]" in text, (cmd, key)
+    assert base_default("eval.baselines") is True and base_default("eval.max_decisions") == 25
+    for task in ("reach-v3", "button-press-v3"):
+        m = MetaWorldTask(task, 0)
+        model = m.env.unwrapped.model
+        assert model.vis.map.znear * model.stat.extent > CAMERA_NEAR + 1e-6, task
+        m.reset(1_000_000)
+        assert min(float(f.depth.min()) for f in m.observe()) > CAMERA_NEAR + 1e-6
+        m.close()

@@ -1,6 +1,7 @@
 """`mov3d train pretrain`: the streaming loader, overfitting, exact resume, ablations, DDP, the encoder product."""
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -11,6 +12,7 @@ import pytest
 import torch
 
 from mov3d.config import load_recipe
+from mov3d.errors import Mov3dError
 from mov3d.models import geolink_tiny, load_encoder
 from mov3d.models.preprocess import normalise
 from mov3d.train.data import MultiviewStream, ShardList, epoch_shards, steps_per_epoch
@@ -21,6 +23,14 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def _tiny(overrides=()):
     return load_recipe("pretrain_tiny", ["pretrain.loader_workers=1", "pretrain.device='cpu'", *overrides])
+
+
+def _checkpoint(run: Path) -> dict:
+    """RUN/checkpoints/last.safetensors as {"model": state dict, **its JSON metadata}."""
+    from mov3d.train.checkpoint import read_state
+
+    model, _, doc = read_state(run)
+    return {"model": model, **doc}
 
 
 def test_shards_are_dealt_to_ranks_and_workers_exactly_once():
@@ -113,11 +123,71 @@ def test_resume_is_exact_past_warm_up_and_across_an_epoch_boundary(demo_shards, 
     la, lb = dict(whole.losses), dict(resumed.losses)
     for s in range(n + 1, 2 * n + 1):
         assert abs(la[s] - lb[s]) < 1e-6, (s, la[s], lb[s])
-    a = torch.load(tmp_path / "a" / "checkpoints" / "last.pt", weights_only=True)["model"]
-    b = torch.load(tmp_path / "b" / "checkpoints" / "last.pt", weights_only=True)["model"]
+    a = _checkpoint(tmp_path / "a")["model"]
+    b = _checkpoint(tmp_path / "b")["model"]
     for k in a:
         assert torch.allclose(a[k], b[k], atol=1e-6), k
-    assert sorted(p.name for p in (tmp_path / "b" / "checkpoints").iterdir()) == ["last.pt", "rank-0-step-0000006.pt"]
+    assert sorted(p.name for p in (tmp_path / "b" / "checkpoints").iterdir()) == ["last.safetensors",
+                                                                                 "rank-0-step-0000006.json"]
+
+
+def test_a_checkpoint_is_safetensors_and_json_and_the_old_pickle_is_refused(demo_shards, tmp_path):
+    """One format for both trainers (mov3d.train.checkpoint): model and optimiser tensors in safetensors, the rest
+    JSON; the per-rank states JSON; a run holding the old torch pickle is refused on resume, never unpickled."""
+    recipe = _tiny(["pretrain.batch_size=4", "pretrain.val_every=1000", "pretrain.ckpt_every=1000",
+                    "pretrain.max_steps=2", "pretrain.warmup_steps=1"])
+    run = tmp_path / "run"
+    run_pretrain(str(demo_shards.shards), run, recipe)
+    ck = _checkpoint(run)
+    assert ck["kind"] == "mov3d-geolink-checkpoint" and ck["step"] == 2 and ck["world"] == 1
+    assert ck["recipe"]["model"] == recipe["model"] and len(ck["param_groups"]) == 2
+    assert set(ck["model"]) == set(geolink_tiny().state_dict())
+    rank = json.loads((run / "checkpoints" / "rank-0-step-0000002.json").read_text())
+    assert rank["step"] == 2 and len(rank["generator"]) == len(torch.Generator().get_state())
+    old = tmp_path / "old"
+    (old / "checkpoints").mkdir(parents=True)
+    torch.save({"model": {}, "step": 1}, old / "checkpoints" / "last.pt")
+    with pytest.raises(Mov3dError, match=r"last\.pt is a checkpoint in mov3d's old format .*--rebuild.*--out"):
+        run_pretrain(str(demo_shards.shards), old, recipe, resume=True)
+    for f in (ROOT / "mov3d" / "train").glob("*.py"):
+        text = f.read_text()
+        assert not any(w in text for w in ("torch.load(", "weights_only", "import pickle", "torch.save(")), f
+
+
+def test_one_schedule_gives_both_old_schedules_to_the_bit():
+    """mov3d.train.schedule.lr_at equals, with ==, both formulas it replaces (finetune's ``0.5 * base * (1 + cos)``,
+    pretraining's with a floor) at every step of several schedules, and a float64 numpy reference."""
+    from mov3d.train.schedule import lr_at
+
+    def old_finetune(step, total, warmup, base):
+        if step < warmup:
+            return base * (step + 1) / warmup
+        return 0.5 * base * (1 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, total - warmup))))
+
+    def old_pretrain(step, total, warmup, base, minimum):
+        if step < warmup:
+            return base * (step + 1) / warmup
+        t = (step - warmup) / max(1, total - warmup)
+        return minimum + (base - minimum) * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t)))
+
+    for total, warmup, base, minimum in [(50000, 2000, 2e-3, 0.0), (6, 1, 2e-3, 0.0), (7, 3, 0.1, 0.0),
+                                         (1000, 50, 5.12e-4, 1e-6), (10, 0, 1.0, 0.1), (5, 5, 3e-4, 0.0),
+                                         (3, 10, 1e-3, 0.0)]:
+        steps = np.arange(total + 3)  # past the end: the rate stays at the floor
+        got = [lr_at(int(s), total, warmup, base, minimum) for s in steps]
+        assert got == [old_pretrain(int(s), total, warmup, base, minimum) for s in steps]
+        if minimum == 0.0:
+            assert got == [old_finetune(int(s), total, warmup, base) for s in steps]
+            assert got == [lr_at(int(s), total, warmup, base) for s in steps]  # the default floor is 0
+        t = np.minimum(1.0, (steps - warmup) / max(1, total - warmup))
+        ref = np.where(steps < warmup, base * (steps + 1) / max(warmup, 1),
+                       minimum + (base - minimum) * 0.5 * (1.0 + np.cos(np.pi * t)))
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-15 * base)
+        if 0 < warmup < total:
+            assert got[warmup] == base and got[warmup - 1] == pytest.approx(base, rel=1e-15)  # continuous there
+        if warmup < total:
+            assert got[total] == got[-1] == minimum
+            assert all(a >= b for a, b in zip(got[warmup:], got[warmup + 1:]))  # never rises after the warm-up
 
 
 def test_cli_pretrain_writes_run_and_loss_falls(demo_shards, tmp_path):
@@ -130,7 +200,7 @@ def test_cli_pretrain_writes_run_and_loss_falls(demo_shards, tmp_path):
                                  "--out", str(run), "--max-steps", "40", "--set", "pretrain.val_every=20",
                                  "--set", "pretrain.ckpt_every=20", "--set", "pretrain.loader_workers=1"])
     assert r.exit_code == 0, r.output
-    assert (run / "checkpoints" / "last.pt").exists()
+    assert (run / "checkpoints" / "last.safetensors").exists()
     assert list((run / "tb").glob("events.out.tfevents.*"))
     assert sorted(p.name for p in (run / "recon").glob("*.png")) == ["step-0000020.png", "step-0000040.png"]
     meta = json.loads((run / "encoder.json").read_text())
@@ -202,15 +272,15 @@ def test_ddp_resume_is_exact_with_two_gloo_ranks(demo_shards, tmp_path):
     _torchrun([*common, "--out", str(tmp_path / "a")], 29517)
     _torchrun([*common, "--out", str(tmp_path / "b"), "--max-steps", "3"], 29518)
     assert sorted(p.name for p in (tmp_path / "b" / "checkpoints").glob("rank-*")) == \
-        ["rank-0-step-0000003.pt", "rank-1-step-0000003.pt"]
-    r0 = torch.load(tmp_path / "b" / "checkpoints" / "rank-0-step-0000003.pt", weights_only=True)
-    r1 = torch.load(tmp_path / "b" / "checkpoints" / "rank-1-step-0000003.pt", weights_only=True)
-    assert not torch.equal(r0["generator"], r1["generator"])  # every rank its own masks
+        ["rank-0-step-0000003.json", "rank-1-step-0000003.json"]
+    r0 = json.loads((tmp_path / "b" / "checkpoints" / "rank-0-step-0000003.json").read_text())
+    r1 = json.loads((tmp_path / "b" / "checkpoints" / "rank-1-step-0000003.json").read_text())
+    assert r0["generator"] != r1["generator"]  # every rank its own masks
     _torchrun([*common, "--out", str(tmp_path / "b"), "--resume"], 29519)
     assert (tmp_path / "a" / "encoder.safetensors").exists()
     assert json.loads((tmp_path / "a" / "run.json").read_text())["world_size"] == 2
-    a = torch.load(tmp_path / "a" / "checkpoints" / "last.pt", weights_only=True)
-    b = torch.load(tmp_path / "b" / "checkpoints" / "last.pt", weights_only=True)
+    a = _checkpoint(tmp_path / "a")
+    b = _checkpoint(tmp_path / "b")
     assert a["step"] == b["step"] == 6
     for k in a["model"]:
         assert torch.allclose(a["model"][k], b["model"][k], atol=1e-6), k

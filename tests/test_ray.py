@@ -13,7 +13,7 @@ import trimesh
 from mov3d.config import load_recipe
 from mov3d.executor import LocalExecutor
 from mov3d.ingest import ingest
-from mov3d.ingest.demo import ingest_demo
+from mov3d.ingest.procedural import ingest_procedural
 from mov3d.render.stage import RenderSpec, run_render
 from mov3d.store import WorkDir
 
@@ -41,8 +41,8 @@ def _digest(work: WorkDir, folders=("clouds", "manifests", "shards")) -> dict:
 def test_ray_ingest_and_render_are_byte_identical_to_local(tmp_path, ray_executor):
     recipe = load_recipe("demo")
     local, remote = WorkDir(tmp_path / "local"), WorkDir(tmp_path / "ray")
-    ingest_demo(local, recipe, n=4, executor=LocalExecutor(1))
-    ingest_demo(remote, recipe, n=4, executor=ray_executor)
+    ingest_procedural(local, recipe, n=4, executor=LocalExecutor(1))
+    ingest_procedural(remote, recipe, n=4, executor=ray_executor)
     run_render(local, RenderSpec(), n_val=2, shard_size=4, executor=LocalExecutor(1))
     run_render(remote, RenderSpec(), n_val=2, shard_size=4, executor=ray_executor)
     a, b = _digest(local), _digest(remote)

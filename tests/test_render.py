@@ -158,3 +158,21 @@ def test_errors():
         render_views(np.zeros((3, 3)), np.zeros((3, 3)), views=("sideways",))
     with pytest.raises(ValueError, match="empty"):
         render_views(np.zeros((0, 3)), np.zeros((0, 3)))
+
+
+def test_the_paper_view_list_and_the_render_defaults_have_one_home():
+    """base.toml's view lists (render, model, policy) are the paper's five as render.cameras writes them, and a
+    RenderSpec / render_views without arguments take base.toml's [render] values."""
+    from mov3d.config import load_recipe
+    from mov3d.render import PAPER_VIEWS, render_views
+    from mov3d.render.stage import RenderSpec
+
+    base = load_recipe("base")
+    assert PAPER_VIEWS == ("top", "front", "back", "left", "right")
+    for section in ("render", "model", "policy"):
+        assert tuple(base[section]["views"]) == PAPER_VIEWS, section
+    assert RenderSpec() == RenderSpec.from_recipe(base["render"])
+    xyz = np.random.default_rng(0).uniform(-1, 1, (500, 3)).astype(np.float32)
+    out = render_views(xyz, np.full((500, 3), 200, np.uint8))
+    assert out.views == PAPER_VIEWS and out.rgb.shape == (5, base["render"]["size"], base["render"]["size"], 3)
+    assert {c["radius"] for c in out.cameras} == {base["render"]["radius"]}

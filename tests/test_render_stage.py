@@ -18,7 +18,7 @@ import pytest
 
 from mov3d.config import load_recipe
 from mov3d.executor import LocalExecutor
-from mov3d.ingest.demo import ingest_demo
+from mov3d.ingest.procedural import ingest_procedural
 from mov3d.render import render_views
 from mov3d.render.stage import RenderSpec, assign_splits, run_render
 from mov3d.store import WorkDir, read_cloud
@@ -30,7 +30,7 @@ VIEWS = ("top", "front", "back", "left", "right")
 @pytest.fixture(scope="module")
 def demo_work(tmp_path_factory):
     work = WorkDir(tmp_path_factory.mktemp("render") / "work")
-    ingest_demo(work, load_recipe("demo"), n=6)
+    ingest_procedural(work, load_recipe("demo"), n=6)
     s = run_render(work, RenderSpec(), n_val=4, shard_size=8)
     assert s.n_failures == 0
     return work
@@ -122,7 +122,7 @@ def test_workers_and_manifest_order_do_not_change_bytes(demo_work, tmp_path):
 
 def test_kill_minus_nine_mid_render_then_rerun_is_byte_identical(tmp_path):
     work = WorkDir(tmp_path / "w")
-    ingest_demo(work, load_recipe("demo"), n=10)
+    ingest_procedural(work, load_recipe("demo"), n=10)
     ref = WorkDir(tmp_path / "ref")
     shutil.copytree(work.root, ref.root)
     run_render(ref, RenderSpec(), n_val=4, shard_size=2)
@@ -148,7 +148,7 @@ def test_bad_clouds_become_render_failures(tmp_path):
     from mov3d.store.manifest import CLOUDS_SCHEMA, write_manifest
 
     work = WorkDir(tmp_path / "w")
-    ingest_demo(work, load_recipe("demo"), n=4)
+    ingest_procedural(work, load_recipe("demo"), n=4)
     rows = pq.read_table(work.clouds_manifest).to_pylist()
     # one cloud file corrupted, one replaced by an empty (but manifest-consistent) cloud
     bad = work.clouds / rows[0]["cloud_path"]
@@ -169,7 +169,7 @@ def test_extra_views_and_cli(tmp_path):
     from mov3d.cli import cli
 
     work = WorkDir(tmp_path / "w")
-    ingest_demo(work, load_recipe("demo"), n=2)
+    ingest_procedural(work, load_recipe("demo"), n=2)
     r = CliRunner().invoke(cli, ["render", "--work", str(work.root), "--view-set", "top,front,top_front_left",
                                  "--size", "64"])
     assert r.exit_code == 0, r.output

@@ -68,10 +68,10 @@ def test_html_report_is_self_contained_and_renders_in_headless_chromium(demo_sha
 
 def test_stats_on_a_partial_build(tmp_path):
     from mov3d.config import load_recipe
-    from mov3d.ingest.demo import ingest_demo
+    from mov3d.ingest.procedural import ingest_procedural
 
     work = WorkDir(tmp_path / "w")
-    ingest_demo(work, load_recipe("demo"), n=2)
+    ingest_procedural(work, load_recipe("demo"), n=2)
     r = runner.invoke(cli, ["stats", "--work", str(work.root)])
     assert r.exit_code == 0, r.output
     assert "shards: 0" in r.output

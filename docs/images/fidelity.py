@@ -64,7 +64,7 @@ def _ingest(tree: Path, source: str, root: Path, work: Path, sets: list[str]) ->
 
 def write_room(folder: Path) -> Path:
     """The demo's ScanNet-format room (~122K vertices, ScanNet's density) as scans/scene0001_00/."""
-    from mov3d.ingest.demo import _room, _scan_bytes
+    from mov3d.ingest.procedural import _room, _scan_bytes
 
     rng = np.random.default_rng([0, 3])
     room = _room(rng)
@@ -176,17 +176,17 @@ def _max_radius(label: str) -> int | None:
 
 
 def holes_table(before_rev: str) -> None:
-    from mov3d.ingest.demo import DEMO_LICENSE, write_demo_sources
+    from mov3d.ingest.procedural import PROCEDURAL_LICENSE, write_procedural_sources
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         old = _checkout(before_rev, tmp / "before-tree")
-        roots = write_demo_sources(tmp / "demo-sources", 8, 0)
+        roots = write_procedural_sources(tmp / "demo-sources", 8, 0)
         print(f"{'source':<10} {'samples':>7}  {'before median':>13} {'before max':>10}  {'after median':>12} {'after max':>9}")
         for source in ("scannet", "objaverse", "toscene"):
             res = {}
             for label, tree in (("before", old), ("after", REPO)):
-                sets = ["sources.objaverse.points=40000", f"sources.{source}.license='{DEMO_LICENSE}'"]
+                sets = ["sources.objaverse.points=40000", f"sources.{source}.license='{PROCEDURAL_LICENSE}'"]
                 _ingest(tree, source, roots[source], tmp / f"{label}-{source}", sets)
                 views = _views(tmp / f"{label}-{source}", max_radius=_max_radius(label))
                 res[label] = np.array([max(h) for _, h, _ in views.values()])

@@ -87,11 +87,6 @@ def _read_png(path: Path) -> np.ndarray:
         return np.asarray(im.convert("RGB"))
 
 
-def frame_numbers(folder: Path) -> list[int]:
-    """Frame indices present in a camera folder, sorted numerically (10.png after 9.png)."""
-    return sorted(int(m.group(1)) for p in folder.glob("*.png") if (m := re.fullmatch(r"(\d+)\.png", p.name)))
-
-
 def read_episode(folder: Path, cameras=None) -> Episode:
     """An episode folder (mov3d's own or RLBench's) -> ``Episode`` (RLBench pickles via the safe unpickler)."""
     from mov3d.demos.rlbench import load_pickle, observations_of
@@ -224,9 +219,23 @@ class DemosSummary:
     failures: list = field(default_factory=list)  # failures rows
     hint: str = ""  # why nothing was found, and what to pass
 
+    def lines(self) -> list:
+        """What ``mov3d demos info`` prints: a line per task, then a table of the episodes that do not read."""
+        out: list = []
+        for t, n, k, ext in self.tasks:
+            span = ", ".join(f"{a} {ext[0][i]:.2f}..{ext[1][i]:.2f}" for i, a in enumerate("xyz")) if ext is not None else "-"
+            out.append(f"{t}: {n} episodes, {k:.1f} keyframes each; keyframe targets {span} m")
+        if self.failures:
+            from mov3d.stats.tables import rich_table
 
-def demos_summary(root: Path) -> DemosSummary:
-    """Tasks, episodes and keyframes under ``root`` (``mov3d demos info``); unreadable episodes become rows."""
+            out.append(rich_table("episodes that do not read", ("episode", "error", "message"),
+                                  [(f["path"], f["error_type"], f["message"]) for f in self.failures], numeric=()))
+        return out
+
+
+def demos_summary(root: Path, require: bool = False) -> DemosSummary:
+    """Tasks, episodes and keyframes under ``root`` (``mov3d demos info``); unreadable episodes become rows.
+    ``require``: nothing readable under ``root`` is an error naming what to pass."""
     from collections import Counter
 
     root = Path(root)
@@ -245,4 +254,8 @@ def demos_summary(root: Path) -> DemosSummary:
             s.hint = (f"no episodes under {root}: expected TASK/all_variations/episodes/episodeN/ (or "
                       f"TASK/variationN/episodes/...) holding low_dim_obs.pkl; pass the demonstrations folder, one "
                       f"task's folder, or one episode folder")
+    if require and not s.tasks and not s.failures:
+        from mov3d.errors import Mov3dError
+
+        raise Mov3dError(s.hint)
     return s

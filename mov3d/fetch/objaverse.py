@@ -68,7 +68,6 @@ ROOT_ENV = "MOV3D_OBJAVERSE_ROOT"
 SOURCES = ("github", "thingiverse", "smithsonian", "sketchfab")
 # What `mov3d ingest objaverse` reads (mov3d.ingest.objaverse.SUPPORTED) and a single file holds: .gltf is
 # left out because its buffers and textures are separate files, which a one-file copy loses.
-DEFAULT_FILE_TYPES = ("glb", "obj", "stl", "ply", "off")
 # the extensions objaverse.xl's GitHub downloader recognises (objaverse/xl/github.py FILE_EXTENSIONS)
 KNOWN_TYPES = ("obj", "glb", "gltf", "usdz", "usd", "fbx", "stl", "usda", "dae", "ply", "abc", "blend")
 REQUIRED_COLUMNS = ("fileIdentifier", "source", "sha256")
@@ -217,7 +216,7 @@ def select_objects(
     seed: int = 0,
     sources: Iterable[str] | None = None,
     licenses: Iterable[str] | None = None,
-    file_types: Iterable[str] | None = DEFAULT_FILE_TYPES,
+    file_types: Iterable[str] | None = None,
     ids: set[str] | None = None,
 ) -> Selection:
     """The selection rule of the module docstring, on an annotations DataFrame.
@@ -225,6 +224,10 @@ def select_objects(
     Filters run column-wise (Objaverse-XL has ~10M rows); Python objects are made only for the rows that pass
     them, and dictionaries only for the selected ones.
     """
+    if file_types is None:  # base.toml's [fetch.objaverse] file_types; an empty list keeps every type
+        from mov3d.config import base_default
+
+        file_types = base_default("fetch.objaverse.file_types")
     sources, licenses, file_types = _norm_list(sources), _norm_list(licenses), _norm_list(file_types)
     bad = sorted(set(sources) - set(SOURCES))
     if bad:
@@ -513,30 +516,32 @@ class FetchSummary:
         return self.downloaded / self.seconds if self.seconds > 0 else 0.0
 
 
-class _NoProgress:
-    def set_total(self, total: int) -> None: ...
-    def update(self, n: int = 1) -> None: ...
-    def set_postfix_str(self, s: str) -> None: ...
-
-
 def fetch_objaverse(
     work: WorkDir,
     root: str | os.PathLike | None = None,
     annotations: str | os.PathLike | None = None,
     n: int | None = None,
-    seed: int = 0,
+    seed: int | None = None,
     sources: Iterable[str] | None = None,
     licenses: Iterable[str] | None = None,
-    file_types: Iterable[str] | None = DEFAULT_FILE_TYPES,
+    file_types: Iterable[str] | None = None,
     ids: str | os.PathLike | None = None,
     retry_failed: bool = False,
-    processes: int = 4,
-    batch_size: int = 64,
+    processes: int | None = None,
+    batch_size: int | None = None,
     cache_dir: str | os.PathLike | None = None,
     progress=None,
 ) -> FetchSummary:
-    """Select (annotations -> ``ROOT/annotations.parquet``), then download what is not on disk yet."""
-    progress = progress or _NoProgress()
+    """Select (annotations -> ``ROOT/annotations.parquet``), then download what is not on disk yet. ``seed``,
+    ``file_types``, ``processes`` and ``batch_size`` default to base.toml's ``[fetch.objaverse]``."""
+    from mov3d.config import base_default
+    from mov3d.progress import Progress
+
+    seed, file_types, processes, batch_size = (base_default(f"fetch.objaverse.{k}") if v is None else v for k, v in
+                                               (("seed", seed), ("file_types", file_types), ("processes", processes),
+                                                ("batch_size", batch_size)))
+    progress = progress or Progress()
+    work.start_log("fetch-objaverse")
     root_path = resolve_fetch_root(root, work)
     df = load_annotations(annotations, cache_dir)
     sel = select_objects(df, n=n, seed=seed, sources=sources, licenses=licenses, file_types=file_types,
@@ -622,7 +627,8 @@ def _write_failures(work: WorkDir, root: Path, rows: list[dict], have: dict, cou
     merge_failures(work)
 
 
-def summary_lines(s: FetchSummary) -> list[str]:
+def summary_lines(s: FetchSummary, work: WorkDir | None = None, root_given: bool = False) -> list[str]:
+    """What ``mov3d fetch objaverse`` prints: the selection, the downloads, what is on disk, what to run next."""
     sel = s.selection
     lines = []
     if sel is not None:
@@ -643,4 +649,8 @@ def summary_lines(s: FetchSummary) -> list[str]:
     if s.not_selected_on_disk:
         lines.append(f"warning: {s.not_selected_on_disk:,} files under objects/ are not in this selection "
                      "(ingest reads them too, without annotations)")
+    if work is not None:
+        if s.failures:
+            lines.append(f"{sum(s.failures.values())} failures are listed in {work.failures_manifest}")
+        lines.append(f"next: mov3d ingest objaverse --work {work.root}" + (f" --root {s.root}" if root_given else ""))
     return lines

@@ -6,6 +6,6 @@ formats, then ingested by the same code).
 """
 
 from mov3d.ingest.api import ingest, resolve_root, source_params
-from mov3d.ingest.runner import IngestSummary, summary_lines
+from mov3d.ingest.runner import IngestSummary, report_lines, summary_lines
 
-__all__ = ["IngestSummary", "ingest", "resolve_root", "source_params", "summary_lines"]
+__all__ = ["IngestSummary", "ingest", "resolve_root", "report_lines", "source_params", "summary_lines"]

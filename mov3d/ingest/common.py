@@ -172,3 +172,14 @@ def to_z_up(xyz: np.ndarray, up_axis: str) -> np.ndarray:
     if up_axis == "z":
         return xyz.astype(np.float32, copy=False)
     return (xyz.astype(np.float64) @ Z_UP_FROM[up_axis].T).astype(np.float32)
+
+
+def read_ply(path: str | os.PathLike):
+    """A PLY file through plyfile (``plyfile.PlyData``), ScanNet's meshes and Objaverse's PLYs alike. plyfile reads
+    list properties one by one unless told their length: all-triangle faces read ~60x faster when it is."""
+    from plyfile import PlyData
+
+    try:
+        return PlyData.read(str(path), known_list_len={"face": {"vertex_indices": 3}})
+    except Exception:  # not all-triangle faces (or a damaged file): the general path decides
+        return PlyData.read(str(path))

@@ -33,10 +33,10 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.errors import InputError, Mov3dError
-from mov3d.ingest.common import Task, derive_seed, drop_nonfinite, finish_cloud, fingerprint, iter_files, to_z_up
-from mov3d.store.hashing import sha256_file
+from mov3d.ingest.common import Task, derive_seed, drop_nonfinite, finish_cloud, fingerprint, iter_files, read_ply, to_z_up
 from mov3d.ingest.state import ItemResult
 from mov3d.store.clouds import Cloud
+from mov3d.store.hashing import sha256_file
 
 NAME = "objaverse"
 
@@ -205,12 +205,8 @@ def _missing_mtls(path: Path) -> list[str]:
 
 def _ply_point_cloud(path: Path, n: int, seed: int) -> tuple[np.ndarray, np.ndarray] | None:
     """A face-less PLY read through a memory map and down-sampled; None if the PLY has faces."""
-    from plyfile import PlyData
-
-    from mov3d.ingest.scannet import _read_ply
-
     try:
-        ply = _read_ply(path)
+        ply = read_ply(path)
     except Exception as e:
         raise InputError("parse_error", f"unreadable PLY: {type(e).__name__}: {e}") from None
     names = [el.name for el in ply.elements]

@@ -179,3 +179,10 @@ def summary_lines(s: IngestSummary) -> list[str]:
         lines.append(f"  warning: {n} × {kind}  e.g. {s.warning_examples[kind]}")
     return lines
 
+
+def report_lines(summaries: list[IngestSummary]) -> list[str]:
+    """Every source's summary, then where the failures are listed (what ``mov3d ingest`` prints)."""
+    n_fail = sum(s.n_failures for s in summaries)
+    return ([line for s in summaries for line in summary_lines(s)]
+            + ([f"{n_fail} failures are listed in manifests/failures.parquet"] if n_fail else []))
+

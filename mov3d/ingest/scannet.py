@@ -39,6 +39,7 @@ from mov3d.ingest.common import (
     downsample_indices,
     finish_cloud,
     fingerprint,
+    read_ply,
 )
 from mov3d.ingest.state import ItemResult
 from mov3d.ingest.surface import sample_triangles
@@ -97,7 +98,7 @@ def read_scannet_ply(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     if path.stat().st_size == 0:
         raise InputError("parse_error", "zero-byte PLY file")
     try:
-        ply = _read_ply(path)
+        ply = read_ply(path)
         v = ply["vertex"]
         xyz = np.stack([np.asarray(v[c], dtype=np.float64) for c in ("x", "y", "z")], axis=1)
         names = v.data.dtype.names
@@ -128,14 +129,6 @@ def _triangles(ply: PlyData, n_vertices: int) -> np.ndarray:
     if len(faces) and (faces.min() < 0 or faces.max() >= n_vertices):
         raise InputError("parse_error", "a face refers to a vertex the PLY does not have")
     return faces
-
-
-def _read_ply(path: Path) -> PlyData:
-    """plyfile reads list properties one by one unless told their length: triangle faces read ~60x faster."""
-    try:
-        return PlyData.read(str(path), known_list_len={"face": {"vertex_indices": 3}})
-    except Exception:  # not all-triangle faces (or a damaged file): the general path decides
-        return PlyData.read(str(path))
 
 
 def grid_shape(partitions: int) -> tuple[int, int]:

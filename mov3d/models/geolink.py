@@ -35,10 +35,9 @@ The paper's steps, as methods, in order (shapes for B samples of V views, L = (H
 ``hyperbolic=False`` is the paper's MAE*: Euclidean features, no lift, no curvature/scale parameters and
 no hyperbolic losses. A zero loss weight skips that term's computation entirely.
 
-View embeddings are keyed by view *name* (``config.views``). A view name never seen in pretraining gets,
-at inference, the embedding of the known view whose camera rotation is nearest (geodesic angle between
-rotations, ``mov3d.render.cameras.VIEW_ROTATIONS``); ``add_views`` creates learnable rows for new names,
-initialised the same way, for finetuning.
+View embeddings are keyed by view *name* (``config.views``). A view name never seen in pretraining gets
+the embedding of the known view whose camera rotation is nearest (``nearest_known_view``: geodesic angle
+between rotations, ``mov3d.render.cameras.VIEW_ROTATIONS``).
 """
 
 from __future__ import annotations
@@ -50,71 +49,61 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from mov3d.config import DictConfig
+from mov3d.config import DictConfig, recipe_field
 from mov3d.models import lorentz as L
 from mov3d.models.layers import Block, CrossBlock, PatchEmbed, init_weights, sincos_pos_embed_2d
 from mov3d.models.losses import corr_loss, masked_mse
 
-def _recipe_defaults() -> dict:
-    """base.toml's [model] and [loss] tables, as GeoLinkConfig fields (loss weights prefixed ``w_``): the one
-    place every default of the model lives."""
-    from mov3d.config import load_recipe
-
-    base = load_recipe("base")
-    return {**base["model"], **{f"w_{k}": v for k, v in base["loss"].items()}}
-
-
-_D = _recipe_defaults()
-
 
 @dataclass
 class GeoLinkConfig(DictConfig):
-    """The model's settings: exactly the recipe's ``[model]`` keys plus its ``[loss]`` weights as ``w_<term>``.
+    """The model's settings: exactly the recipe's ``[model]`` keys plus its ``[loss]`` weights as ``w_<term>``
+    (``in_chans`` and ``extra`` are not recipe keys).
 
-    Defaults are base.toml's (read once, above); ``from_recipe`` builds the config from a checked recipe, and a
-    test keeps the field list equal to the recipe tables' keys.
+    Every default is base.toml's, read when a config is made (``recipe_field``), never at import time;
+    ``from_recipe`` builds the config of a checked recipe from the same fields, and a test keeps the field list
+    equal to the recipe tables' keys.
     """
 
-    img_size: int = _D["img_size"]
-    patch_size: int = _D["patch_size"]
+    img_size: int = recipe_field("model.img_size")
+    patch_size: int = recipe_field("model.patch_size")
     in_chans: int = 3
-    embed_dim: int = _D["embed_dim"]
-    depth: int = _D["depth"]
-    num_heads: int = _D["num_heads"]
-    mlp_ratio: float = _D["mlp_ratio"]
-    decoder_dim: int = _D["decoder_dim"]          # the intra-view (MAE) decoder
-    decoder_depth: int = _D["decoder_depth"]
-    decoder_heads: int = _D["decoder_heads"]
-    inter_decoder_dim: int = _D["inter_decoder_dim"]  # the inter-view (CroCo) decoder, its own weights
-    inter_decoder_heads: int = _D["inter_decoder_heads"]
-    cross_depth: int = _D["cross_depth"]
-    mask_ratio: float = _D["mask_ratio"]
-    views: tuple = tuple(_D["views"])
-    hyperbolic: bool = _D["hyperbolic"]
-    curv_init: float = _D["curv_init"]
-    learn_curv: bool = _D["learn_curv"]
-    topk: int = _D["topk"]
-    corr_tau: float = _D["corr_tau"]
-    corr_soft_euclidean: bool = _D["corr_soft_euclidean"]
-    min_radius: float = _D["min_radius"]
-    norm_pix_loss: bool = _D["norm_pix_loss"]
-    w_corr: float = _D["w_corr"]
-    w_etl_patch: float = _D["w_etl_patch"]
-    w_etl_mask: float = _D["w_etl_mask"]
-    w_intra: float = _D["w_intra"]
-    w_inter: float = _D["w_inter"]
+    embed_dim: int = recipe_field("model.embed_dim")
+    depth: int = recipe_field("model.depth")
+    num_heads: int = recipe_field("model.num_heads")
+    mlp_ratio: float = recipe_field("model.mlp_ratio")
+    decoder_dim: int = recipe_field("model.decoder_dim")  # the intra-view (MAE) decoder
+    decoder_depth: int = recipe_field("model.decoder_depth")
+    decoder_heads: int = recipe_field("model.decoder_heads")
+    inter_decoder_dim: int = recipe_field("model.inter_decoder_dim")  # the inter-view (CroCo) decoder, its own weights
+    inter_decoder_heads: int = recipe_field("model.inter_decoder_heads")
+    cross_depth: int = recipe_field("model.cross_depth")
+    mask_ratio: float = recipe_field("model.mask_ratio")
+    views: tuple = recipe_field("model.views", tuple)
+    hyperbolic: bool = recipe_field("model.hyperbolic")
+    curv_init: float = recipe_field("model.curv_init")
+    learn_curv: bool = recipe_field("model.learn_curv")
+    topk: int = recipe_field("model.topk")
+    corr_tau: float = recipe_field("model.corr_tau")
+    corr_soft_euclidean: bool = recipe_field("model.corr_soft_euclidean")
+    min_radius: float = recipe_field("model.min_radius")
+    norm_pix_loss: bool = recipe_field("model.norm_pix_loss")
+    w_corr: float = recipe_field("loss.corr")
+    w_etl_patch: float = recipe_field("loss.etl_patch")
+    w_etl_mask: float = recipe_field("loss.etl_mask")
+    w_intra: float = recipe_field("loss.intra")
+    w_inter: float = recipe_field("loss.inter")
     extra: dict = field(default_factory=dict)
 
     @classmethod
     def from_recipe(cls, recipe: dict, **overrides) -> "GeoLinkConfig":
         """The config of a resolved recipe (``mov3d.config.load_recipe``): its [model] table and [loss] weights."""
-        m = dict(recipe["model"])
-        m["views"] = tuple(m["views"])
-        return cls(**{**m, **{f"w_{k}": v for k, v in recipe["loss"].items()}, **overrides})
+        return cls(**{**cls.recipe_values(recipe), **overrides})
 
 
-def _nearest_known_view(name: str, known: list[str]) -> str:
-    """The known view whose camera rotation is closest (geodesic angle) to view ``name``'s."""
+def nearest_known_view(name: str, known: list[str]) -> str:
+    """The known view whose camera rotation is closest to view ``name``'s: the geodesic angle between rotations,
+    ``arccos((tr(R_k^T R) - 1) / 2)``; ties go to the earlier of ``known``."""
     from mov3d.render.cameras import VIEW_ROTATIONS
 
     if name not in VIEW_ROTATIONS:
@@ -192,17 +181,8 @@ class GeoLinkEncoder(nn.Module):
     def view_indices(self, views) -> Tensor:
         """Embedding rows for view names; unseen names use the nearest known view (see module docstring)."""
         rows = [self.view_names.index(v) if v in self.view_names else
-                self.view_names.index(_nearest_known_view(v, self.view_names)) for v in views]
+                self.view_names.index(nearest_known_view(v, self.view_names)) for v in views]
         return torch.tensor(rows, device=self.view_embed.device)
-
-    def add_views(self, names) -> None:
-        """Learnable embedding rows for new view names, initialised from their nearest known view."""
-        new = [n for n in names if n not in self.view_names]
-        if not new:
-            return
-        init = self.view_embed.data[self.view_indices(new)]
-        self.view_embed = nn.Parameter(torch.cat([self.view_embed.data, init.clone()]))
-        self.view_names += new
 
     # ------------------------------------------------------------------ 1-2: patches, masking
 
@@ -456,12 +436,7 @@ class GeoLink(GeoLinkEncoder):
 LOSS_TERMS = ("corr", "etl_patch", "etl_mask", "intra", "inter")
 
 
-# ---------------------------------------------------------------------- sizes
-
-
-def geolink_paper(**kw) -> GeoLink:
-    """The paper's size (base.toml / pretrain_geolink): 8 blocks, width 768, 8 heads; decoders 2 blocks, width 512."""
-    return GeoLink(GeoLinkConfig(**kw))
+# ---------------------------------------------------------------------- sizes (the paper's: GeoLink(GeoLinkConfig()))
 
 
 def geolink_tiny(**kw) -> GeoLink:

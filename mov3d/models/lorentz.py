@@ -71,12 +71,6 @@ def log_exp0(v: Tensor, curv: float | Tensor = 1.0, eps: float = 1e-6) -> Tensor
     return v * (SINH_MAX / torch.clamp(rc_norm, min=SINH_MAX))
 
 
-def pairwise_inner(x: Tensor, y: Tensor, curv: float | Tensor = 1.0) -> Tensor:
-    """Lorentzian inner products ``<x_i, y_j>_L`` for (..., N, d) and (..., M, d) -> (..., N, M)."""
-    xt, yt = time_component(x, curv), time_component(y, curv)
-    return x @ y.transpose(-1, -2) - xt @ yt.transpose(-1, -2)
-
-
 def pairwise_dist(x: Tensor, y: Tensor | None = None, curv: float | Tensor = 1.0, eps: float = 1e-6) -> Tensor:
     """Geodesic distances (..., N, M) between points ``x`` (..., N, d) and ``y`` (..., M, d) (default ``y = x``).
 

@@ -117,10 +117,10 @@ def topk_rank_correlation(f: Tensor, x: Tensor, k: int, curv: float | Tensor) ->
     with torch.no_grad():
         de, dh = distance_matrices(f, x, curv)
         idx = topk_neighbours(de, k)
-        return _paper_correlation(de, dh, idx)
+        return paper_correlation(de, dh, idx)
 
 
-def _paper_correlation(de: Tensor, dh: Tensor, idx: Tensor) -> Tensor:
+def paper_correlation(de: Tensor, dh: Tensor, idx: Tensor) -> Tensor:
     return rank_correlation(hard_ranks_at(de, idx), hard_ranks_at(dh, idx)).mean()
 
 

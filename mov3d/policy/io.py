@@ -1,16 +1,13 @@
-"""A trained policy and its training checkpoints on disk: safetensors for tensors, JSON for everything else.
+"""A trained policy on disk: safetensors for tensors, JSON for everything else.
 
-Nothing here unpickles: a policy or checkpoint file cannot run code when it is loaded.
+Nothing here unpickles: a policy file cannot run code when it is loaded.
 
     RUN/policy.safetensors              every weight of the policy (its GeoLink encoder included)
     RUN/policy.json                     kind, schema version, PolicyConfig, the encoder's config and provenance,
                                         the resolved recipe, the demonstrations (folder, [seed, episode seed]
                                         of every episode: the layouts the policy has seen)
-    RUN/checkpoints/last.safetensors    model weights ("model/<name>") and optimiser tensors
-                                        ("optim/<param index>/<key>"), with the step, the optimiser's
-                                        param groups and scalar state as JSON in the file's metadata
-                                        (one file, written atomically: a kill leaves the previous checkpoint)
 
+Training checkpoints (``RUN/checkpoints/last.safetensors``) are the trainer's: ``mov3d.train.checkpoint``.
 ``load_policy`` refuses the old format (``policy.pt``, a pickle) with a message saying how to get a new one.
 """
 
@@ -19,18 +16,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import torch
-
 from mov3d import SCHEMA_VERSION
 from mov3d.errors import Mov3dError
 from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig
 from mov3d.store.atomic import atomic_write_bytes
 
 POLICY_KIND = "mov3d-policy"
-CHECKPOINT_KIND = "mov3d-policy-checkpoint"
 WEIGHTS, META = "policy.safetensors", "policy.json"
-CHECKPOINT = Path("checkpoints") / "last.safetensors"
-OLD_POLICY, OLD_CHECKPOINT = "policy.pt", Path("checkpoints") / "last.pt"
+OLD_POLICY = "policy.pt"
 
 
 def _tensors(state: dict) -> dict:
@@ -82,47 +75,3 @@ def load_policy(path: Path) -> MultiviewPolicy:
     model.load_state_dict(load_file(str(weights)), strict=True)
     model.meta = meta
     return model.eval()
-
-
-def write_checkpoint(run: Path, model: torch.nn.Module, opt: torch.optim.Optimizer, step: int, extra: dict | None = None) -> Path:
-    """Model + optimiser + step as one safetensors file (tensors) with JSON metadata (everything else)."""
-    from safetensors.torch import save as st_save
-
-    tensors = {f"model/{k}": v for k, v in _tensors(model.state_dict()).items()}
-    osd = opt.state_dict()
-    scalars: dict = {}
-    for idx, st in osd["state"].items():
-        for key, val in st.items():
-            if torch.is_tensor(val):
-                tensors[f"optim/{idx}/{key}"] = val.detach().cpu().contiguous()
-            else:
-                scalars.setdefault(str(idx), {})[key] = val
-    doc = {"kind": CHECKPOINT_KIND, "step": int(step), "param_groups": osd["param_groups"], "optim_scalars": scalars,
-           **(extra or {})}
-    path = Path(run) / CHECKPOINT
-    atomic_write_bytes(path, st_save(tensors, metadata={"mov3d": json.dumps(doc, default=str)}))
-    return path
-
-
-def read_checkpoint(run: Path, model: torch.nn.Module, opt: torch.optim.Optimizer) -> dict:
-    """Restore ``model`` and ``opt`` from ``run``'s checkpoint; returns its JSON metadata (``step`` ...)."""
-    from safetensors import safe_open
-
-    run = Path(run)
-    path = run / CHECKPOINT
-    if not path.exists():
-        if (run / OLD_CHECKPOINT).exists():
-            raise Mov3dError(f"--resume: {run / OLD_CHECKPOINT} is a checkpoint in mov3d's old format (a pickle, which "
-                             f"mov3d no longer loads); start a new run (another --out) instead of resuming")
-        raise Mov3dError(f"--resume: no checkpoint at {path}")
-    with safe_open(str(path), framework="pt") as f:
-        doc = json.loads(f.metadata()["mov3d"])
-        tensors = {k: f.get_tensor(k) for k in f.keys()}
-    model.load_state_dict({k[len("model/"):]: v for k, v in tensors.items() if k.startswith("model/")}, strict=True)
-    state: dict = {int(i): dict(s) for i, s in doc["optim_scalars"].items()}
-    for k, v in tensors.items():
-        if k.startswith("optim/"):
-            _, idx, key = k.split("/", 2)
-            state.setdefault(int(idx), {})[key] = v
-    opt.load_state_dict({"state": state, "param_groups": doc["param_groups"]})
-    return doc

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from mov3d.config import DictConfig
+from mov3d.config import DictConfig, recipe_field
 from mov3d.models.layers import Block, init_weights, sincos_pos_embed_2d
 from mov3d.models.preprocess import normalise
 from mov3d.render.cameras import VIEW_ROTATIONS
@@ -35,20 +35,30 @@ from mov3d.render.cameras import VIEW_ROTATIONS
 
 @dataclass
 class PolicyConfig(DictConfig):
-    views: tuple = ("top", "front", "back", "left", "right")
-    img_size: int = 224
+    """The policy's settings. The fields declared with ``recipe_field`` are exactly the recipe's ``[policy]``
+    keys, their defaults base.toml's (read when a config is made, never at import time); ``patch_size``,
+    ``tasks``, ``rot_bins`` and ``extra`` are not recipe keys. ``from_recipe`` builds the config of a checked
+    recipe from the same fields."""
+
+    views: tuple = recipe_field("policy.views", tuple)
+    img_size: int = recipe_field("policy.img_size")
     patch_size: int = 16
-    dim: int = 128
-    heads: int = 4
-    per_view_depth: int = 1
-    joint_depth: int = 2
-    heatmap_size: int = 56  # per view; multiple of the token grid
+    dim: int = recipe_field("policy.dim")
+    heads: int = recipe_field("policy.heads")
+    per_view_depth: int = recipe_field("policy.per_view_depth")
+    joint_depth: int = recipe_field("policy.joint_depth")
+    heatmap_size: int = recipe_field("policy.heatmap_size")  # per view; multiple of the token grid
     tasks: tuple = ()
     rot_bins: int = 0
-    use_depth: bool = True
-    encoder_mode: str = "finetune"  # finetune (jointly with the policy, the paper) | frozen (when an encoder is given)
-    bounds: tuple = (-0.55, 0.25, -0.05, 0.55, 1.05, 0.55)
+    use_depth: bool = recipe_field("policy.use_depth")
+    encoder_mode: str = recipe_field("policy.encoder_mode")  # finetune (jointly with the policy, the paper) | frozen
+    bounds: tuple = recipe_field("policy.bounds", tuple)  # (x0, y0, z0, x1, y1, z1) m
     extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_recipe(cls, recipe: dict, tasks=()) -> "PolicyConfig":
+        """The config of a resolved recipe's ``[policy]`` table, for the task names ``tasks`` (the task-id table)."""
+        return cls(**cls.recipe_values(recipe), tasks=tuple(tasks))
 
 
 class MultiviewPolicy(nn.Module):

@@ -20,12 +20,6 @@ from mov3d.render.cameras import PAPER_VIEWS, VIEW_ROTATIONS, Cube, camera_dict,
 from mov3d.render.holes import hole_fraction
 from mov3d.render.splat import images_from_keys, zbuffer_keys
 
-DEFAULT_SIZE = 224
-DEFAULT_RADIUS = 1
-DEFAULT_MARGIN = 0.05
-DEFAULT_BACKGROUND = (0, 0, 0)
-DEFAULT_HOLE_TARGET = 0.01  # with max_radius: grow a view's radius until at most this fraction is holes
-
 
 @dataclass
 class Rendered:
@@ -39,19 +33,21 @@ def render_views(
     xyz: np.ndarray,
     rgb: np.ndarray,
     views: Sequence[str] = PAPER_VIEWS,
-    size: int = DEFAULT_SIZE,
+    size: int | None = None,
     bounds: Sequence[float] | None = None,
-    radius: int = DEFAULT_RADIUS,
-    margin: float = DEFAULT_MARGIN,
-    background: Sequence[int] = DEFAULT_BACKGROUND,
+    radius: int | None = None,
+    margin: float | None = None,
+    background: Sequence[int] | None = None,
     max_radius: int | None = None,
-    hole_target: float = DEFAULT_HOLE_TARGET,
+    hole_target: float | None = None,
 ) -> Rendered:
     """Render a coloured cloud into orthographic views sharing one cube.
 
     Args:
         xyz: (N, 3) world points, z up. rgb: (N, 3) uint8.
         views: view names (``cameras.VIEW_ROTATIONS``); default the paper's five.
+        size, radius, margin, background, hole_target: None = base.toml's ``[render]`` default (224 px, 1 px, 0.05,
+            black, 1 %).
         size: image side in pixels.
         bounds: scene mode — fixed workspace ``[xmin, ymin, zmin, xmax, ymax, zmax]``; points outside are
             dropped and the cube is the one around the bounds (not the cloud). None: the cloud's own cube.
@@ -66,6 +62,12 @@ def render_views(
     Returns:
         ``Rendered`` with rgb [V,S,S,3] uint8, depth [V,S,S] uint16 (0 = empty) and per-view camera dicts.
     """
+    from mov3d.config import base_default
+
+    size, radius, margin, hole_target = (base_default(f"render.{k}") if v is None else v for k, v in
+                                         (("size", size), ("radius", radius), ("margin", margin),
+                                          ("hole_target", hole_target)))
+    background = base_default("render.background") if background is None else background
     views = tuple(views)
     for v in views:
         if v not in VIEW_ROTATIONS:

@@ -73,7 +73,7 @@ VIEW_ROTATIONS: dict[str, np.ndarray] = {
 }
 
 #: The paper's five views, in its order: the one place the list is written (renderer, GeoLink, policy, base.toml's
-#: lists are checked against it by tests/test_config.py).
+#: lists are checked against it by tests/test_render.py).
 PAPER_VIEWS = ("top", "front", "back", "left", "right")
 
 #: Mirror pairs: ``R_mirror = diag(-1, 1, -1) @ R_primary`` — the same pixel rows, mirrored columns and

@@ -36,6 +36,7 @@ from mov3d.errors import Mov3dError
 from mov3d.executor import Executor, LocalExecutor, report_progress
 from mov3d.store.atomic import atomic_write_bytes, clean_temporaries
 from mov3d.store.failures import merge_failures, write_stage_failures
+from mov3d.shards.members import META, depth_member, member_name, rgb_member
 from mov3d.store.hashing import json_hash, sha256_bytes, sha256_text
 from mov3d.store.layout import WorkDir
 from mov3d.store.manifest import write_manifest
@@ -54,18 +55,26 @@ SPLITS_SCHEMA = pa.schema([
 ])
 
 
+def _render_default(key: str, cast=None):
+    """A field default read from base.toml's ``[render]`` table when a spec is made (never at import time)."""
+    from mov3d.config import base_default
+
+    return field(default_factory=lambda: (cast or (lambda v: v))(base_default(f"render.{key}")))
+
+
 @dataclass(frozen=True)
 class RenderSpec:
-    """Everything that determines a shard's bytes besides its clouds."""
+    """Everything that determines a shard's bytes besides its clouds. Every default is base.toml's ``[render]``
+    value (``RenderSpec()`` == ``RenderSpec.from_recipe(load_recipe("base")["render"])``)."""
 
-    views: tuple[str, ...] = ("top", "front", "back", "left", "right")
-    size: int = 224
-    radius: int = 1
-    margin: float = 0.05
-    background: tuple[int, int, int] = (0, 0, 0)
-    png_level: int = 1
-    max_radius: int = 2  # > radius: density-following splats (render_views); <= radius: every view at `radius`
-    hole_target: float = 0.01
+    views: tuple[str, ...] = _render_default("views", tuple)
+    size: int = _render_default("size")
+    radius: int = _render_default("radius")
+    margin: float = _render_default("margin")
+    background: tuple[int, int, int] = _render_default("background", tuple)
+    png_level: int = _render_default("png_level")
+    max_radius: int = _render_default("max_radius")  # > radius: density-following splats; <= radius: all at `radius`
+    hole_target: float = _render_default("hole_target")
 
     @classmethod
     def from_recipe(cls, r: dict, views: tuple[str, ...] | None = None) -> "RenderSpec":
@@ -321,10 +330,10 @@ def sample_members(row: dict, split: str, cloud, spec: RenderSpec) -> list[tuple
     sid = row["sample_id"]
     meta = {"schema_version": SCHEMA_VERSION, "sample_id": sid, "split": split, "manifest": row,
             "render": {**spec.to_dict(), "spec_hash": spec.hash}, "views": out.cameras}
-    members = [(f"{sid}.json", json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())]
+    members = [(member_name(sid, META), json.dumps(meta, sort_keys=True, separators=(",", ":")).encode())]
     for i, v in enumerate(spec.views):
-        members.append((f"{sid}.{v}.png", _png(out.rgb[i], spec.png_level)))
-        members.append((f"{sid}.{v}.depth.png", _png(out.depth[i], spec.png_level)))
+        members.append((member_name(sid, rgb_member(v)), _png(out.rgb[i], spec.png_level)))
+        members.append((member_name(sid, depth_member(v)), _png(out.depth[i], spec.png_level)))
     return members
 
 

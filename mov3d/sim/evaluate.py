@@ -1,61 +1,36 @@
 """``mov3d eval``: success rates in Meta-World, with 95% Wilson intervals, for a policy, the expert and no-op.
 
+This module runs episodes: the episode runners (the expert, the keyframe expert, the no-op, the blind
+open-loop average demonstration, a learned policy), ``evaluate`` (one policy on the tasks under one
+perturbation setting) and ``run_evaluation`` (the whole command: the policies, the baselines, every setting,
+the timings, then the tables of ``mov3d.sim.tables``, the outcomes of ``mov3d.sim.outcomes`` and the figure of
+``mov3d.sim.figure``).
+
 A learned policy acts keyframe by keyframe: observe the cameras -> merged cloud -> policy views -> predicted
 next target (3D point + gripper open/close) -> a proportional controller drives the end effector there
 (until within ``reach_tol`` or ``max_moves`` steps; a grasp is approached from above) and then opens or
-closes the gripper in place -> observe again, for at most 25 keyframes within the episode's step budget.
-It sees rendered images and the task id only. Success is Meta-World's ``info["success"]`` at any step.
-Episodes are seeded (episode ``e`` of seed ``s`` is the same for every policy), and disjoint from the
-demonstration seeds.
+closes the gripper in place -> observe again, for at most ``eval.max_decisions`` (25) keyframes within the
+episode's step budget. It sees rendered images and the task id only. Success is Meta-World's
+``info["success"]`` at any step. Episodes are seeded (episode ``e`` of seed ``s`` is the same for every
+policy), and disjoint from the demonstration seeds.
 """
 
 from __future__ import annotations
 
-import csv
-import io
-import math
+import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from mov3d.store.atomic import atomic_write_bytes
-
 from mov3d.sim.metaworld import DEMO_SEEDS, EVAL_SEEDS
+from mov3d.sim.outcomes import FIXED_POLICIES, TaskResult, is_control, policy_identity, write_results_json
+from mov3d.sim.perturb import CLEAN
+from mov3d.sim.tables import write_tables
 
 EVAL_SEED_OFFSET = EVAL_SEEDS[0]  # evaluation episode e resets with seed 1,000,000 + e; demos use [0, 1,000,000)
-FIXED_POLICIES = ("expert", "keyframe-expert", "noop")  # controls that learn nothing (and `open-loop:DEMOS`)
-
-
-def is_control(spec: str) -> bool:
-    """A fixed control (no policy folder): the expert, the keyframe expert, the no-op or ``open-loop:DEMOS``."""
-    return spec in FIXED_POLICIES or spec.startswith("open-loop:")
-
-
-def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
-    """95% Wilson score interval of a success rate k/n."""
-    if n == 0:
-        return 0.0, 1.0
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, c - h), min(1.0, c + h)
-
-
-@dataclass
-class TaskResult:
-    task: str
-    policy: str
-    successes: int = 0
-    episodes: int = 0
-    outcomes: list = field(default_factory=list)  # 1 / 0 per episode, in episode order
-    perturbation: str = "none"  # the condition: none, a factor of mov3d.sim.perturb, or all
-    applicable: bool = True  # False: the factor has nothing to change in this task (reported as n/a)
-
-    @property
-    def rate(self) -> float:
-        return self.successes / self.episodes if self.episodes else 0.0
+BASELINES = ("expert", "noop")  # the controls `--baselines` adds
 
 
 def run_expert(sim, episode: int) -> bool:
@@ -140,16 +115,20 @@ def execute_keyframe(sim, target: np.ndarray, new_grip: float, grip: float, budg
     return steps, False
 
 
-def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, max_decisions: int = 25,
+def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, max_decisions: int | None = None,
                frames_out: list | None = None, **control) -> bool:
     """One episode keyframe by keyframe: observe -> predict (target, gripper) -> ``execute_keyframe``; at most
-    ``max_decisions`` keyframes (PerAct/RVT's episode length, 25) within the episode's step budget."""
+    ``max_decisions`` keyframes (None: the recipe's ``eval.max_decisions``, PerAct/RVT's episode length, 25)
+    within the episode's step budget."""
     import torch
 
+    from mov3d.config import base_default
     from mov3d.policy.rvt import predict_point
     from mov3d.policy.views import frames_to_cloud, render_policy_views
     from mov3d.sim.metaworld import camera_dicts
 
+    if max_decisions is None:
+        max_decisions = base_default("eval.max_decisions")
     cfg = policy.cfg
     sim.reset(EVAL_SEED_OFFSET + episode)
     steps, grip = 0, -1.0  # Meta-World: +1 closes the gripper; episodes start open
@@ -237,13 +216,13 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
     """Success per task for ``policy_spec``: a policy run folder, ``expert``, ``keyframe-expert`` (the expert's
     keyframes replayed once through the policy's controller), ``noop`` or ``open-loop:DEMOS`` (the average
     demonstration of each task in DEMOS, executed blind). ``perturbation``:
-    ``none`` or one condition of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode; a task it does
+    ``none`` or one setting of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode; a task it does
     not apply to gets a result with ``applicable=False`` and no episodes. Episodes ``first_episode`` ..
     ``first_episode + episodes - 1`` (reset seeds 1,000,000 + e); a policy (or DEMOS) whose demonstrations
     include one of those layouts is refused."""
     from mov3d.demos.format import demo_seeds
     from mov3d.sim.metaworld import MetaWorldTask
-    from mov3d.sim.perturb import CLEAN, Perturbation
+    from mov3d.sim.perturb import Perturbation
 
     policy, name = None, policy_spec
     open_loop = policy_spec.startswith("open-loop:")
@@ -311,57 +290,110 @@ def write_video(path: Path, frames: list[np.ndarray], fps: int = 2) -> None:
     vw.release()
 
 
-def write_tables(results_by_policy: dict[str, list[TaskResult]], out: Path) -> tuple[Path, Path]:
-    """results.csv and results.md: per policy and perturbation, success per task and on average with 95% Wilson
-    intervals (a factor that does not apply to a task: ``n/a``, left out of the average). With more than one
-    condition, results.md also gets the summary of COLOSSEUM's Fig. 1b: rows = policies, columns = conditions,
-    cells = average success [interval] and its change from the clean setting over the same tasks."""
-    out.mkdir(parents=True, exist_ok=True)
-    rows = []
-    for pol, results in results_by_policy.items():
-        for cond in dict.fromkeys(r.perturbation for r in results):
-            rs = [r for r in results if r.perturbation == cond]
-            for r in rs:
-                if not r.applicable:
-                    rows.append({"policy": pol, "perturbation": cond, "task": r.task, "successes": "", "episodes": 0,
-                                 "rate": "n/a", "ci95_low": "", "ci95_high": ""})
-                    continue
-                lo, hi = wilson(r.successes, r.episodes)
-                rows.append({"policy": pol, "perturbation": cond, "task": r.task, "successes": r.successes,
-                             "episodes": r.episodes, "rate": round(r.rate, 4), "ci95_low": round(lo, 4),
-                             "ci95_high": round(hi, 4)})
-            k, n = sum(r.successes for r in rs if r.applicable), sum(r.episodes for r in rs if r.applicable)
-            lo, hi = wilson(k, n)
-            rows.append({"policy": pol, "perturbation": cond, "task": "average", "successes": k, "episodes": n,
-                         "rate": round(k / n if n else 0, 4) if n else "n/a", "ci95_low": round(lo, 4) if n else "",
-                         "ci95_high": round(hi, 4) if n else ""})
-    buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=list(rows[0]))
-    w.writeheader()
-    w.writerows(rows)
-    atomic_write_bytes(out / "results.csv", buf.getvalue().encode())
+# ------------------------------------------------------------------------------------------ mov3d eval
 
-    def cell(row):
-        if row["rate"] == "n/a":
-            return "n/a"
-        return f"{100 * row['rate']:.0f}% [{100 * row['ci95_low']:.0f}, {100 * row['ci95_high']:.0f}]"
 
-    tasks = list(dict.fromkeys(r.task for rs in results_by_policy.values() for r in rs)) + ["average"]
-    conds = list(dict.fromkeys(r["perturbation"] for r in rows))
-    lines = ["| policy | perturbation | " + " | ".join(tasks) + " |", "|---|---|" + "---|" * len(tasks)]
-    for pol in results_by_policy:
-        for cond in conds:
-            got = {x["task"]: x for x in rows if x["policy"] == pol and x["perturbation"] == cond}
-            if got:
-                lines.append(f"| {pol} | {cond} | " + " | ".join(cell(got[t]) if t in got else "–" for t in tasks) + " |")
-    n_ep = max(r.episodes for rs in results_by_policy.values() for r in rs)
-    lines.append("")
-    lines.append(f"Success rate per task over {n_ep} seeded episodes, [95% Wilson interval]; n/a: the factor has "
-                 f"nothing to change in that task (left out of the average). With {n_ep} episodes an interval spans "
-                 f"roughly ±{100 * 1.96 * math.sqrt(0.25 / max(n_ep, 1)):.0f} points.")
-    if len(conds) > 1:
-        from mov3d.sim.perturb_report import perturbation_summary
+def newest_policy(work) -> Path | None:
+    """The newest finetune run (by its policy.json) under ``WORK/runs`` (``work``: a ``WorkDir``), or None."""
+    from mov3d.policy.io import META
+    from mov3d.store.record import latest_run
 
-        lines += ["", perturbation_summary(results_by_policy, conds)]
-    atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
-    return out / "results.csv", out / "results.md"
+    return latest_run(Path(work.root) / "runs", "finetune", META)
+
+
+def trained_tasks(run: Path) -> list[str]:
+    """The tasks a finetune run folder was trained on (its metrics.json), or ``[]``."""
+    try:
+        return list(json.loads((Path(run) / "metrics.json").read_text()).get("tasks", []))
+    except (FileNotFoundError, NotADirectoryError, json.JSONDecodeError):
+        return []
+
+
+@dataclass
+class EvaluationSummary:
+    out: Path  # the output folder
+    csv: Path  # out/results.csv
+    md: Path  # out/results.md
+    results_json: Path  # out/results.json
+    markdown: str  # results.md's text
+    seconds_per_episode: dict = field(default_factory=dict)  # label -> wall seconds per evaluated episode
+    figure: Path | None = None  # out/perturbations.png (with a perturbation setting besides none)
+    newest: Path | None = None  # the policy evaluated when none was given: the newest finetune run
+
+    def lines(self) -> list[str]:
+        """What ``mov3d eval`` prints: the policy it chose, the tables, seconds per episode, the files."""
+        out = [f"policy: {self.newest} (the newest finetune run)"] if self.newest is not None else []
+        out += [self.markdown, "wall seconds per evaluated episode (task setup included): "
+                + ", ".join(f"{k} {v:.2f} s" for k, v in self.seconds_per_episode.items())]
+        out += [f"figure: {self.figure}"] if self.figure is not None else []
+        return out + [f"tables: {self.csv}, {self.md}"]
+
+
+def run_evaluation(policies: list[str] | None = None, out: Path | None = None, work: Path | None = None,
+                   tasks: list[str] | None = None, episodes: int | None = None, seed: int | None = None,
+                   blank: bool = False, baselines: bool | None = None, video: int = 0,
+                   settings: list[str] | str | None = None, textures: Path | None = None, first_episode: int = 0,
+                   progress=None) -> EvaluationSummary:
+    """``mov3d eval``: every policy of ``policies`` (run folders or controls; None: the newest finetune run in
+    ``WORK/runs``), then the baselines (expert, no-op) unless ``baselines`` is false, each on ``tasks`` under
+    every perturbation setting of ``settings`` (default: ``none``), with the user's ``textures`` folder for the
+    texture factors. Writes ``out`` (default ``WORK/eval``): results.csv / results.md (``write_tables``),
+    results.json (``write_results_json``, with each policy's wall seconds per episode), videos of the first
+    ``video`` episodes per task, and perturbations.png (the first learned policy's views) when a setting
+    other than ``none`` ran.
+
+    None for ``tasks``, ``episodes``, ``seed``, ``baselines``: the recipe's ``eval.*`` (base.toml); ``tasks``
+    without one are the tasks the first learned policy was trained on, else ``eval.tasks``."""
+    from mov3d.config import base_default
+    from mov3d.errors import Mov3dError
+    from mov3d.sim.figure import write_perturbation_figure
+    from mov3d.sim.perturb import load_user_textures
+    from mov3d.store import WorkDir
+
+    if isinstance(settings, str):  # ``--perturb none,mo_color,...`` as typed
+        from mov3d.sim.perturb import parse_settings
+
+        settings = parse_settings(settings)
+    settings = list(settings or [CLEAN])
+    episodes = base_default("eval.episodes") if episodes is None else episodes
+    seed = base_default("eval.seed") if seed is None else seed
+    baselines = base_default("eval.baselines") if baselines is None else baselines
+    images = load_user_textures(textures)
+    wd = WorkDir.at(work)
+    newest = None
+    if policies is None:
+        newest = newest_policy(wd)
+        if newest is None:
+            raise Mov3dError(f"no finetune run under {wd.root / 'runs'}: run `mov3d train finetune` first, "
+                             f"or pass --policy RUN (or expert, noop)")
+        policies = [str(newest)]
+    out = Path(out) if out is not None else wd.root / "eval"
+    specs = list(policies)
+    learned = [p for p in specs if not is_control(p)]
+    if tasks is None:
+        tasks = (trained_tasks(Path(learned[0])) if learned else []) or base_default("eval.tasks")
+    if baselines:
+        specs += [b for b in BASELINES if b not in specs]
+    results, timing, figure_policy, idents = {}, {}, None, []
+    if progress is not None:
+        progress.set_total(len(specs) * len(settings) * len(tasks) * episodes)
+    for spec in specs:
+        control = is_control(spec)
+        ident = policy_identity(spec, blank and not control)
+        label = ident["label"]
+        t0, results[label] = time.perf_counter(), []
+        for setting in settings:
+            results[label] += evaluate(spec, tasks, episodes, seed, blank=blank and not control, progress=progress,
+                                       video=video, video_dir=out / "videos", perturbation=setting,
+                                       textures=images, first_episode=first_episode)
+        n = sum(r.episodes for r in results[label])
+        timing[label] = (time.perf_counter() - t0) / max(n, 1)
+        idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})
+        if not control and figure_policy is None:
+            figure_policy = spec  # the figure shows the first learned policy's views
+    csv_path, md_path = write_tables(results, out)
+    json_path = write_results_json(out, idents, list(results.values()), seed, first_episode, episodes, tasks)
+    figure = None
+    if any(s != CLEAN for s in settings):
+        figure = write_perturbation_figure(out / "perturbations.png", tasks, settings, seed, figure_policy, images)
+    return EvaluationSummary(out, csv_path, md_path, json_path, md_path.read_text(), timing, figure, newest)

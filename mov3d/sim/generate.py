@@ -22,7 +22,6 @@ from mov3d.demos.keyframes import keyframe_indices
 
 log = logging.getLogger(__name__)
 
-NEAR, FAR = 0.01, 5.0
 SETTLE_STEPS = 20  # expert steps recorded past the first success (the last keyframe)
 MAX_ATTEMPTS = 20  # expert rollouts tried per episode before a task is given up
 SEEDS_PER_EPISODE = 1000  # episode k tries the seeds 1000 k + attempt
@@ -39,7 +38,7 @@ def episode_dir(out: Path, task: str, n: int) -> Path:
 def frame_from(sim, step: int, gripper_open: float) -> Frame:
     from mov3d.sim.metaworld import camera_dicts
 
-    cams = camera_dicts(sim.observe(), NEAR, FAR)
+    cams = camera_dicts(sim.observe())
     pose = np.r_[sim.ee_pos, [0.0, 0.0, 0.0, 1.0]]
     return Frame(cams, pose, gripper_open, step)
 
@@ -73,10 +72,22 @@ class GenerateSummary:
     discarded: int = 0
     keyframes: dict = field(default_factory=dict)  # task -> mean keyframes per episode
 
+    def lines(self, out: Path) -> list[str]:
+        """What ``mov3d demos generate`` prints: episodes and keyframes per task, what was skipped."""
+        return ([f"{t}: {n} episodes, {self.keyframes[t]:.1f} keyframes each" for t, n in self.episodes.items()]
+                + [f"{self.skipped} already present, {self.discarded} unsuccessful expert runs discarded; demos in {out}"])
 
-def generate_demos(tasks: list[str], episodes: int, out: Path, seed: int = 0, cameras=None, size: int = 224,
-                   progress=None) -> GenerateSummary:
+
+def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, seed: int | None = None, cameras=None,
+                   size: int = 224, progress=None) -> GenerateSummary:
+    """``episodes`` successful expert episodes of every task in ``tasks`` under ``out`` (resumable: complete
+    episode folders are kept). None for ``tasks``, ``episodes``, ``seed``: the recipe's ``demonstrations.*``."""
+    from mov3d.config import base_default
     from mov3d.sim.metaworld import DEFAULT_CAMERAS, DEMO_SEEDS, MetaWorldTask
+
+    tasks = base_default("demonstrations.tasks") if tasks is None else tasks
+    episodes = base_default("demonstrations.episodes") if episodes is None else episodes
+    seed = base_default("demonstrations.seed") if seed is None else seed
 
     if episodes > (DEMO_SEEDS[1] - DEMO_SEEDS[0]) // SEEDS_PER_EPISODE:
         from mov3d.errors import Mov3dError

@@ -14,7 +14,8 @@
   ``MUJOCO_GL=egl`` (or ``osmesa``), shadows and reflections off and ``model.vis.quality.offsamples = 0``.
   Per camera: RGB uint8, metric z-depth (float32), intrinsics from ``cam_fovy`` and extrinsics from
   ``cam_xpos``/``cam_xmat`` (the camera looks along its -z axis, y up). The ``corner`` image looks upside
-  down to a person; back-projection uses the true pose, so nothing needs flipping.
+  down to a person; back-projection uses the true pose, so nothing needs flipping. Depth is kept within
+  (``CAMERA_NEAR``, ``CAMERA_FAR``) by demonstrations and evaluation alike (``camera_dicts``).
 - Goal visibility: every site group is shown and the task's goal site is drawn as a 2 cm magenta sphere, so
   a goal that Meta-World keeps invisible appears in the images (the policy sees images only).
 """
@@ -31,8 +32,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 DEFAULT_CAMERAS = ("corner", "corner2", "topview")
 GOAL_RGBA = (1.0, 0.0, 1.0, 1.0)
 GOAL_RADIUS = 0.02
-#: The table-top workspace every policy view is rendered in (x, y, z min, then max; metres).
-WORKSPACE = (-0.55, 0.25, -0.05, 0.55, 1.05, 0.55)
+#: The depth range (metres) a camera's pixels are kept in, by demonstrations (stored with each frame, RLBench's
+#: near/far) and evaluation alike. MuJoCo clips at ``vis.map.znear * stat.extent`` (0.023 m in Meta-World's
+#: scenes), beyond CAMERA_NEAR, so no rendered pixel is ever at or below it; empty pixels lie at MuJoCo's far
+#: clip (~113 m), beyond CAMERA_FAR.
+CAMERA_NEAR, CAMERA_FAR = 0.01, 5.0
 
 
 def require_metaworld():
@@ -54,16 +58,22 @@ class CameraFrame:
     extrinsics: np.ndarray  # [4, 4] camera -> world (OpenGL convention: looks along -z, y up)
 
 
-def camera_dicts(frames: list[CameraFrame], near: float = 0.0, far: float = 5.0) -> dict:
-    """Frames as the per-camera dicts the demos format and ``policy.views.frames_to_cloud`` use."""
+def camera_dicts(frames: list[CameraFrame]) -> dict:
+    """Frames as the per-camera dicts the demos format and ``policy.views.frames_to_cloud`` use (depth range
+    ``CAMERA_NEAR``, ``CAMERA_FAR``)."""
     return {f.name: {"rgb": f.rgb, "depth": f.depth, "intrinsics": f.intrinsics, "extrinsics": f.extrinsics,
-                     "near": near, "far": far} for f in frames}
+                     "near": CAMERA_NEAR, "far": CAMERA_FAR} for f in frames}
 
 
-def merge_cloud(frames: list[CameraFrame], bounds=WORKSPACE) -> tuple[np.ndarray, np.ndarray]:
-    """All cameras back-projected into one world cloud, cropped to the workspace bounds."""
+def merge_cloud(frames: list[CameraFrame], bounds=None) -> tuple[np.ndarray, np.ndarray]:
+    """All cameras back-projected into one world cloud ([N, 3] float32 metres, [N, 3] uint8), cropped to
+    ``bounds`` (x, y, z min, then max; None: the recipe's ``policy.bounds``, the table-top workspace)."""
     from mov3d.policy.views import frames_to_cloud
 
+    if bounds is None:
+        from mov3d.config import base_default
+
+        bounds = base_default("policy.bounds")
     return frames_to_cloud(camera_dicts(frames), bounds)
 
 
@@ -71,6 +81,7 @@ def merge_cloud(frames: list[CameraFrame], bounds=WORKSPACE) -> tuple[np.ndarray
 DEMO_SEEDS = (0, 1_000_000)  # demonstration episode k tries 1000 k, 1000 k + 1, ... (k < 1000)
 EVAL_SEEDS = (1_000_000, 2_000_000)  # evaluation episode e is 1,000,000 + e
 SCENE_SEEDS = (2_000_000, 3_000_000)  # pretraining scenes (mov3d demos scenes)
+PROBE_SEEDS = (3_000_000, 4_000_000)  # linear-probe scenes (mov3d probe): episode e is 3,000,000 + e
 
 
 def layout_rng(task: str, seed: int, episode_seed: int) -> np.random.Generator:
@@ -121,6 +132,22 @@ class MetaWorldTask:
             raise ValueError(f"unknown camera among {self.cameras}")
         self.perturbation = perturbation.bind(self) if perturbation is not None else None
 
+    @property
+    def goal_sites(self) -> tuple[int, ...]:
+        """The ids of the task's ``goal`` sites (drawn as the magenta sphere; none in button-press)."""
+        return tuple(self._goal_sites)
+
+    @property
+    def camera_ids(self) -> tuple[int, ...]:
+        """The MuJoCo ids of ``cameras``, in order."""
+        return tuple(self._cam_ids)
+
+    @property
+    def renderer(self):
+        """The ``mujoco.Renderer`` every camera is drawn with (its GL context holds the uploaded textures and
+        meshes)."""
+        return self._renderer
+
     def reset(self, episode: int) -> np.ndarray:
         """Start the episode of seed ``episode``: its own seeded layout draw (see the module docstring);
         returns Meta-World's state vector (for experts only)."""
@@ -140,7 +167,6 @@ class MetaWorldTask:
         obs, _ = self.env.reset()
         if self.perturbation is not None:
             self.perturbation.apply(episode)  # after the layout: colours, sizes, distractors, light, cameras
-        self.last_obs = obs
         return obs
 
     def layout(self) -> np.ndarray:
@@ -150,7 +176,6 @@ class MetaWorldTask:
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
         obs, _, _, _, info = self.env.step(np.asarray(action, np.float32))
-        self.last_obs = obs
         return obs, bool(info.get("success", False))
 
     @property
@@ -160,6 +185,11 @@ class MetaWorldTask:
     @property
     def goal_pos(self) -> np.ndarray:
         return np.asarray(self.env.unwrapped._target_pos, np.float64).copy()
+
+    @property
+    def obj_pos(self) -> np.ndarray:
+        """The first object's position (metres): Meta-World's ``_get_pos_objects()[:3]``."""
+        return np.asarray(self.env.unwrapped._get_pos_objects(), np.float64).ravel()[:3].copy()
 
     def observe(self) -> list[CameraFrame]:
         """RGB-D frames of every camera at the current state."""

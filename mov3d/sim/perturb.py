@@ -99,9 +99,9 @@ ROBOT_ROOTS = ("base", "mocap")
 _PRIMITIVES = ("box", "cylinder", "sphere", "capsule", "ellipsoid")
 
 
-def parse_conditions(spec: str) -> list[str]:
-    """``--perturb`` value -> the list of conditions to evaluate (``none``, factor names, ``all``), in order.
-    An unknown name is a ``Mov3dError`` naming the valid ones."""
+def parse_settings(spec: str) -> list[str]:
+    """``--perturb`` value -> the list of perturbation settings to evaluate (``none``, factor names, ``all``), in
+    order. An unknown name is a ``Mov3dError`` naming the valid ones."""
     names = [s.strip().lower() for s in str(spec).split(",") if s.strip()] or [CLEAN]
     valid = (CLEAN, *FACTORS, ALL)
     bad = [n for n in names if n not in valid]
@@ -235,15 +235,15 @@ def _quat_from_euler(e: np.ndarray) -> np.ndarray:
 
 
 class Perturbation:
-    """The factors of one condition (``"mo_color"``, ..., or ``"all"``), applied to a ``MetaWorldTask`` after
-    each reset. ``MetaWorldTask(name, seed, perturbation=Perturbation("all"))`` builds the extended model,
+    """The factors of one perturbation setting (``"mo_color"``, ..., or ``"all"``), applied to a ``MetaWorldTask``
+    after each reset. ``MetaWorldTask(name, seed, perturbation=Perturbation("all"))`` builds the extended model,
     calls ``bind`` once and ``apply(episode)`` after every reset."""
 
-    def __init__(self, condition: str, textures: list[np.ndarray] | None = None):
-        if condition not in (*FACTORS, ALL):
-            raise Mov3dError(f"unknown perturbation {condition!r} (choose from {', '.join((*FACTORS, ALL))})")
-        self.condition = condition
-        self.factors = FACTORS if condition == ALL else (condition,)
+    def __init__(self, setting: str, textures: list[np.ndarray] | None = None):
+        if setting not in (*FACTORS, ALL):
+            raise Mov3dError(f"unknown perturbation {setting!r} (choose from {', '.join((*FACTORS, ALL))})")
+        self.setting = setting
+        self.factors = FACTORS if setting == ALL else (setting,)
         self.textures = list(textures or [])
         self.sim = None
         self.last_draw: dict = {}
@@ -265,8 +265,8 @@ class Perturbation:
         self.mo_visible = [g for g in self.mo_geoms if g in visible]
         self.table_geoms = [g for g in visible if bname[m.geom_bodyid[g]] == "tablelink"]
         self.floor_geoms = [g for g in visible if m.geom_bodyid[g] == 0 and m.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE]
-        self.goal_sites = list(sim._goal_sites)
-        self.cams = list(sim._cam_ids)
+        self.goal_sites = list(sim.goal_sites)
+        self.cams = list(sim.camera_ids)
         self.distractors = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, f"mov3d_distractor{k}")
                             for k in range(MAX_DISTRACTORS)]
         if min(self.distractors) < 0 or any(m.body_parentid[m.geom_bodyid[g]] != 0 for g in self.distractors):
@@ -328,7 +328,7 @@ class Perturbation:
                                       zlib.crc32(factor.encode())])
 
     def apply(self, episode: int, factors: tuple | None = None) -> None:
-        """Restore the clean model, then draw and apply each factor of the condition (or of ``factors``) for
+        """Restore the clean model, then draw and apply each factor of the setting (or of ``factors``) for
         ``episode``."""
         import mujoco
 
@@ -342,7 +342,7 @@ class Perturbation:
                 self.last_draw[f] = getattr(self, f"_{f}")(self.rng(episode, f))
         self._refresh()
         self._upload(stale_tex, stale_mesh)
-        log.debug("%s episode %d: %s", self.condition, episode, self.last_draw)
+        log.debug("%s episode %d: %s", self.setting, episode, self.last_draw)
 
     def clear(self) -> None:
         """Back to the clean scene (the state before any ``apply``), on the GPU too."""
@@ -394,7 +394,7 @@ class Perturbation:
         the GPU)."""
         import mujoco
 
-        r = self.sim._renderer
+        r = self.sim.renderer
         todo_tex, todo_mesh = stale_tex | self._changed_tex, stale_mesh | self._changed_mesh
         if not (todo_tex or todo_mesh):
             return

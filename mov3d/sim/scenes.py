@@ -25,11 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+from mov3d.sim.metaworld import SCENE_SEEDS
 from mov3d.store.atomic import atomic_write_bytes, npz_bytes
 
 log = logging.getLogger(__name__)
 
-SCENE_SEED_OFFSET = 2_000_000  # = sim.metaworld.SCENE_SEEDS[0]: demos use seeds < 1e6 (1000 k + attempt), evaluation 1e6 + e
+SCENE_SEED_OFFSET = SCENE_SEEDS[0]  # 2,000,000: demos use seeds < 1e6 (1000 k + attempt), evaluation 1e6 + e
 MAX_EXPERT_STEPS = 150  # the random stopping step is drawn from [0, MAX_EXPERT_STEPS]
 
 
@@ -54,6 +55,12 @@ class ScenesSummary:
     skipped: int = 0
     points: list = field(default_factory=list)
     failures: dict = field(default_factory=dict)  # task -> error message
+
+    def lines(self, out: Path) -> list[str]:
+        """What ``mov3d demos scenes`` prints: the counts, then one line per task that failed."""
+        pts = f", {sum(self.points) // len(self.points):,} points each on average" if self.points else ""
+        return ([f"{self.written} scenes written, {self.skipped} already present{pts}; scenes in {out}"]
+                + [f"{task} skipped: {msg}" for task, msg in self.failures.items()])
 
 
 def scene_path(out: Path, task: str, k: int) -> Path:

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from mov3d.shards.members import META, depth_member, rgb_member
 from mov3d.shards.read import decode_depth, decode_rgb
 
 
@@ -26,7 +27,7 @@ def iter_shard_samples(tar_path: Path) -> Iterator[dict]:
                 sample = {}
             key = k
             data = tf.extractfile(m).read()
-            sample[ext] = json.loads(data) if ext == "json" else data
+            sample[ext] = json.loads(data) if ext == META else data
     if sample:
         yield sample
 
@@ -49,13 +50,13 @@ def contact_sheet(shards: list[Path], out: Path, samples: int = 6, per_source: b
     labels: dict[int, str] = {}
     for tar in sorted(shards):
         for s in iter_shard_samples(tar):
-            meta = s["json"]
+            meta = s[META]
             src = meta["manifest"]["source"] + (f"/{meta['manifest']['variant']}" if meta["manifest"].get("variant") else "")
             bucket = by_source.setdefault(src if per_source else "all", [])
             if len(bucket) >= samples:
                 continue
             names = [v["name"] for v in meta["views"]]
-            row = [decode_rgb(s[f"{v}.png"]) for v in names] + [depth_to_gray(decode_depth(s[f"{v}.depth.png"])) for v in names]
+            row = [decode_rgb(s[rgb_member(v)]) for v in names] + [depth_to_gray(decode_depth(s[depth_member(v)])) for v in names]
             bucket.append((np.concatenate(row, axis=1), f"{meta['sample_id']}  ({src})", names))
     rows, captions = [], []
     while len(rows) < samples and any(by_source.values()):

@@ -45,3 +45,10 @@ def write_licenses(work: WorkDir, out: Path) -> tuple[Counter, Path, Path]:
     md = out.with_suffix(".md")
     atomic_write_bytes(md, ("\n".join(lines) + "\n").encode())
     return counts, out, md
+
+
+def licenses_lines(work: WorkDir, out: Path | None = None) -> list[str]:
+    """Write the listing (default ``WORK/licenses.csv``) and its summary; the lines ``mov3d licenses`` prints."""
+    counts, csv_path, md_path = write_licenses(work, out or work.root / "licenses.csv")
+    return [f"{src}: {n} × {lic}" for (src, lic), n in sorted(counts.items())] + \
+        [f"listing: {csv_path}; summary: {md_path}"]

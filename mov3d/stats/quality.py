@@ -22,6 +22,7 @@ import numpy as np
 import pyarrow.parquet as pq
 
 from mov3d.ingest.common import split_warnings
+from mov3d.shards.members import depth_member, is_depth
 from mov3d.store.layout import WorkDir
 
 HOLE_THRESHOLD = 0.02  # a sample whose worst view has more holes than this is flagged
@@ -81,7 +82,7 @@ def _view_holes(sample_json: dict, members: dict) -> dict[str, float]:
 
     out = {}
     for v in views:
-        data = members.get(f"{v['name']}.depth.png")
+        data = members.get(depth_member(v['name']))
         if data is not None:
             out[v["name"]] = hole_fraction(cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED))
     return out
@@ -101,7 +102,7 @@ def _iter_samples(tar_path: Path) -> Iterator[tuple[dict, dict]]:
             meta = json.loads(tf.extractfile(js).read())
             lazy = {}
             if not all("hole_fraction" in v for v in meta.get("views", [])):
-                lazy = {m.name.partition(".")[2]: tf.extractfile(m).read() for m in ms if m.name.endswith(".depth.png")}
+                lazy = {m.name.partition(".")[2]: tf.extractfile(m).read() for m in ms if is_depth(m.name)}
             yield meta, lazy
 
 
@@ -137,6 +138,16 @@ def iter_failures(work: WorkDir, stage: str | None = None) -> Iterator[dict]:
         for row in batch.to_pylist():
             if stage is None or row["stage"] == stage:
                 yield row
+
+
+def failure_lines(work: WorkDir, stage: str | None = None) -> Iterator[str]:
+    """``mov3d failures``: one tab-separated line per failed input (stage, source, path, error type, reason),
+    streamed in manifest order, then the count."""
+    n = 0
+    for row in iter_failures(work, stage):
+        yield f"{row['stage']}\t{row['source']}\t{row['path']}\t{row['error_type']}\t{row['message']}"
+        n += 1
+    yield f"{n} failures" + (f" at stage {stage}" if stage else "")
 
 
 def quality_dict(work: WorkDir) -> dict:

@@ -12,11 +12,13 @@ import html
 import io
 import json
 from collections import defaultdict
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 
+from mov3d.shards.members import META, rgb_member
 from mov3d.stats.figures import contact_sheet, iter_shard_samples
 from mov3d.stats.quality import quality_dict, quality_html
 from mov3d.stats.summary import BuildSummary
@@ -85,10 +87,10 @@ def thumbnails(shards: list[Path], out: Path, per_source: int = 8, view: str = "
     rows: dict[str, list] = defaultdict(list)
     for tar in sorted(shards):
         for s in iter_shard_samples(tar):
-            m = s["json"]["manifest"]
+            m = s[META]["manifest"]
             key = m["source"] + (f"/{m['variant']}" if m.get("variant") else "")
-            if len(rows[key]) < per_source and f"{view}.png" in s:
-                img = cv2.imdecode(np.frombuffer(s[f"{view}.png"], np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+            if len(rows[key]) < per_source and rgb_member(view) in s:
+                img = cv2.imdecode(np.frombuffer(s[rgb_member(view)], np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
                 rows[key].append(cv2.resize(img, (size, size), interpolation=cv2.INTER_AREA))
     if not rows:
         return None
@@ -166,3 +168,58 @@ def _html(work: WorkDir, doc: dict, paths: dict[str, Path]) -> str:
               "document.body.setAttribute('data-figures',f.length);document.body.setAttribute('data-rendered',n);});</script>")
     return f"<!doctype html><html><head><meta charset='utf-8'><title>mov3d stats</title><style>{style}</style>{script}</head>" \
            f"<body>{''.join(parts)}</body></html>\n"
+
+
+@dataclass
+class StatsReport:
+    """What ``mov3d stats`` shows: the written paths, the JSON document, and the tables and lines to print."""
+
+    paths: dict
+    json: str
+    printable: list = field(default_factory=list)  # rich tables and plain lines, in order
+
+
+def build_stats(work: WorkDir, out_dir: Path | None, targets: dict) -> StatsReport:
+    """Summarise ``work`` from its manifests and shards (no re-rendering), write every picture and report.html
+    under ``out_dir`` (default ``WORK/stats``), and assemble the tables ``mov3d stats`` prints."""
+    from mov3d.errors import Mov3dError
+    from mov3d.stats.summary import summarize
+    from mov3d.stats.tables import rich_table
+
+    if not work.manifests.exists():
+        raise Mov3dError(f"no manifests under {work.root}: run `mov3d ingest ...` first (or pass --work)")
+    s = summarize(work)
+    paths = write_report(work, s, out_dir or work.root / "stats", targets)
+    doc = json.loads(paths["summary"].read_text())
+    cols = ("source", "variant", "clouds", "points min", "median", "max", "median extent", "target", "missing")
+    rows = []
+    for row in s.against_targets(targets):
+        key = (row["source"], row["variant"])
+        pts = s.points.get(key, ("-", "-", "-"))
+        ext = f"{s.extent[key]:.2f}" if key in s.extent else "-"
+        rows.append((row["source"], row["variant"] or "-", row["clouds"], *pts, ext, row.get("target", ""),
+                     row.get("missing", "")))
+    rows.append(("total", "", s.total_clouds, "", "", "", "", "", ""))
+    out = [rich_table(f"clouds in {work.root}", cols, rows, numeric=cols[2:]),
+           rich_table("licences", ("licence", "clouds"), s.licenses.most_common()),
+           rich_table("splits", ("split", "samples"), sorted(s.splits.items())),
+           f"shards: {s.shards['count']} ({s.shards['samples']} samples, {s.shards['bytes'] / 1e6:.1f} MB)"]
+    if s.failures:
+        out.append(rich_table("failures", ("stage", "type", "count", "example"),
+                              [(stage, et, n, s.failure_examples[(stage, et)])
+                               for (stage, et), n in sorted(s.failures.items())], numeric=("count",)))
+    else:
+        out.append("no failures")
+    if doc.get("warnings"):
+        out.append(rich_table("warnings", ("source", "kind", "clouds", "example"),
+                              [(w["source"], w["kind"], w["count"], w["example"]) for w in doc["warnings"]],
+                              numeric=("clouds",)))
+    holes = doc.get("holes", {})
+    if holes.get("per_source"):
+        out.append(rich_table(
+            f"view holes (worst view per sample; flagged above {holes['threshold']:.0%})",
+            ("source", "samples", "median", "p95", "max", "flagged"),
+            [(src, d["samples"], f"{d['median']:.2%}", f"{d['p95']:.2%}", f"{d['max']:.2%}", d["above_threshold"])
+             for src, d in holes["per_source"].items()]))
+        out += [f"  flagged: {f['sample_id']} {f['view']} {f['hole_fraction']:.2%}" for f in holes["flagged_samples"][:10]]
+    return StatsReport(paths, json.dumps({**s.to_dict(targets), **doc}), out)

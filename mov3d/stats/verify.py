@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 
+from mov3d.shards.members import META, is_depth, sample_members
 from mov3d.store.hashing import sha256_file
 from mov3d.store.layout import WorkDir
 
@@ -32,11 +33,21 @@ def _check_member(name: str, data: bytes) -> str | None:
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None:
         return f"{name}: PNG does not decode"
-    if name.endswith(".depth.png") and img.dtype != np.uint16:
+    if is_depth(name) and img.dtype != np.uint16:
         return f"{name}: depth is {img.dtype}, expected uint16"
-    if not name.endswith(".depth.png") and (img.ndim != 3 or img.shape[2] != 3):
+    if not is_depth(name) and (img.ndim != 3 or img.shape[2] != 3):
         return f"{name}: RGB has shape {img.shape}"
     return None
+
+
+def verify_lines(work: WorkDir, progress=None) -> tuple[list[str], list[str]]:
+    """(problems, what ``mov3d verify`` prints): each problem and their count, or the verified totals."""
+    counts: dict = {}
+    problems = verify(work, progress=progress, counts=counts)
+    if problems:
+        return problems, [f"problem: {p}" for p in problems] + [f"{len(problems)} problems in {work.root}"]
+    return problems, [f"{work.root}: every shard verified: {counts['shards']} shards, {counts['samples']} samples, "
+                      f"{counts['bytes']:,} bytes ({counts['bytes'] / 1e6:.1f} MB)"]
 
 
 def verify(work: WorkDir, progress=None, counts: dict | None = None) -> list[str]:
@@ -85,13 +96,13 @@ def verify(work: WorkDir, progress=None, counts: dict | None = None) -> list[str
                     if err:
                         problems.append(f"{s['shard']}: {err}")
                     members.setdefault(key, set()).add(ext)
-                    if ext == "json" and not err:
+                    if ext == META and not err:
                         views_of[key] = [v["name"] for v in json.loads(data).get("views", [])]
         except (tarfile.TarError, OSError, EOFError) as e:
             problems.append(f"{s['shard']}: unreadable tar ({e})")
             continue
         for key, exts in members.items():
-            want = {"json"} | {f"{v}.png" for v in views_of.get(key, [])} | {f"{v}.depth.png" for v in views_of.get(key, [])}
+            want = set(sample_members(views_of.get(key, [])))
             for miss in sorted(want - exts):
                 problems.append(f"{s['shard']}: sample {key} lacks {key}.{miss}")
             if key in seen:

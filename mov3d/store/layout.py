@@ -67,6 +67,20 @@ class WorkDir:
         return self.root / "shards"
 
     @property
-    def demo_sources(self) -> Path:
+    def procedural_sources(self) -> Path:
         """Where ``mov3d ingest demo`` writes its procedurally generated source files."""
         return self.root / "demo-sources"
+
+    def start_log(self, stage: str) -> Path:
+        """Also write the ``mov3d`` logger's INFO records, timestamped, to ``logs/<stage>-<time>.log`` (times go
+        into logs only, never into manifests); returns the log's path."""
+        import logging
+        import time
+
+        self.logs.mkdir(parents=True, exist_ok=True)
+        path = self.logs / f"{stage}-{time.strftime('%Y%m%d-%H%M%S')}.log"
+        fh = logging.FileHandler(path)
+        fh.setLevel(logging.INFO)
+        fh.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        logging.getLogger("mov3d").addHandler(fh)
+        return path

@@ -105,23 +105,6 @@ def write_manifest(path: str | os.PathLike, rows: Iterable[dict], schema: pa.Sch
         raise
 
 
-def write_table_manifest(path: str | os.PathLike, columns: dict[str, list], schema: pa.Schema,
-                         sort_by: str | None = None) -> bool:
-    """Like ``write_manifest`` for columns already held as lists (compact), sorted by one column with Arrow."""
-    cols = dict(columns)
-    n = len(next(iter(cols.values()))) if cols else 0
-    cols["schema_version"] = [SCHEMA_VERSION] * n
-    table = pa.table({f.name: pa.array(cols[f.name], type=f.type) for f in schema}, schema=schema)
-    if sort_by and n:
-        table = table.sort_by(sort_by)
-    return write_manifest(path, _table_rows(table), schema)
-
-
-def _table_rows(table: pa.Table):
-    for batch in table.to_batches(max_chunksize=ROW_GROUP):
-        yield from batch.to_pylist()
-
-
 def _batches(rows: Iterable[dict], schema: pa.Schema) -> Iterator[list[dict]]:
     batch: list[dict] = []
     for row in rows:

@@ -110,6 +110,8 @@ def check_and_record(path: Path, stage: str, params: dict, *, has_outputs: bool,
     """
     doc = read_record(path)
     old = doc.get("stages", {}).get(stage)
+    if old is not None:  # a key added to mov3d after the record was made, at base.toml's default: nothing changed
+        old = {**{k: v for k, v in params.items() if k not in old and _is_base_default(k, v)}, **old}
     changed = old is not None and old != params
     if changed and has_outputs and not rebuild:
         diff = differences(old, params)
@@ -127,6 +129,17 @@ def check_and_record(path: Path, stage: str, params: dict, *, has_outputs: bool,
     if old != params or not Path(path).exists():
         write_record(path, doc)
     return changed
+
+
+def _is_base_default(key: str, value: Any) -> bool:
+    """Whether dotted ``key`` is a recipe key whose base.toml default is ``value``."""
+    from mov3d.config import base_default
+    from mov3d.errors import ConfigError
+
+    try:
+        return base_default(key) == value
+    except ConfigError:
+        return False
 
 
 def recorded_defaults(path: Path, stage: str) -> dict:

@@ -34,6 +34,7 @@ import numpy as np
 import torch
 
 from mov3d.errors import Mov3dError
+from mov3d.shards.members import META, rgb_member
 
 log = logging.getLogger(__name__)
 
@@ -149,7 +150,7 @@ def decode_sample(sample: dict, img_size: int, exclude_sources: tuple[str, ...],
 
     key = sample.get("__key__", "?")
     try:
-        meta = json.loads(sample["json"])
+        meta = json.loads(sample[META])
         source = meta["manifest"]["source"]
         if source in exclude_sources:
             stats.filtered += 1
@@ -157,9 +158,9 @@ def decode_sample(sample: dict, img_size: int, exclude_sources: tuple[str, ...],
         names = [v["name"] for v in meta["views"]]
         views = []
         for n in names:
-            img = cv2.imdecode(np.frombuffer(sample[f"{n}.png"], np.uint8), cv2.IMREAD_COLOR)
+            img = cv2.imdecode(np.frombuffer(sample[rgb_member(n)], np.uint8), cv2.IMREAD_COLOR)
             if img is None:
-                raise ValueError(f"{n}.png does not decode")
+                raise ValueError(f"{rgb_member(n)} does not decode")
             if img.shape[0] != img_size:
                 img = cv2.resize(img, (img_size, img_size), interpolation=cv2.INTER_AREA)
             views.append(img[:, :, ::-1].transpose(2, 0, 1))  # BGR HWC -> RGB CHW
@@ -199,7 +200,8 @@ class MultiviewStream(torch.utils.data.IterableDataset):
         stats = DecodeStats()
         raw = wds.tarfile_samples(iter([{"url": self.shards.urls[i]} for i in mine]), handler=wds.warn_and_continue)
         rng = random.Random(((self.seed * 1_000_003 + self.epoch) * 1009 + self.rank) * 101 + w)
-        stream = wds.filters._shuffle(raw, self.buffer, initial=min(self.buffer, 100), rng=rng) if self.buffer > 1 else raw
+        shuffle = wds.filters.shuffle(self.buffer, initial=min(self.buffer, 100), rng=rng)
+        stream = shuffle(raw) if self.buffer > 1 else raw
         consumed = 0  # samples that left the shuffle buffer (what a resume replays and drops before decoding)
         buf: list[dict] = []
         for s in stream:

@@ -5,12 +5,12 @@ cropped to the workspace) and, as the target, the next keyframe's gripper positi
 Each step draws a batch with ``numpy.random.default_rng([seed, step])`` — so resuming at step N draws exactly
 what an uninterrupted run would — augments points and targets together (translation, yaw), renders the
 policy views (scene mode) and trains heatmap cross-entropy + gripper cross-entropy with LAMB (warm-up,
-cosine). Held-out episodes (``val_episodes`` per task) give offline metrics: translation error of the
-predicted keyframe and gripper accuracy.
+cosine: mov3d.train.schedule). Held-out episodes (``val_episodes`` per task) give offline metrics: translation
+error of the predicted keyframe and gripper accuracy.
 
     RUN/policy.safetensors + policy.json   weights (encoder included); config, tasks, provenance and the
                                            demonstrations' seeds (mov3d.policy.io; nothing is pickled)
-    RUN/checkpoints/last.safetensors       + optimiser and step, for --resume
+    RUN/checkpoints/last.safetensors       + optimiser and step, for --resume (mov3d.train.checkpoint)
     RUN/tb/, RUN/metrics.json              losses, offline metrics, CPU seconds
 
 The encoder is finetuned jointly with the policy (``policy.encoder_mode = "finetune"``, the paper's recipe) at
@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,8 +35,12 @@ from mov3d.policy.lamb import Lamb
 from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatmap_targets, predict_point
 from mov3d.policy.views import augment, frames_to_cloud, render_policy_views
 from mov3d.store.atomic import atomic_write_bytes
+from mov3d.train.checkpoint import read_checkpoint, write_checkpoint
+from mov3d.train.schedule import lr_at
 
 log = logging.getLogger(__name__)
+
+CHECKPOINT_KIND = "mov3d-policy-checkpoint"
 
 
 @dataclass
@@ -91,12 +94,6 @@ def check_targets_in_bounds(by_task: dict[str, list], bounds, tol: float = 1e-3)
             raise Mov3dError(f"{task}: {int(out.sum())} of {len(pts)} keyframe targets lie outside the policy's bounds "
                              f"({box} m; targets span {span} m): the policy could never reach them. For RLBench "
                              f"demonstrations use --config finetune_rlbench (RVT's scene bounds), or set policy.bounds")
-
-
-def lr_at(step: int, total: int, warmup: int, base: float) -> float:
-    if step < warmup:
-        return base * (step + 1) / warmup
-    return 0.5 * base * (1 + math.cos(math.pi * min(1.0, (step - warmup) / max(1, total - warmup))))
 
 
 def make_batch(samples: list[Sample], idx, cfg: PolicyConfig, rng, aug: dict | None, blank: bool = False):
@@ -160,13 +157,21 @@ class FinetuneSummary:
     run_dir: str = ""
     failures: list = field(default_factory=list)  # demonstration episodes that did not read (RUN/failures.parquet)
 
-
-def policy_config(recipe: dict, tasks: list[str]) -> PolicyConfig:
-    p = recipe["policy"]
-    return PolicyConfig(views=tuple(p["views"]), img_size=p["img_size"], dim=p["dim"], heads=p["heads"],
-                        per_view_depth=p["per_view_depth"], joint_depth=p["joint_depth"], heatmap_size=p["heatmap_size"],
-                        tasks=tuple(tasks), use_depth=p["use_depth"], encoder_mode=p["encoder_mode"],
-                        bounds=tuple(p["bounds"]))
+    def lines(self) -> list[str]:
+        """What ``mov3d train finetune`` prints at the end."""
+        run, out = Path(self.run_dir), []
+        if self.failures:
+            f = self.failures[0]
+            out.append(f"{len(self.failures)} demonstration episode(s) skipped (rows in {run / 'failures.parquet'}), "
+                       f"e.g. {f['path']}: {f['error_type']}: {f['message']}")
+        if self.losses:
+            out.append(f"finetune: steps {self.start_step} -> {self.steps}; loss {self.losses[0][1]:.3f} -> "
+                       f"{self.losses[-1][1]:.3f}")
+        if self.offline:
+            o = self.offline
+            out.append(f"held-out demos: translation error {100 * o['translation_error_m']:.1f} cm, "
+                       f"gripper accuracy {100 * o['gripper_accuracy']:.0f}% ({o['samples']} keyframes)")
+        return out + [f"policy: {run / 'policy.safetensors'} (+ policy.json)"]
 
 
 def param_groups(model: MultiviewPolicy, lr: float, encoder_lr_mult: float) -> list[dict]:
@@ -185,7 +190,7 @@ def param_groups(model: MultiviewPolicy, lr: float, encoder_lr_mult: float) -> l
 def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resume: bool = False, progress=None,
                  max_steps: int | None = None) -> FinetuneSummary:
     from mov3d.demos.format import demo_seeds
-    from mov3d.policy.io import read_checkpoint, save_policy, write_checkpoint
+    from mov3d.policy.io import save_policy
 
     fc = recipe["finetune"]
     out = Path(out)
@@ -195,7 +200,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     if not train:
         raise Mov3dError("no training samples: every episode was held out (lower finetune.val_episodes)")
     demos_info = {"path": str(demos), "seeds": demo_seeds(Path(demos), tasks)}  # every episode, held-out ones too
-    cfg = policy_config(recipe, tasks)
+    cfg = PolicyConfig.from_recipe(recipe, tasks)
     enc, enc_info = build_encoder(encoder, recipe)
     torch.manual_seed(int(fc["seed"]))
     model = MultiviewPolicy(cfg, enc)
@@ -208,7 +213,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     warmup = int(fc["warmup_steps"])
     step = 0
     if resume:
-        step = int(read_checkpoint(out, model, opt)["step"])
+        step = int(read_checkpoint(out, model, opt, CHECKPOINT_KIND)["step"])
     out.mkdir(parents=True, exist_ok=True)
     from torch.utils.tensorboard import SummaryWriter
 
@@ -250,7 +255,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
             progress.update(1)
             progress.set_postfix_str(f"loss={lv:.3f}")
         if step % int(fc["ckpt_every"]) == 0 or step == stop:
-            write_checkpoint(out, model, opt, step)
+            write_checkpoint(out, model, opt, step, CHECKPOINT_KIND)
     summary.steps = step
     train_time = {"wall_s": round(time.perf_counter() - wall0, 1), "cpu_s": round(time.process_time() - cpu0, 1),
                   "steps": step - summary.start_step, "torch_threads": torch.get_num_threads()}

@@ -2,23 +2,27 @@
 
 A run directory holds::
 
-    RUN/run.json                 resolved recipe, package versions, git commit, world size
-    RUN/checkpoints/last.pt      model, optimiser, step (torch file, loaded with weights_only=True; atomic)
-    RUN/checkpoints/rank-R-step-N.pt  each rank's own masking generator, torch RNG and per-worker stream
-                                 positions at step N (written before last.pt names step N)
-    RUN/tb/                      TensorBoard scalars (every loss term, L_corr paper form ``train/corr_paper``,
-                                 ``train/curvature``, ``train/alpha``, entailment cone angles, each term's share
-                                 of the gradient on the encoder, lr, samples/s, validation terms and mean
-                                 hyperbolic norms of CLS vs patches per source)
-    RUN/recon/step-NNNNNNN.png   validation reconstructions: input | masked | intra | inter (anchor view)
-    RUN/encoder.safetensors      the encoder, + encoder.json (config, preprocessing, provenance)
+    RUN/run.json                        resolved recipe, package versions, git commit, world size
+    RUN/checkpoints/last.safetensors    model, optimiser, step, world size, recipe (mov3d.train.checkpoint:
+                                        tensors in safetensors, the rest JSON; atomic; nothing is pickled)
+    RUN/checkpoints/rank-R-step-N.json  each rank's own masking generator and torch RNG (their bytes) and
+                                        per-worker stream positions at step N (written before
+                                        last.safetensors names step N)
+    RUN/tb/                             TensorBoard scalars (every loss term, L_corr paper form
+                                        ``train/corr_paper``, ``train/curvature``, ``train/alpha``, entailment
+                                        cone angles, each term's share of the gradient on the encoder, lr,
+                                        samples/s, validation terms and mean hyperbolic norms of CLS vs patches
+                                        per source)
+    RUN/recon/step-NNNNNNN.png          validation reconstructions: input | masked | intra | inter (anchor view)
+    RUN/encoder.safetensors             the encoder, + encoder.json (config, preprocessing, provenance)
 
 Resume (``--resume``) restores the model and optimiser and, on every rank, that rank's own masking
 generator, torch RNG and, for the epoch in progress, how many samples each of its loader workers had taken
 from its shuffle buffer; the stream is replayed up to there, so N steps + resume + N steps equals 2N steps in
 one go (tested with 2 gloo ranks, past warm-up and across an epoch boundary). The learning-rate schedule's
 length always comes from the recipe (``pretrain.max_steps``, else ``epochs``); ``--max-steps`` only stops
-early, so a run stopped and resumed follows the same schedule.
+early, so a run stopped and resumed follows the same schedule (``mov3d.train.schedule``). A run that holds
+mov3d's old checkpoint (``checkpoints/last.pt``, a torch pickle) is refused: start it again with ``--rebuild``.
 
 DDP: run under ``torchrun --nproc-per-node N``; gloo on CPU, nccl on GPU. Every rank takes the same number of
 steps per epoch (``data.steps_per_epoch``, counted after the source filter), and a stream that runs dry early
@@ -33,7 +37,6 @@ from __future__ import annotations
 import datetime
 import json
 import logging
-import math
 import os
 import platform
 import subprocess
@@ -48,7 +51,9 @@ from mov3d.errors import Mov3dError
 from mov3d.models.geolink import LOSS_TERMS, GeoLink, GeoLinkConfig
 from mov3d.models.preprocess import denormalise, normalise
 from mov3d.store.atomic import atomic_write_bytes
+from mov3d.train.checkpoint import CHECKPOINT, read_checkpoint, write_checkpoint
 from mov3d.train.data import MultiviewStream, ShardList, expand_urls, steps_per_epoch
+from mov3d.train.schedule import lr_at
 
 log = logging.getLogger(__name__)
 
@@ -65,14 +70,6 @@ def param_groups(model: torch.nn.Module, weight_decay: float) -> list[dict]:
             continue
         (no_decay if p.ndim <= 1 or name.split(".")[-1] in no_decay_names else decay).append(p)
     return [{"params": decay, "weight_decay": weight_decay}, {"params": no_decay, "weight_decay": 0.0}]
-
-
-def lr_at(step: int, total: int, warmup: int, base: float, minimum: float) -> float:
-    """Linear warm-up to ``base`` over ``warmup`` steps, then half-cosine down to ``minimum`` at ``total``."""
-    if step < warmup:
-        return base * (step + 1) / warmup
-    t = (step - warmup) / max(1, total - warmup)
-    return minimum + (base - minimum) * 0.5 * (1.0 + math.cos(math.pi * min(1.0, t)))
 
 
 @dataclass
@@ -151,51 +148,46 @@ def make_loader(shards: ShardList, epoch: int, cfg: dict, dist: Dist, batch: int
 # ---------------------------------------------------------------------------------------------- checkpoints
 
 
-def _save_torch(path: Path, obj: dict) -> None:
-    import io
-
-    buf = io.BytesIO()
-    torch.save(obj, buf)
-    atomic_write_bytes(path, buf.getvalue())
-
-
-def _load_torch(path: Path, device) -> dict:
-    """A checkpoint written by this module: tensors, numbers, strings and containers only (weights_only)."""
-    return torch.load(path, map_location=device, weights_only=True)
+CHECKPOINT_KIND = "mov3d-geolink-checkpoint"
 
 
 def rank_state_path(ckpt_dir: Path, rank: int, step: int) -> Path:
-    return ckpt_dir / f"rank-{rank}-step-{step:07d}.pt"
+    return ckpt_dir / f"rank-{rank}-step-{step:07d}.json"
 
 
-def save_checkpoint(ckpt_dir: Path, model, opt, step: int, dist: "Dist", rank_state: dict, recipe: dict) -> None:
-    """Every rank writes its own state at ``step``; after a barrier rank 0 writes ``last.pt`` naming ``step`` and
-    removes the older rank states. A kill at any point leaves a ``last.pt`` whose rank states all exist."""
+def save_checkpoint(run: Path, model, opt, step: int, dist: "Dist", rank_state: dict, recipe: dict) -> None:
+    """Every rank writes its own state at ``step`` (JSON: ``rank_state``'s generator states as lists of bytes);
+    after a barrier rank 0 writes ``last.safetensors`` naming ``step`` and removes the older rank states. A kill
+    at any point leaves a ``last.safetensors`` whose rank states all exist."""
+    ckpt_dir = run / CHECKPOINT.parent
     ckpt_dir.mkdir(parents=True, exist_ok=True)
-    _save_torch(rank_state_path(ckpt_dir, dist.rank, step), {"step": step, "world": dist.world, **rank_state})
+    doc = {"step": step, "world": dist.world, "generator": rank_state["generator"].tolist(),
+           "torch_rng": rank_state["torch_rng"].tolist(), "consumed": rank_state["consumed"]}
+    atomic_write_bytes(rank_state_path(ckpt_dir, dist.rank, step), json.dumps(doc).encode())
     _barrier(dist)
     if dist.main:
-        _save_torch(ckpt_dir / "last.pt", {"model": model.state_dict(), "optimizer": opt.state_dict(), "step": step,
-                                           "world": dist.world, "recipe": recipe})
-        for old in ckpt_dir.glob("rank-*-step-*.pt"):
-            if not old.name.endswith(f"-step-{step:07d}.pt"):
+        write_checkpoint(run, model, opt, step, CHECKPOINT_KIND, {"world": dist.world, "recipe": recipe})
+        for old in ckpt_dir.glob("rank-*-step-*.json"):
+            if not old.name.endswith(f"-step-{step:07d}.json"):
                 old.unlink(missing_ok=True)
     _barrier(dist)
 
 
-def load_checkpoint(ckpt_dir: Path, model, opt, dist: "Dist", device) -> tuple[int, dict]:
-    """-> (step, this rank's state); refuses a checkpoint of another world size."""
-    st = _load_torch(ckpt_dir / "last.pt", device)
-    step = int(st["step"])
-    if int(st.get("world", 1)) != dist.world:
-        raise Mov3dError(f"--resume: the checkpoint was written by {st.get('world', 1)} rank(s), this run has "
+def load_checkpoint(run: Path, model, opt, dist: "Dist") -> tuple[int, dict]:
+    """-> (step, this rank's state: ``generator`` and ``torch_rng`` uint8 tensors, ``consumed`` {worker: n});
+    refuses a checkpoint of another world size."""
+    doc = read_checkpoint(run, model, opt, CHECKPOINT_KIND)
+    step = int(doc["step"])
+    if int(doc.get("world", 1)) != dist.world:
+        raise Mov3dError(f"--resume: the checkpoint was written by {doc.get('world', 1)} rank(s), this run has "
                          f"{dist.world}; resume with the same number of processes")
-    rank_file = rank_state_path(ckpt_dir, dist.rank, step)
+    rank_file = rank_state_path(run / CHECKPOINT.parent, dist.rank, step)
     if not rank_file.exists():
         raise Mov3dError(f"--resume: {rank_file} is missing (the checkpoint at step {step} is incomplete)")
-    model.load_state_dict(st["model"])
-    opt.load_state_dict(st["optimizer"])
-    return step, _load_torch(rank_file, "cpu")
+    mine = json.loads(rank_file.read_text())
+    return step, {"generator": torch.tensor(mine["generator"], dtype=torch.uint8),
+                  "torch_rng": torch.tensor(mine["torch_rng"], dtype=torch.uint8),
+                  "consumed": {int(k): int(v) for k, v in mine["consumed"].items()}}
 
 
 def _barrier(dist: "Dist") -> None:
@@ -232,6 +224,17 @@ class PretrainSummary:
     run_dir: str = ""
     encoder: str | None = None
     warnings: list = field(default_factory=list)  # what the trainer warned about (curvature at a bound, ...)
+
+    def lines(self) -> list[str]:
+        """What ``mov3d train pretrain`` prints at the end."""
+        run = Path(self.run_dir)
+        out = [f"pretrain: the run is complete ({self.steps} steps); nothing to do" if self.first_loss is None else
+               f"pretrain: steps {self.start_step} -> {self.steps}; loss {self.first_loss:.4f} -> {self.last_loss:.4f}; "
+               f"{self.samples_per_s:.1f} samples/s; {self.corrupt} corrupt samples skipped"]
+        if self.steps < self.schedule_steps:
+            out.append(f"pretrain: stopped at step {self.steps} of the schedule's {self.schedule_steps}; rerun to continue it")
+        out += [f"warning: {w}" for w in self.warnings]
+        return out + [f"run folder: {run}  (TensorBoard: tensorboard --logdir {run / 'tb'})", f"encoder: {self.encoder}"]
 
 
 #: alpha below this fraction of its initial value is reported as collapsing (a flat geometry)
@@ -310,14 +313,11 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
                             betas=tuple(cfg["betas"]))
     gen = torch.Generator().manual_seed(seed * 1000 + dist.rank)  # masking + anchors (CPU: same on any device)
     step, consumed = 0, {}
-    ckpt_dir = run / "checkpoints"
     if resume:
-        if not (ckpt_dir / "last.pt").exists():
-            raise Mov3dError(f"--resume: no checkpoint at {ckpt_dir / 'last.pt'}")
-        step, mine = load_checkpoint(ckpt_dir, model, opt, dist, device)
+        step, mine = load_checkpoint(run, model, opt, dist)
         gen.set_state(mine["generator"])
         torch.set_rng_state(mine["torch_rng"])
-        consumed = {int(k): v for k, v in mine["consumed"].items()}
+        consumed = mine["consumed"]
     ddp_model = model
     if dist.world > 1:
         ddp_model = torch.nn.parallel.DistributedDataParallel(
@@ -410,8 +410,15 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
                 t_log, n_log = time.perf_counter(), 0
             if dist.main and val is not None and (step % int(cfg["val_every"]) == 0 or step == stop):
                 validate(model, val, cfg, mcfg, device, writer, run, step)
+            # pretrain.encoder_every: an encoder snapshot (mov3d probe's curve), written before the checkpoint of the
+            # same step, so a run killed between the two redoes that step on resume and writes the snapshot again
+            if dist.main and int(cfg["encoder_every"]) > 0 and (step % int(cfg["encoder_every"]) == 0 or step == stop):
+                from mov3d.models.io import save_encoder
+
+                save_encoder(model, run / "encoders" / f"step-{step:07d}.safetensors",
+                             {"recipe": recipe, "git_commit": git_commit(), "trained_steps": step})
             if step % int(cfg["ckpt_every"]) == 0 or step == stop:
-                save_checkpoint(ckpt_dir, model, opt, step, dist,
+                save_checkpoint(run, model, opt, step, dist,
                                 {"generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
                                  "consumed": consumed if locate(step)[0] == epoch else {}}, recipe)
         del it, loader

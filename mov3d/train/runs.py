@@ -1,4 +1,8 @@
-"""Training run folders: which recipe a work directory trains with, and what a rerun does with its run.
+"""Training run folders: which recipe a work directory trains with, where its run goes, and what a rerun does.
+
+``resolve_pretrain`` / ``resolve_finetune`` turn the options of ``mov3d train pretrain`` / ``finetune`` into a
+run to make (the recipe, its inputs, the run folder ``WORK/runs/pretrain-<recipe>`` or
+``WORK/runs/finetune-<encoder kind>``, whether it resumes); the command then calls the trainer.
 
 ``RUN/params.json`` (mov3d.store.record) records the stage (``pretrain`` / ``finetune``), the recipe and the
 parameters a run was started with (its recipe sections, flattened, and its inputs). ``prepare_run`` decides:
@@ -16,10 +20,12 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 from mov3d.errors import Mov3dError
-from mov3d.store.record import RUN_RECORD, check_and_record, flatten, latest_run, read_record, work_recipe
+from mov3d.store.record import RUN_RECORD, check_and_record, flatten, read_record, work_recipe
+from mov3d.train.checkpoint import CHECKPOINT, OLD_CHECKPOINT
 
 _NEW_RUN = " (from step 0), or --out for a new run"
 SECTIONS = {"pretrain": ("model", "loss", "pretrain"), "finetune": ("policy", "finetune")}
@@ -46,13 +52,8 @@ def run_params(stage: str, recipe: dict, inputs: dict) -> dict:
     return params
 
 
-def _checkpoints(stage: str) -> tuple[Path, ...]:
-    """Where a run of ``stage`` keeps its last checkpoint (a finetune run: safetensors, or the older .pt)."""
-    if stage == "finetune":
-        from mov3d.policy.io import CHECKPOINT, OLD_CHECKPOINT
-
-        return (Path(CHECKPOINT), Path(OLD_CHECKPOINT))
-    return (Path("checkpoints") / "last.pt",)
+#: where a run (of either stage) keeps its last checkpoint: safetensors, or mov3d's older .pt (refused on resume)
+CHECKPOINTS = (CHECKPOINT, OLD_CHECKPOINT)
 
 
 def prepare_run(run: Path, stage: str, recipe: dict, inputs: dict, resume: bool = False,
@@ -61,7 +62,7 @@ def prepare_run(run: Path, stage: str, recipe: dict, inputs: dict, resume: bool 
     run = Path(run)
     rec_path = run / RUN_RECORD
     params = run_params(stage, recipe, inputs)
-    had_ckpt = any((run / c).exists() for c in _checkpoints(stage))
+    had_ckpt = any((run / c).exists() for c in CHECKPOINTS)
     if had_ckpt and not read_record(rec_path) and not (resume or rebuild):
         raise Mov3dError(f"{run} already holds a run: pass --resume to continue it, --rebuild to start it again, "
                          f"or --out for a new one")
@@ -78,6 +79,91 @@ def prepare_run(run: Path, stage: str, recipe: dict, inputs: dict, resume: bool 
     return had_ckpt and not rebuild
 
 
+@dataclass(frozen=True)
+class PretrainRun:
+    """What ``mov3d train pretrain`` runs: ``run_pretrain(shards, run, recipe, resume=resume, ...)``."""
+
+    recipe: dict
+    shards: str  # a folder written by ``mov3d render`` or a shard URL pattern
+    run: Path
+    resume: bool
+
+
+@dataclass(frozen=True)
+class FinetuneRun:
+    """What ``mov3d train finetune`` runs: ``run_finetune(demos, run, recipe, encoder, resume=resume, ...)``;
+    ``complete``: the run already wrote its policy after ``total_steps`` steps (nothing to do)."""
+
+    recipe: dict
+    demos: Path
+    run: Path
+    resume: bool
+    total_steps: int
+    complete: bool
+
+    def complete_lines(self) -> list[str]:
+        """What ``mov3d train finetune`` prints for a run that is already complete."""
+        return [f"finetune: the run is complete ({self.total_steps} steps); nothing to do",
+                f"policy: {self.run / 'policy.safetensors'} (+ policy.json)"]
+
+
+def pretrain_run_dir(work, recipe_name: str) -> Path:
+    """``WORK/runs/pretrain-<recipe>``: a recipe name or .toml path without its ``pretrain_`` prefix."""
+    return Path(work.root) / "runs" / f"pretrain-{Path(recipe_name).stem.removeprefix('pretrain_')}"
+
+
+def encoder_tag(encoder: str) -> str:
+    """The kind of a finetune's ``--encoder``: ``none``, ``scratch`` (also ``scratch:ENC``) or ``pretrained``."""
+    return encoder.split(":")[0] if encoder in ("none", "scratch") or encoder.startswith("scratch:") else "pretrained"
+
+
+def finetune_run_dir(work, encoder: str) -> Path:
+    """``WORK/runs/finetune-<encoder kind>`` (``encoder_tag``)."""
+    return Path(work.root) / "runs" / f"finetune-{encoder_tag(encoder)}"
+
+
+def resolve_pretrain(work, config: str | None, shards: str | None, out: Path | None, sets: list[str] | None,
+                     resume: bool = False, rebuild: bool = False) -> PretrainRun:
+    """The run of ``mov3d train pretrain``: the recipe (``config``, else the work directory's
+    ``build.pretrain_recipe``, else pretrain_geolink; ``--set`` overrides), the shards (``shards``, else
+    WORK/shards, which must exist), the run folder (``out``, else ``pretrain_run_dir``), and whether it
+    resumes (``prepare_run``: the run's parameters are checked and recorded here)."""
+    from mov3d.config import load_recipe
+
+    name = config or stage_recipe(work, "pretrain_recipe", "pretrain_geolink")
+    recipe = load_recipe(name, list(sets or []))
+    shard_spec = shards or str(work.shards)
+    if not shards and not work.shards.exists():
+        raise Mov3dError(f"no shards at {work.shards}: run `mov3d render` first, or pass --shards")
+    run = Path(out) if out else pretrain_run_dir(work, name)
+    inputs = {"shards": Path(shard_spec).resolve() if Path(shard_spec).is_dir() else shard_spec}
+    resume = prepare_run(run, "pretrain", recipe, inputs, resume=resume, rebuild=rebuild)
+    return PretrainRun(recipe, shard_spec, run, resume)
+
+
+def resolve_finetune(work, config: str | None, demos: Path | None, encoder: str, out: Path | None,
+                     sets: list[str] | None, resume: bool = False, rebuild: bool = False,
+                     max_steps: int | None = None) -> FinetuneRun:
+    """The run of ``mov3d train finetune``: the recipe (``config``, else the work directory's
+    ``build.finetune_recipe``, else finetune_metaworld; ``--set`` overrides), the demonstrations (``demos``, else
+    WORK/demos, which must exist), the run folder (``out``, else ``finetune_run_dir``), whether it resumes
+    (``prepare_run``) and whether it is already complete at ``min(finetune.steps, max_steps)`` steps."""
+    from mov3d.config import load_recipe
+
+    recipe = load_recipe(config or stage_recipe(work, "finetune_recipe", "finetune_metaworld"), list(sets or []))
+    if demos is None:
+        demos = Path(work.root) / "demos"
+        if not demos.is_dir():
+            raise Mov3dError(f"no demonstrations at {demos}: run `mov3d demos generate` (it writes there), "
+                             f"or pass --demos DIR")
+    tag = encoder_tag(encoder)
+    run = Path(out) if out else finetune_run_dir(work, encoder)
+    inputs = {"demos": Path(demos).resolve(), "encoder": Path(encoder).resolve() if tag == "pretrained" else encoder}
+    resume = prepare_run(run, "finetune", recipe, inputs, resume=resume, rebuild=rebuild)
+    total = min(int(recipe["finetune"]["steps"]), int(max_steps or recipe["finetune"]["steps"]))
+    return FinetuneRun(recipe, Path(demos), run, resume, total, resume and finetune_complete(run, total))
+
+
 def finetune_complete(run: Path, total_steps: int) -> bool:
     """Whether a finetune run already wrote its policy after ``total_steps`` steps."""
     from mov3d.policy.io import META
@@ -87,20 +173,3 @@ def finetune_complete(run: Path, total_steps: int) -> bool:
     except (FileNotFoundError, json.JSONDecodeError):
         return False
     return (Path(run) / META).exists() and int(steps) >= int(total_steps)
-
-
-def latest_finetune_run(work) -> Path | None:
-    """The newest finetune run (by its policy.json) under ``WORK/runs``."""
-    from mov3d.policy.io import META
-
-    return latest_run(Path(work.root) / "runs", "finetune", META)
-
-
-def run_tasks(run: Path) -> list[str]:
-    """The tasks a finetune run (its folder or its policy.pt) was trained on (its metrics.json), or ``[]``."""
-    run = Path(run)
-    run = run.parent if run.suffix == ".pt" else run
-    try:
-        return list(json.loads((run / "metrics.json").read_text()).get("tasks", []))
-    except (FileNotFoundError, NotADirectoryError, json.JSONDecodeError):
-        return []

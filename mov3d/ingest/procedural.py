@@ -1,6 +1,6 @@
 """The embedded demo: deterministic procedural data written in the real source formats.
 
-``write_demo_sources`` writes, under ``WORK/demo-sources/``:
+``write_procedural_sources`` writes, under ``WORK/demo-sources/``:
 
 - ``objaverse/``  ``n`` objects cycling through the formats and colour paths ingest supports: a GLB with a
   two-colour texture, a vertex-coloured binary PLY mesh, an OBJ + MTL (material colour), an STL (no colour),
@@ -11,7 +11,7 @@
   ``_vh_clean_2.ply`` meshes with a per-scan ``axisAlignment`` in ``sceneSSSS_RR.txt``.
 
 Everything is drawn from ``numpy.random.default_rng(seed)``, so the same ``n`` and ``seed`` give the
-same bytes; files are written only when their bytes change. ``ingest_demo`` then runs the real
+same bytes; files are written only when their bytes change. ``ingest_procedural`` then runs the real
 ingesters on those folders (marked ``synthetic``, licence CC0-1.0).
 """
 
@@ -26,9 +26,10 @@ from PIL import Image
 from plyfile import PlyData, PlyElement
 
 from mov3d.ingest.mesh import srgb_u8_to_linear
+from mov3d.progress import stage_of
 from mov3d.store.atomic import npz_bytes, replace_if_changed
 
-DEMO_LICENSE = "CC0-1.0"
+PROCEDURAL_LICENSE = "CC0-1.0"
 ROOM_CELL = 0.08  # longest mesh edge of a demo room (m): ~80K-150K vertices per scan, as ScanNet's _vh_clean_2 meshes
 PALETTE = np.array([
     [230, 57, 70], [241, 250, 238], [168, 218, 220], [69, 123, 157], [29, 53, 87], [244, 162, 97],
@@ -193,7 +194,7 @@ def _scan_bytes(room: trimesh.Trimesh, rng: np.random.Generator) -> tuple[bytes,
     return buf.getvalue(), txt.encode()
 
 
-def write_demo_sources(folder: Path, n: int = 8, seed: int = 0) -> dict[str, Path]:
+def write_procedural_sources(folder: Path, n: int = 8, seed: int = 0) -> dict[str, Path]:
     """Write the demo's source files under ``folder``; returns the root per source."""
     roots = {"objaverse": folder / "objaverse", "toscene": folder / "toscene", "scannet": folder / "scannet"}
     rng = np.random.default_rng([seed, 1])
@@ -217,18 +218,18 @@ def write_demo_sources(folder: Path, n: int = 8, seed: int = 0) -> dict[str, Pat
     return roots
 
 
-def ingest_demo(work, recipe: dict, n: int | None = None, seed: int | None = None, workers: int | None = None,
-                limit: int | None = None, progress_factory=None, executor=None) -> list:
-    """Write the demo sources (if changed) and ingest them with the real ingesters."""
+def ingest_procedural(work, recipe: dict, n: int | None = None, seed: int | None = None, workers: int | None = None,
+                limit: int | None = None, progress=None, executor=None) -> list:
+    """Write the demo sources (if changed) and ingest them with the real ingesters (``progress``: one
+    ``stage("ingest demo/<source>")`` per source)."""
     from mov3d.ingest.api import ingest
 
     n = int(recipe["demo"]["n"] if n is None else n)
     seed = int(recipe["demo"]["seed"] if seed is None else seed)
-    roots = write_demo_sources(work.demo_sources, n, seed)
+    roots = write_procedural_sources(work.procedural_sources, n, seed)
     summaries = []
     for source in ("objaverse", "toscene", "scannet"):
-        progress = progress_factory(source) if progress_factory else None
         summaries.append(ingest(source, work, recipe, root=roots[source], workers=workers, limit=limit,
-                                executor=executor, progress=progress,
-                                extra_params={"synthetic": True, "license": DEMO_LICENSE}))
+                                executor=executor, progress=stage_of(progress, f"ingest demo/{source}"),
+                                extra_params={"synthetic": True, "license": PROCEDURAL_LICENSE}))
     return summaries

@@ -1,0 +1,269 @@
+"""Per-episode outcomes: what an evaluation ran, what each policy achieved, on disk (results.json) and back.
+
+- ``TaskResult``: one policy's episodes of one task under one perturbation setting (1 / 0 per episode);
+- the policies: a fixed control (``FIXED_POLICIES``, ``open-loop:DEMOS``; ``is_control``) or a finetune run,
+  identified by ``policy_identity``: its label (the run folder's name), its condition (the encoder variant:
+  the name without its ``-s<seed>`` suffix, ``ft-geolink-s3`` -> ``ft-geolink``; a policy fed ``--blank``
+  images is a condition of its own), its training seed (the recipe's ``finetune.seed``) and the sha256 of the
+  weights evaluated;
+- ``EVAL/results.json`` (``write_results_json``): the episodes run (sim seed, first episode, episodes per task,
+  tasks) and every policy's per-episode outcomes, per perturbation setting;
+- reading eval outputs back (``read_evals``): conditions by name (``Condition``), each with its training
+  seeds' successes per task and its costs; outputs that ran other episodes are refused, so every number
+  compares policies on the same seeded layouts;
+- pairing: outcomes of the same episodes (``pair_by_episode``), the unit of a paired comparison; a
+  perturbation's outcomes with the clean ones of the same policy, task and episodes (``read_outcomes``,
+  ``clean_counterpart``, ``pair_with_clean``: an episode without its clean counterpart is an error).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from mov3d.errors import Mov3dError
+from mov3d.sim.perturb import CLEAN
+from mov3d.store.atomic import atomic_write_bytes
+
+RESULTS_KIND = "mov3d-eval"
+SEED_SUFFIX = re.compile(r"-s(\d+)$")  # a run folder <condition>-s<training seed>
+BLANK = " [blank]"  # the tag of a policy fed blank images, on its label and condition
+FIXED_POLICIES = ("expert", "keyframe-expert", "noop")  # controls that learn nothing (and `open-loop:DEMOS`)
+
+
+def is_control(spec: str) -> bool:
+    """A fixed control (no policy folder): the expert, the keyframe expert, the no-op or ``open-loop:DEMOS``."""
+    return spec in FIXED_POLICIES or spec.startswith("open-loop:")
+
+
+@dataclass
+class TaskResult:
+    task: str
+    policy: str
+    successes: int = 0
+    episodes: int = 0
+    outcomes: list = field(default_factory=list)  # 1 / 0 per episode, in episode order
+    perturbation: str = CLEAN  # the setting: none, a factor of mov3d.sim.perturb, or all
+    applicable: bool = True  # False: the factor has nothing to change in this task (reported as n/a)
+
+    @property
+    def rate(self) -> float:
+        return self.successes / self.episodes if self.episodes else 0.0
+
+
+def condition_of(label: str) -> str:
+    """The condition of a policy labelled ``<condition>-s<seed>`` (the whole label where there is no suffix)."""
+    return SEED_SUFFIX.sub("", label)
+
+
+def train_seed_of(label: str) -> str:
+    """The training seed of a policy labelled ``<condition>-s<seed>`` (the whole label where there is none)."""
+    m = SEED_SUFFIX.search(label)
+    return m.group(1) if m else label
+
+
+def policy_identity(spec: str, blank: bool) -> dict:
+    """label, condition, training seed and the weights' sha256 of an eval ``--policy`` entry (policy.json and a
+    hash of policy.safetensors: the weights themselves are loaded by the evaluation)."""
+    if is_control(spec):
+        name = spec.split(":")[0]
+        return {"label": name, "condition": name, "train_seed": None, "spec": spec, "blank": False}
+    from mov3d.policy.io import policy_paths
+    from mov3d.store.hashing import sha256_file
+
+    weights, meta_path = policy_paths(Path(spec))
+    meta = json.loads(meta_path.read_text())
+    name = meta_path.parent.name
+    seed = meta.get("recipe", {}).get("finetune", {}).get("seed")
+    tag = BLANK if blank else ""
+    return {"label": name + tag, "condition": condition_of(name) + tag,
+            "train_seed": None if seed is None else int(seed), "spec": spec, "blank": bool(blank),
+            "encoder": meta.get("encoder", {}),
+            "weights_sha256": sha256_file(weights)}  # which weights were evaluated, checkable against any copy
+
+
+def write_results_json(out: Path, identities: list[dict], results: list[list], seed: int, first_episode: int,
+                       episodes: int, tasks: list[str]) -> Path:
+    """``out/results.json``: the episodes run and every policy's per-episode outcomes (``mov3d results`` reads
+    it). A perturbation setting is a condition of its own: ``rvt [mo_color]``."""
+    doc = {"kind": RESULTS_KIND, "sim": "metaworld", "seed": int(seed), "first_episode": int(first_episode),
+           "episodes": int(episodes), "tasks": list(tasks), "policies": []}
+    for ident, res in zip(identities, results):
+        for setting in dict.fromkeys(getattr(r, "perturbation", CLEAN) for r in res):
+            rs = [r for r in res if getattr(r, "perturbation", CLEAN) == setting]
+            tag = "" if setting == CLEAN else f" [{setting}]"
+            doc["policies"].append({**ident, "label": ident["label"] + tag, "condition": ident["condition"] + tag,
+                                    "perturbation": setting,
+                                    "tasks": {r.task: {"successes": r.successes, "episodes": r.episodes,
+                                                       "outcomes": list(r.outcomes)}
+                                              for r in rs if getattr(r, "applicable", True)}})  # n/a tasks left out
+    path = Path(out) / "results.json"
+    atomic_write_bytes(path, (json.dumps(doc, indent=1, default=str) + "\n").encode())
+    return path
+
+
+@dataclass
+class Condition:
+    name: str
+    seeds: dict = field(default_factory=dict)  # train seed (or None) -> {task: (successes, episodes)}
+    finetune_cpu_s: dict = field(default_factory=dict)  # train seed -> CPU seconds of its finetune (RUN/metrics.json)
+    eval_s: list = field(default_factory=list)  # wall seconds per evaluated episode, one per eval output
+
+
+def finetune_cpu_seconds(run: Path) -> float | None:
+    """CPU seconds of a finetune's training loop, from ``RUN/metrics.json``: the last sitting's CPU seconds per
+    step times the run's steps (a resumed run records only its last sitting); None without the file."""
+    path = Path(run) / "metrics.json"
+    if not path.is_file():
+        return None
+    m = json.loads(path.read_text())
+    t = m.get("train_time_this_sitting") or {}
+    if not t.get("steps"):
+        return None
+    return float(t["cpu_s"]) / int(t["steps"]) * int(m["steps"])
+
+
+def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
+    """(the episodes every output ran, conditions by name); refuses outputs that ran other episodes."""
+    ref, conds, src = None, {}, {}
+    for f in folders:
+        path = Path(f) / "results.json" if Path(f).is_dir() else Path(f)
+        if not path.exists():
+            raise Mov3dError(f"{f}: no results.json (run `mov3d eval --out {f}` with this version of mov3d)")
+        doc = json.loads(path.read_text())
+        if doc.get("kind") != RESULTS_KIND:
+            raise Mov3dError(f"{path}: not a mov3d eval output")
+        key = {k: doc[k] for k in ("sim", "seed", "first_episode", "episodes", "tasks")}
+        if ref is None:
+            ref, ref_path = key, path
+        elif key != ref:
+            raise Mov3dError(f"{path} evaluated other episodes ({key}) than {ref_path} ({ref}): compare policies on "
+                             f"the same seeded episodes (same --seed, --first-episode, --episodes, --tasks)")
+        for p in doc["policies"]:
+            c = conds.setdefault(p["condition"], Condition(p["condition"]))
+            s = p["train_seed"]
+            if s in c.seeds:
+                raise Mov3dError(f"{p['condition']} training seed {s} appears twice ({src[(c.name, s)]} and {path})")
+            src[(c.name, s)] = path
+            c.seeds[s] = {t: (int(v["successes"]), int(v["episodes"])) for t, v in p["tasks"].items()}
+            if s is not None and not p.get("blank"):
+                cpu = finetune_cpu_seconds(Path(p["spec"])) if p.get("spec") else None
+                if cpu is not None:
+                    c.finetune_cpu_s[s] = cpu
+            if p.get("wall_s_per_episode") is not None:
+                c.eval_s.append(float(p["wall_s_per_episode"]))
+    if ref is None:
+        raise Mov3dError("no eval outputs given")
+    # learned conditions first (in the order given), then blank-image controls, then the fixed controls
+    rank = {n: (None in c.seeds) * 2 + n.endswith(BLANK) for n, c in conds.items()}
+    return ref, dict(sorted(conds.items(), key=lambda kv: rank[kv[0]]))
+
+
+def task_set(c: Condition) -> set:
+    """The tasks every training seed of ``c`` ran (a perturbation factor leaves out the tasks it cannot change)."""
+    return set.intersection(*(set(v) for v in c.seeds.values())) if c.seeds else set()
+
+
+def seed_average(per_task: dict, tasks: list[str]) -> float:
+    """A seed's success rate averaged over tasks, mean_t k_t / n_t (each task weighs the same; tasks it lacks
+    are left out)."""
+    return float(np.mean([per_task[t][0] / per_task[t][1] for t in tasks if t in per_task]))
+
+
+def pair_by_episode(a: list[int], b: list[int], first_a: int = 0,
+                    first_b: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two outcome lists on the episodes both ran: (episodes [m], a's outcomes [m], b's outcomes [m]).
+
+    ``a[i]`` is the outcome (1 / 0) of episode ``first_a + i`` (a ``TaskResult``'s or results.json's
+    ``outcomes``, in episode order from the evaluation's first episode); likewise ``b``. Episode e is the
+    same seeded layout for every policy and setting, so the pairs compare like with like: the same policy
+    clean and perturbed, or two policies on the same scenes."""
+    ea = np.arange(first_a, first_a + len(a))  # [len(a)] episode indices
+    eb = np.arange(first_b, first_b + len(b))
+    shared = np.intersect1d(ea, eb)  # [m], sorted
+    xa = np.asarray(a, np.int64)[shared - first_a]
+    xb = np.asarray(b, np.int64)[shared - first_b]
+    return shared, xa, xb
+
+
+# ------------------------------------------------------------------------------------------ same-episode pairs
+
+
+@dataclass
+class EpisodeOutcomes:
+    """One policy's outcomes on one task under one perturbation setting, as one results.json stores them:
+    ``outcomes[i]`` is episode ``first_episode + i`` of sim seed ``seed``."""
+
+    policy: str  # the policy's label without the setting's tag: ``rvt-s0`` (results.json: ``rvt-s0 [mo_color]``)
+    perturbation: str
+    task: str
+    seed: int
+    first_episode: int
+    outcomes: list
+    weights_sha256: str | None = None
+    spec: str | None = None  # the evaluated run folder (or control)
+    source: str = ""  # the results.json it came from
+
+    @property
+    def episodes(self) -> np.ndarray:
+        """[n] the episode indices of ``outcomes``."""
+        return np.arange(self.first_episode, self.first_episode + len(self.outcomes))
+
+
+def read_outcomes(paths: list[Path]) -> list[EpisodeOutcomes]:
+    """Every (policy, setting, task) outcome list of the given results.json files, in file order. The same
+    (policy, setting, task) twice is an error (an output passed twice, or two evaluations of one policy)."""
+    out, seen = [], {}
+    for path in map(Path, paths):
+        doc = json.loads(path.read_text())
+        if doc.get("kind") != RESULTS_KIND:
+            raise Mov3dError(f"{path}: not a mov3d eval output (results.json of `mov3d eval`)")
+        for p in doc["policies"]:
+            setting = p.get("perturbation", CLEAN)
+            tag = "" if setting == CLEAN else f" [{setting}]"
+            label = p["label"].removesuffix(tag)
+            for task, v in p["tasks"].items():
+                key = (label, setting, task)
+                if key in seen:
+                    raise Mov3dError(f"{label} {setting} {task} appears twice ({seen[key]} and {path})")
+                seen[key] = path
+                out.append(EpisodeOutcomes(label, setting, task, int(doc["seed"]), int(doc["first_episode"]),
+                                           [int(x) for x in v["outcomes"]], p.get("weights_sha256"), p.get("spec"),
+                                           str(path)))
+    return out
+
+
+def clean_counterpart(pert: EpisodeOutcomes, records: list[EpisodeOutcomes]) -> EpisodeOutcomes:
+    """The clean (``none``) outcomes of ``pert``'s policy and task among ``records``; an error without one."""
+    got = [r for r in records if r.perturbation == CLEAN and r.policy == pert.policy and r.task == pert.task]
+    if not got:
+        raise Mov3dError(f"{pert.policy} {pert.task} under {pert.perturbation} ({pert.source}) has no clean "
+                         f"evaluation among the inputs: add the policy's clean `mov3d eval` output (the same "
+                         f"--seed, covering episodes {pert.first_episode}..{pert.first_episode + len(pert.outcomes) - 1})")
+    return got[0]  # read_outcomes refuses duplicates
+
+
+def pair_with_clean(pert: EpisodeOutcomes, clean: EpisodeOutcomes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(episodes [m], perturbed outcomes [m], clean outcomes [m]) of every episode ``pert`` ran, each paired
+    with the clean outcome of the same episode: same policy (label, and weights where both record them),
+    task, sim seed and episode index e. A perturbation episode without that clean counterpart is an error:
+    a drop is never taken against other episodes."""
+    where = f"{pert.policy} {pert.task} under {pert.perturbation} ({pert.source}) against {clean.source}"
+    if clean.perturbation != CLEAN:
+        raise Mov3dError(f"{where}: the counterpart is not a clean evaluation ({clean.perturbation})")
+    if (pert.policy, pert.task) != (clean.policy, clean.task):
+        raise Mov3dError(f"{where}: another policy or task ({clean.policy} {clean.task})")
+    if pert.weights_sha256 and clean.weights_sha256 and pert.weights_sha256 != clean.weights_sha256:
+        raise Mov3dError(f"{where}: other weights (sha256 {pert.weights_sha256[:12]}… vs {clean.weights_sha256[:12]}…)")
+    if pert.seed != clean.seed:
+        raise Mov3dError(f"{where}: other episodes (--seed {pert.seed} vs {clean.seed})")
+    ep, a, b = pair_by_episode(pert.outcomes, clean.outcomes, pert.first_episode, clean.first_episode)
+    if len(ep) != len(pert.outcomes):
+        lost = sorted(set(pert.episodes.tolist()) - set(ep.tolist()))
+        raise Mov3dError(f"{where}: episodes {lost[0]}..{lost[-1]} have no clean counterpart (clean episodes "
+                         f"{clean.first_episode}..{clean.first_episode + len(clean.outcomes) - 1})")
+    return ep, a, b

@@ -1,0 +1,112 @@
+"""The statistics of success rates: pure functions of numbers (numpy / scipy), no files, no tables.
+
+- ``wilson``: the 95 % Wilson score interval of one success rate k / n (episode noise);
+- ``paired``: the paired comparison of per-seed values a_s, b_s (mean difference, t-interval, paired t-test);
+- ``t_power``, ``mdd``, ``seeds_needed``: the power of that paired t-test, the smallest true difference it
+  detects with 80 % power (minimal detectable difference), and the seeds a given difference would need.
+
+Every table of ``mov3d.sim.tables`` computes its intervals and tests here.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate p = k / n:
+
+        centre = (p + z^2 / 2n) / (1 + z^2 / n),
+        half   = z sqrt(p (1 - p) / n + z^2 / 4n^2) / (1 + z^2 / n),
+
+    clipped to [0, 1]; (0, 1) for n = 0."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def paired(a: np.ndarray, b: np.ndarray, alpha: float = 0.05, power: float = 0.8) -> dict:
+    """Paired comparison of per-seed values a_s, b_s (same seeds, in order; [n] each): d_s = a_s - b_s,
+    its mean, SD, the t-interval mean ± t(1 - alpha/2, n - 1) SD / sqrt(n), p of the two-sided paired t-test
+    (``scipy.stats.ttest_rel``), the minimal detectable difference at ``power`` (``mdd``) and the seeds the
+    observed difference would need (``seeds_needed``). Every d_s equal (coarse 25-episode rates): SD 0, no
+    t-test (p = 1 for d = 0, else NaN)."""
+    from scipy import stats
+
+    d = np.asarray(a, np.float64) - np.asarray(b, np.float64)  # [n]
+    n = len(d)
+    mean, sd = float(d.mean()), float(d.std(ddof=1))
+    tcrit = float(stats.t.ppf(1 - alpha / 2, n - 1))
+    half = tcrit * sd / math.sqrt(n)
+    if sd > 1e-9:
+        p = float(stats.ttest_rel(a, b).pvalue)
+    else:  # every seed differs by the same amount (25-episode rates are coarse): the t-test is undefined
+        sd, half = 0.0, 0.0
+        p = 1.0 if abs(mean) < 1e-9 else float("nan")
+    return {"n": n, "mean": mean, "sd": sd, "ci_low": mean - half, "ci_high": mean + half, "p": p,
+            "mdd": mdd(sd, n, alpha, power), "seeds_needed": seeds_needed(abs(mean), sd, alpha, power)}
+
+
+def t_power(delta: float, sd: float, n: int, alpha: float = 0.05) -> float:
+    """Power of a two-sided one-sample (paired) t-test with n pairs when the true mean difference is delta:
+    T = (Z + nc) / sqrt(V / df), Z ~ N(0, 1), V ~ chi2(df), df = n - 1, nc = delta sqrt(n) / sd, so
+    P(|T| > t_crit) = E_V[Phi(nc - t_crit sqrt(V/df)) + Phi(-nc - t_crit sqrt(V/df))], integrated over V
+    (scipy's noncentral t returns NaN at some df / nc, e.g. df = 1)."""
+    from scipy import integrate, stats
+    from scipy.special import ndtr
+
+    if sd <= 0:
+        return 1.0 if delta != 0 else alpha
+    df, nc = n - 1, delta * math.sqrt(n) / sd
+    tcrit = stats.t.ppf(1 - alpha / 2, df)
+    log_norm = -(df / 2) * math.log(2.0) - math.lgamma(df / 2)  # chi2(df) density, in closed form: scipy.stats'
+    # per-call overhead made each integral ~100x slower
+
+    def f(v: float) -> float:
+        s = tcrit * math.sqrt(v / df)
+        chi2_pdf = math.exp(log_norm + (df / 2 - 1) * math.log(v) - v / 2)
+        return (ndtr(nc - s) + ndtr(-nc - s)) * chi2_pdf
+
+    lo, hi = stats.chi2.ppf([1e-12, 1 - 1e-12], df)
+    return float(min(1.0, integrate.quad(f, lo, hi, limit=200, points=[float(df)])[0]))
+
+
+def mdd(sd: float, n: int, alpha: float = 0.05, power: float = 0.8) -> float:
+    """The minimal detectable difference: the smallest true mean difference delta a two-sided paired t-test
+    with n pairs and SD ``sd`` detects with ``power`` (solves t_power(delta) = power by bracketing and Brent's
+    method); NaN for n < 2, 0 for sd = 0."""
+    from scipy.optimize import brentq
+
+    if n < 2 or not np.isfinite(sd):
+        return float("nan")
+    if sd == 0:
+        return 0.0
+    hi = sd
+    while t_power(hi, sd, n, alpha) < power:
+        hi *= 2
+    return float(brentq(lambda x: t_power(x, sd, n, alpha) - power, 0.0, hi, xtol=1e-10))
+
+
+def seeds_needed(delta: float, sd: float, alpha: float = 0.05, power: float = 0.8, most: int = 10_000) -> int | None:
+    """The fewest paired seeds that detect a true difference ``delta`` with ``power`` (None if > ``most``).
+
+    Power grows with n (nc = delta sqrt(n) / sd grows, t_crit shrinks), so the answer is found by doubling and
+    bisection: O(log n) power integrals rather than one per n (a linear scan took minutes for small deltas)."""
+    if delta <= 0:
+        return None
+    detects = lambda n: t_power(delta, sd, n, alpha) >= power  # noqa: E731
+    lo, hi = 1, 2  # invariant: lo does not detect (a test needs n >= 2), hi is the candidate
+    while not detects(hi):
+        if hi >= most:
+            return None
+        lo, hi = hi, min(2 * hi, most)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if detects(mid) else (mid, hi)
+    return hi
