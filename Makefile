@@ -185,6 +185,12 @@ EXP_HELDOUT_RUNS  ?= $(EXP)/runs
 $(EXP)/eval-heldout/%/results.json: | install $(EXP_HELDOUT_RUNS)/%/metrics.json
 	$(call exp_eval,$(EXP_TASKS),$(EXP_EPISODES)) --first-episode $(EXP_HELDOUT_FIRST) \
 	    --policy $(EXP_HELDOUT_RUNS)/$* --out $(EXP)/eval-heldout/$*
+# Which retrained policies reproduce their committed episodes 0..24 exactly (EXP/retrain/reproduce.md), over the
+# reproduction evaluations written so far.
+.PHONY: exp-reproduce
+exp-reproduce: | install
+	$(BIN)/mov3d results $(dir $(wildcard $(EXP)/retrain/eval/*/results.json)) --out $(EXP)/retrain \
+	    --reproduces $(EXP)/eval
 exp-heldout: $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)/results.json) | install
 	$(BIN)/mov3d results $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)) --out $(EXP)/results-heldout
 

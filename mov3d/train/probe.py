@@ -547,7 +547,7 @@ def probe_png(rows: list[ProbeRow]) -> bytes:
     enc = list(dict.fromkeys(r.encoder for r in rows))
     means = {(r.encoder, r.quantity): r.r2 for r in rows if r.coord == "mean"}
     curves = curve_points(rows)
-    fig, axes = plt.subplots(1, 2 if curves else 1, figsize=(12 if curves else 7, 4), squeeze=False)
+    fig, axes = plt.subplots(1, 2 if curves else 1, figsize=(12 if curves else 7, 5), squeeze=False)
     ax = axes[0, 0]
     w = 0.8 / len(enc)
     for i, e in enumerate(enc):
@@ -558,7 +558,7 @@ def probe_png(rows: list[ProbeRow]) -> bytes:
     ax.set_ylim(max(-1.0, min(0.0, min(np.nan_to_num(list(means.values()))))) - 0.05, 1.05)  # below -1: cut off
     ax.axhline(0, color="k", lw=0.5)
     ax.set_title("linear probe: position read from frozen features")
-    ax.legend(fontsize=7, ncol=2 if len(enc) > 6 else 1)
+    ax.legend(fontsize=7, ncol=2 if len(enc) > 6 else 1, loc="upper center", bbox_to_anchor=(0.5, -0.1))
     if curves:
         ax = axes[0, 1]
         for fam, by_q in curves.items():
