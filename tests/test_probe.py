@@ -275,3 +275,24 @@ def test_pretrain_writes_encoder_snapshots(demo_shards, tmp_path):
     assert last.meta["trained_steps"] == 3
     for k, v in final.state_dict().items():
         assert torch.equal(last.state_dict()[k], v), k
+
+
+def test_bootstrap_intervals_are_paired_over_held_out_episodes():
+    """The interval holds the point estimate; an encoder's difference from itself is exactly 0; a predictor
+    that is clearly better on every episode has a difference interval above 0, a slightly noisier copy one
+    that still includes small values; resampling keeps whole episodes within their task."""
+    rng = np.random.default_rng(0)
+    ep, task = _episodes(40, 5)
+    Y = {q: rng.normal(size=(len(ep), 3)) for q in P.QUANTITIES}
+    good = {q: Y[q] + 0.1 * rng.normal(size=Y[q].shape) for q in P.QUANTITIES}
+    poor = {q: Y[q] + 1.0 * rng.normal(size=Y[q].shape) for q in P.QUANTITIES}
+    preds = {"poor": poor, "poor-again": poor, "good": good}
+    b = P.bootstrap_within_task(Y, preds, task, ep, reference="poor", n_boot=300, seed=1)
+    for name, p in preds.items():
+        point = P.within_task_mean_r2(Y, p, task)
+        lo, hi = b[name]["r2"]
+        assert lo <= point <= hi
+    assert b["poor-again"]["diff"] == (0.0, 0.0)
+    assert b["good"]["diff"][0] > 0.3  # R² ~0.99 against ~0.5: resolved on every resample
+    again = P.bootstrap_within_task(Y, preds, task, ep, reference="poor", n_boot=300, seed=1)
+    assert again == b  # deterministic

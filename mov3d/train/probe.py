@@ -396,10 +396,11 @@ class ProbeRow:
 
 def probe_features(name: str, X: np.ndarray, targets: dict[str, np.ndarray], episode: np.ndarray,
                    task: np.ndarray, test: np.ndarray, lambdas, cv_folds: int, seed: int,
-                   min_std: float = MIN_STD_M) -> list[ProbeRow]:
+                   min_std: float = MIN_STD_M, predictions: dict | None = None) -> list[ProbeRow]:
     """Steps 4-5 for one encoder's features X [N, F]: per quantity, lam by CV on the training episodes, the
     ridge fitted on all of them, R^2 on the held-out episodes (per coordinate and their mean; coordinates with
-    a spread below ``min_std`` metres are not scored)."""
+    a spread below ``min_std`` metres are not scored). ``predictions``, when given, receives each quantity's
+    held-out predictions [n_test, 3] (for ``bootstrap_within_task``)."""
     tr = ~test
     n_tr_eps, n_te_eps = len(np.unique(episode[tr])), len(np.unique(episode[test]))
     rows = []
@@ -407,6 +408,8 @@ def probe_features(name: str, X: np.ndarray, targets: dict[str, np.ndarray], epi
         Y = targets[q]
         lam, cv_best, _ = select_lambda(X[tr], Y[tr], episode[tr], lambdas, cv_folds, seed, min_std)
         pred = fit_ridge(X[tr], Y[tr], lam).predict(X[test])
+        if predictions is not None:
+            predictions[q] = pred
         r2 = r2_score(Y[test], pred, min_std=min_std)
         r2w = r2_score(Y[test], pred, task[test], min_std=min_std)
         common = dict(lam=lam, cv_r2=cv_best, n_train=int(tr.sum()), n_test=int(test.sum()),
@@ -415,6 +418,38 @@ def probe_features(name: str, X: np.ndarray, targets: dict[str, np.ndarray], epi
         for c, a, b in zip(COORDS, r2, r2w):
             rows.append(ProbeRow(name, q, c, float(a), float(b), **common))
     return rows
+
+
+def within_task_mean_r2(targets: dict[str, np.ndarray], preds: dict[str, np.ndarray], task: np.ndarray,
+                        min_std: float = MIN_STD_M) -> float:
+    """The tables' "mean" column, within task: the mean over quantities of the mean over scored coordinates."""
+    return nanmean([nanmean(r2_score(targets[q], preds[q], task, min_std=min_std)) for q in QUANTITIES])
+
+
+def bootstrap_within_task(targets: dict[str, np.ndarray], preds: dict[str, dict[str, np.ndarray]], task: np.ndarray,
+                          episode: np.ndarray, reference: str, n_boot: int = 1000, seed: int = 0,
+                          min_std: float = MIN_STD_M) -> dict[str, dict[str, tuple[float, float]]]:
+    """95 % percentile intervals of each encoder's within-task mean R^2, and of its difference from
+    ``reference``'s, over ``n_boot`` resamples of the held-out episodes (with replacement, within each task, all
+    of an episode's frames together). Every encoder is scored on the same resamples, so a difference's interval
+    is paired: it carries the episodes' sampling noise once, not twice.
+
+    targets[q] [n, 3] and preds[encoder][q] [n, 3] are the held-out frames; task, episode [n]. Returns
+    {encoder: {"r2": (lo, hi), "diff": (lo, hi)}}."""
+    rng = np.random.default_rng([int(seed), 0x7072])  # "pr": its own stream, apart from the split's
+    by_task = {t: np.unique(episode[task == t]) for t in np.unique(task)}
+    rows = {e: np.flatnonzero(episode == e) for e in np.unique(episode)}  # episode -> its frames
+    draws = {name: [] for name in preds}
+    for _ in range(n_boot):
+        idx = np.concatenate([rows[e] for t, eps in by_task.items() for e in rng.choice(eps, len(eps))])
+        y = {q: targets[q][idx] for q in QUANTITIES}
+        for name, p in preds.items():
+            draws[name].append(within_task_mean_r2(y, {q: p[q][idx] for q in QUANTITIES}, task[idx], min_std))
+    out = {}
+    for name, d in draws.items():
+        d, ref = np.asarray(d), np.asarray(draws[reference])
+        out[name] = {"r2": tuple(np.nanpercentile(d, [2.5, 97.5])), "diff": tuple(np.nanpercentile(d - ref, [2.5, 97.5]))}
+    return out
 
 
 @dataclass
@@ -465,12 +500,18 @@ def run_probe(encoders: dict[str, str], out: Path, tasks: list[str] | None = Non
         progress.set_total(len(tasks) * episodes * k)
     data = collect_scenes(tasks, episodes, k, seed, loaded, bounds, views, size, progress)
     test = split_episodes(data.episode, data.task, n_test, seed)
-    rows = []
+    rows, preds = [], {}
     for name in encoders:
+        preds[name] = {}
         rows += probe_features(name, data.features[name], data.targets, data.episode, data.task, test, lambdas,
-                               cv_folds, seed)
+                               cv_folds, seed, predictions=preds[name])
     n = len(data.episode)
-    meta = {"tasks": tasks, "seed": seed, "frames_per_episode": k, "cv_folds": cv_folds, "lambdas": lambdas}
+    reference = next(iter(encoders))
+    held = {q: data.targets[q][test] for q in QUANTITIES}
+    boot = bootstrap_within_task(held, preds, data.task[test], data.episode[test], reference, seed=seed)
+    point = {name: within_task_mean_r2(held, preds[name], data.task[test]) for name in encoders}
+    meta = {"tasks": tasks, "seed": seed, "frames_per_episode": k, "cv_folds": cv_folds, "lambdas": lambdas,
+            "bootstrap": {"reference": reference, "n": 1000, "point": point, "intervals": boot}}
     paths = write_probe(rows, Path(out), meta)
     return ProbeResult(rows, paths["md"].read_text(), paths, tasks, data.seconds_render / max(n, 1),
                        {m: s / max(n, 1) for m, s in data.seconds_encode.items()})
@@ -519,6 +560,20 @@ def probe_markdown(rows: list[ProbeRow], meta: dict) -> str:
 
     table("R², tasks pooled", "r2")
     table("R² within task (SS_tot around each task's held-out mean)", "r2_within_task")
+    b = meta.get("bootstrap")
+    if b:
+        ref = b["reference"]
+        lines.extend([f"**Within-task mean R² with 95 % bootstrap intervals** ({b['n']} resamples of the held-out "
+                      f"episodes within each task; the difference from {ref} on the same resamples, so it is paired: an "
+                      f"interval that excludes 0 is a difference the held-out episodes resolve)", "",
+                      f"| encoder | mean R² within task [95 %] | − {ref} [95 %] |", "|---|---|---|"])
+        for e in enc:
+            lo, hi = b["intervals"][e]["r2"]
+            dlo, dhi = b["intervals"][e]["diff"]
+            d = b["point"][e] - b["point"][ref]
+            diff = "–" if e == ref else f"{d:+.2f} [{dlo:+.2f}, {dhi:+.2f}]"
+            lines.append(f"| {e} | {b['point'][e]:.2f} [{lo:.2f}, {hi:.2f}] | {diff} |")
+        lines.append("")
     if any(not (math.isfinite(r.r2) and math.isfinite(r.r2_within_task)) for r in rows):
         lines.extend([f"A coordinate whose spread among the held-out frames is below {MIN_STD_M * 1000:g} mm (a button's "
                       f"height; within a task, whatever the task fixes) is not scored and is left out of its quantity's "
