@@ -319,9 +319,7 @@ def eval_table_cmd(
     from mov3d.sim.tables import eval_table
 
     table = eval_table(results, out, pixels=pixels)
-    console.print(table)
-    if out is not None:
-        console.print(f"table: {out}")
+    term.show([table] + ([f"table: {out}"] if out is not None else []))
 
 
 @cli.command("results")
@@ -336,8 +334,7 @@ def results_cmd(
     from mov3d.sim.tables import write_results
 
     md, conds = write_results(evals, out, reproduces)
-    console.print(md.read_text(), markup=False, highlight=False)
-    console.print(f"{len(conds)} conditions; tables: {md}, {out / 'results.csv'}, {out / 'paired.csv'}")
+    term.show([md.read_text(), f"{len(conds)} conditions; tables: {md}, {out / 'results.csv'}, {out / 'paired.csv'}"])
 
 
 # ------------------------------------------------------------------------------------------ stats

@@ -84,3 +84,9 @@ def test_no_private_name_is_imported_across_modules():
     bad = [f"{m}: from {t} import {name}" for m, ts in _imports(_modules()).items() for t, name in ts
            if name and name.startswith("_") and not name.startswith("__") and t != m]
     assert bad == []
+
+
+def test_the_cli_stays_thin():
+    """mov3d/cli.py holds the commands only (issue 22: at most 450 lines); the shared frame is mov3d.terminal."""
+    lines = (ROOT / "cli.py").read_text().splitlines()
+    assert len(lines) <= 450, len(lines)
