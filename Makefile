@@ -17,7 +17,7 @@ $(BIN)/.mov3d-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	# the CPU build, from the local wheel: a bare `torch` would pull a multi-GB CUDA build
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[test,ray]'
+	$(BIN)/python -m pip install --quiet -e '.[test,ray,robot]'
 	touch $@
 
 install: system $(BIN)/.mov3d-installed
@@ -259,3 +259,57 @@ exp-probe-curve: | install $(EXP)/runs/pt-geolink-curve/encoder.safetensors
 	    --encoder geolink@0=scratch:$(EXP)/runs/pt-geolink-curve/encoder.safetensors \
 	    $$(for f in $(EXP)/runs/pt-geolink-curve/encoders/step-*.safetensors; do \
 	        s=$${f##*step-}; echo "--encoder geolink@$$(expr $${s%.safetensors} + 0)=$$f"; done)
+
+# ---------------------------------------------------------------------------------------------------------
+# The paper's real-robot protocol at CPU scale, through the robot path (docs/robot.md; docs/results.md "Real-robot
+# protocol"): two Meta-World tasks standing for the paper's two (a pick-and-place; a high-precision insertion),
+# EXPR_DEMOS demonstrations each written as the bags a robot records (one exocentric camera, EXPR_CAMERA) and
+# imported with `mov3d demos import`, keyframes by the via rule (peg-insert-side's keyframes are not replayable
+# without it: EXPR/keyframe-rules); `finetune_real` (LAMB 2e-3, batch 16, 50 % warm-up as the paper's 2K of 4K) at
+# EXPR_STEPS steps, RVT alone vs GeoLink (the policy experiment's pt-geolink encoder), EXPR_SEEDS training seeds;
+# each policy evaluated through `act` on that camera (`mov3d eval --camera`), clean and under light colour, MO
+# texture, distractor and all three, on the same EXPR_EPISODES episodes per task; the replay of the keyframes
+# (keyframe-expert:via) and the expert under the same settings. `OMP_NUM_THREADS=1 make -j2 exp-robot`.
+# Pilot rule: a task whose clean RVT-alone rate (seed 0) is 0 % or 100 % resolves nothing: `make exp-robot-pilot`
+# first, then raise EXPR_STEPS or take the nearest learnable task of the same kind.
+EXPR          ?= experiments/robot
+EXPR_TASKS    ?= pick-place-v3,peg-insert-side-v3
+EXPR_DEMOS    ?= 50
+EXPR_CAMERA   ?= corner
+EXPR_SEEDS    ?= 0 1 2
+EXPR_STEPS    ?= 500
+EXPR_EPISODES ?= 25
+EXPR_BOUNDS   ?= [-0.55,0.25,-0.05,0.55,1.05,0.55]
+EXPR_SETTINGS  = none,light_color,mo_texture,distractor,light_color+mo_texture+distractor
+EXPR_CONDS     = rvt geolink
+exp_robot_encoder_rvt     = none
+exp_robot_encoder_geolink = $(EXP)/runs/pt-geolink/encoder.safetensors
+EXPR_RUNS      = $(foreach s,$(EXPR_SEEDS),$(foreach c,$(EXPR_CONDS),$(c)-s$(s)))
+exp_robot_eval = $(BIN)/mov3d eval --sim metaworld --tasks $(EXPR_TASKS) --episodes $(EXPR_EPISODES) --seed 0 \
+                 --no-baselines --perturb $(EXPR_SETTINGS)
+.PRECIOUS: $(EXPR)/runs/%/metrics.json $(EXPR)/eval/%/results.json
+.PHONY: exp-robot exp-robot-pilot
+
+$(EXPR)/bags/.done: | install  # native episodes (kept for the keyframe check) + the bags a robot would record
+	$(BIN)/mov3d demos generate --sim metaworld --tasks $(EXPR_TASKS) --episodes $(EXPR_DEMOS) --seed 0 \
+	    --keyframes via --out $(EXPR)/native --as-bags $(EXPR)/bags --bag-camera $(EXPR_CAMERA)
+	touch $@
+$(EXPR)/demos/.done: $(EXPR)/bags/.done | install  # the robot path: bags -> episodes, each task's own folder
+	for t in $(subst $(comma), ,$(EXPR_TASKS)); do \
+	    $(BIN)/mov3d demos import $(EXPR)/bags/$$t/episode* --out $(EXPR)/demos --task $$t --keyframes via || exit 1; done
+	$(BIN)/mov3d demos info $(EXPR)/demos
+	touch $@
+$(EXPR)/runs/%/metrics.json: | install $(EXPR)/demos/.done $(EXP)/runs/pt-geolink/encoder.safetensors
+	$(BIN)/mov3d train finetune --config finetune_real --demos $(EXPR)/demos --out $(EXPR)/runs/$* \
+	    --encoder $(exp_robot_encoder_$(firstword $(subst -s, ,$*))) --set finetune.seed=$(lastword $(subst -s, ,$*)) \
+	    --set finetune.steps=$(EXPR_STEPS) --set finetune.warmup_steps=$$(( $(EXPR_STEPS) / 2 )) \
+	    --set 'policy.bounds=$(EXPR_BOUNDS)' $(call exp_resume,$(EXPR)/runs/$*)
+$(EXPR)/eval/%/results.json: | install $(EXPR)/runs/%/metrics.json
+	$(exp_robot_eval) --camera $(EXPR_CAMERA) --policy $(EXPR)/runs/$* --out $(EXPR)/eval/$*
+$(EXPR)/eval/controls/results.json: | install
+	$(exp_robot_eval) --policy keyframe-expert:via,expert --out $(EXPR)/eval/controls
+exp-robot-pilot: $(EXPR)/eval/rvt-s0/results.json | install
+	cat $(EXPR)/eval/rvt-s0/results.md
+exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval/controls/results.json | install
+	$(BIN)/mov3d eval-table $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) --out $(EXPR)/table.md
+	$(BIN)/mov3d results $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) $(EXPR)/eval/controls --out $(EXPR)/results

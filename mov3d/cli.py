@@ -238,13 +238,17 @@ def demos_generate(
     tasks: Annotated[Optional[str], typer.Option("--tasks", help="Comma-separated Meta-World tasks [default: reach-v3,button-press-v3,drawer-open-v3,pick-place-v3].", show_default=False)] = None,
     episodes: Annotated[Optional[int], typer.Option("--episodes", min=1, help="Successful episodes per task [default: 10].", show_default=False)] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Seed of the episode sequence [default: 0].", show_default=False)] = None,
+    as_bags: Annotated[Optional[Path], typer.Option("--as-bags", help="Also write every episode as a ROS 2 MCAP bag, as a robot records it (30 Hz camera on realsense2_camera's topics, /tf_static, /tf, /joint_states), in AS_BAGS/<task>/episode<N>.", show_default=False)] = None,
+    bag_camera: Annotated[Optional[str], typer.Option("--bag-camera", help="The Meta-World camera the bags record [default: corner].", show_default=False)] = None,
+    keyframes: term.KeyframesOpt = None,
 ) -> None:
     """Run Meta-World's scripted experts, keep successful episodes, store keyframes (RLBench-like layout)."""
     from mov3d.sim.generate import generate_demos
 
     out = out or WorkDir.at(work).root / "demos"
     with term.bar("demos", "episode") as bar:
-        term.show(generate_demos(term.split(tasks), episodes, out, seed=seed, progress=bar).lines(out))
+        term.show(generate_demos(term.split(tasks), episodes, out, seed=seed, as_bags=as_bags, bag_camera=bag_camera,
+                                 keyframes=keyframes, progress=bar).lines(out))
 
 
 @demos_cli.command("scenes")
@@ -269,21 +273,101 @@ def demos_scenes(
 
 @demos_cli.command("info")
 @guarded
-def demos_info(root: Annotated[Path, typer.Argument(help="A demonstrations folder (mov3d's or RLBench's), one task's folder, or one episode folder.")]) -> None:
+def demos_info(
+    root: Annotated[Path, typer.Argument(help="A demonstrations folder (generated, RLBench's or imported), one task's folder, or one episode folder.")],
+    as_json: Annotated[bool, typer.Option("--json", help='Print {"episodes": [{"task", "episode", "path", "keyframes": [{"position", "quaternion", "gripper_open"}]}]} instead of the summary.')] = False,
+) -> None:
     """List tasks, episodes and keyframes of a demonstrations folder (reads RLBench pickles safely); an episode
     that does not read is one row naming its folder and the error, and the listing goes on."""
-    from mov3d.demos.format import demos_summary
+    from mov3d.demos.format import demos_summary, episodes_info
 
+    if as_json:
+        failures: list = []
+        term.print_json(episodes_info(root, failures))
+        raise typer.Exit(1 if failures else 0)
     s = demos_summary(root, require=True)
     term.show(s.lines())
     if s.failures:
         raise typer.Exit(1)
 
 
+@demos_cli.command("show")
+@guarded
+def demos_show(
+    episode: Annotated[Path, typer.Argument(help="One episode folder (.../episodes/episodeN).")],
+    out: Annotated[Path, typer.Option("--out", help="The PNG to write.")],
+    camera: Annotated[Optional[str], typer.Option("--camera", help="Which stored camera [default: the first].", show_default=False)] = None,
+) -> None:
+    """Draw the episode's first frame with its keyframe targets (numbered; green open, red closed) and the base
+    frame's axes (x red, y green, z blue, 10 cm) projected through the stored calibration."""
+    from mov3d.demos.show import show_episode
+
+    term.show(show_episode(episode, out, camera).lines())
+
+
+@demos_cli.command("import")
+@guarded
+def demos_import(
+    recordings: Annotated[list[Path], typer.Argument(help="ROS 1 .bag files and ROS 2 bag folders (sqlite3 or MCAP); one recording = one episode.")],
+    out: Annotated[Path, typer.Option("--out", help="The demonstrations folder to add the episodes to (what `train finetune --demos` reads).")],
+    task: Annotated[str, typer.Option("--task", help="The task these recordings demonstrate (the episodes' task name).")],
+    description: Annotated[str, typer.Option("--description", help="The task's description, stored with each episode.")] = "",
+    color_topic: term.ColorTopicOpt = None,
+    depth_topic: term.DepthTopicOpt = None,
+    info_topic: term.InfoTopicOpt = None,
+    base_frame: term.BaseFrameOpt = None,
+    ee_frame: Annotated[Optional[str], typer.Option("--ee-frame", help="The end effector's tf frame, whose pose is each keyframe's target [default: tool0, ROS-Industrial's; a Franka: panda_hand].", show_default=False)] = None,
+    calibration: term.CalibrationOpt = None,
+    gripper_joint: Annotated[Optional[str], typer.Option("--gripper-joint", help="The sensor_msgs/JointState joint that opens the gripper [default: the one joint named *finger* or *gripper*].", show_default=False)] = None,
+    gripper_topic: Annotated[Optional[str], typer.Option("--gripper-topic", help="A std_msgs Bool or Float topic with the gripper's state, instead of a joint.", show_default=False)] = None,
+    gripper_threshold: Annotated[Optional[float], typer.Option("--gripper-threshold", help="Open above this joint value [default: the midpoint of its range in the recording].", show_default=False)] = None,
+    gripper_closes_increasing: Annotated[bool, typer.Option("--gripper-closes-increasing", help="The joint grows as the gripper closes (Robotiq 2F-85), not as it opens (Franka).")] = False,
+    joint_states_topic: Annotated[Optional[str], typer.Option("--joint-states-topic", help="The sensor_msgs/JointState topic of --gripper-joint [default: /joint_states].", show_default=False)] = None,
+    max_skew: term.MaxSkewOpt = None,
+    depth_scale: term.DepthScaleOpt = None,
+    keyframes: term.KeyframesOpt = None,
+) -> None:
+    """Import a robot's RGB-D recordings (realsense2_camera's topics, tf, the gripper) as demonstration episodes in
+    the base frame, keyframes by the project's rule; a recording that does not read is a failure row."""
+    from mov3d.demos.rosbag import import_recordings
+
+    opts = term.import_options(color_topic=color_topic, depth_topic=depth_topic, info_topic=info_topic,
+                               base_frame=base_frame, calibration=calibration, depth_scale=depth_scale, max_skew=max_skew,
+                               ee_frame=ee_frame, gripper_joint=gripper_joint, gripper_topic=gripper_topic,
+                               gripper_threshold=gripper_threshold, gripper_closes_increasing=gripper_closes_increasing,
+                               joint_states_topic=joint_states_topic, keyframes=keyframes)
+    with term.bar("import", "message") as bar:
+        term.show(import_recordings(recordings, out, task, description, opts, progress=bar).lines())
+
+
+@cli.command("predict")
+@guarded
+def predict_cmd(
+    recording: Annotated[Path, typer.Argument(help="A ROS 1 .bag file or ROS 2 bag folder.")],
+    policy: Annotated[Path, typer.Option("--policy", help="A finetune run folder (or its policy.safetensors).")],
+    at: Annotated[float, typer.Option("--at", help="Seconds after the recording's first colour frame.")] = 0.0,
+    task: Annotated[Optional[str], typer.Option("--task", help="The task to act on [default: the policy's only task].", show_default=False)] = None,
+    color_topic: term.ColorTopicOpt = None,
+    depth_topic: term.DepthTopicOpt = None,
+    info_topic: term.InfoTopicOpt = None,
+    base_frame: term.BaseFrameOpt = None,
+    calibration: term.CalibrationOpt = None,
+    max_skew: term.MaxSkewOpt = None,
+    depth_scale: term.DepthScaleOpt = None,
+) -> None:
+    """Print, as JSON, the action mov3d.policy.load(RUN).act gives for one frame of a recording: the next
+    keyframe's position (m) and quaternion (x y z w) in the base frame and the gripper's state."""
+    from mov3d.policy.predict import predict_recording
+
+    opts = term.import_options(color_topic=color_topic, depth_topic=depth_topic, info_topic=info_topic,
+                               base_frame=base_frame, calibration=calibration, depth_scale=depth_scale, max_skew=max_skew)
+    term.print_json(predict_recording(policy, recording, at, task, opts))
+
+
 @cli.command("eval")
 @guarded
 def eval_cmd(
-    policy: Annotated[Optional[str], typer.Option("--policy", help="A finetune run folder, expert, keyframe-expert (the expert's keyframes replayed once through the policy's controller: is the task feasible for it), noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated [default: the newest finetune run in WORK/runs].", show_default=False)] = None,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="A finetune run folder, expert, keyframe-expert[:RULE] (the expert's keyframes, by the keyframe rule pause (default) or via, replayed once through the policy's controller: is the task feasible for it), noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated [default: the newest finetune run in WORK/runs].", show_default=False)] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for results.csv / results.md (and videos) [default: WORK/eval].", show_default=False)] = None,
     work: WorkOpt = None,
     sim: SimOpt = "metaworld",
@@ -296,6 +380,7 @@ def eval_cmd(
     perturb: Annotated[str, typer.Option("--perturb", help="COLOSSEUM factors, comma-separated, evaluated one at a time: none, mo_color, mo_texture, mo_size, ro_color, ro_texture, table_color, table_texture, light_color, distractor, background_texture, camera_pose, all (every factor at once).")] = "none",
     textures: Annotated[Optional[Path], typer.Option("--textures", help="A folder of images for the texture factors [default: procedural textures].", show_default=False)] = None,
     first_episode: Annotated[int, typer.Option("--first-episode", help="Index of the first episode (episode e resets with seed 1,000,000 + e; a policy's demonstration layouts are refused).")] = 0,
+    camera: Annotated[Optional[str], typer.Option("--camera", help="Act through mov3d.policy.load(RUN).act, the deployment path, on this one Meta-World camera (corner, corner2, topview, ...) [default: the policy's own path over corner, corner2, topview].", show_default=False)] = None,
 ) -> None:
     """Success rates with 95% Wilson intervals, per task and on average, beside the expert's and no-op's."""
     from mov3d.sim.evaluate import run_evaluation
@@ -303,7 +388,7 @@ def eval_cmd(
     with term.bar("eval", "episode") as bar:
         term.show(run_evaluation(term.split(policy), out, work, term.split(tasks), episodes, seed, blank=blank,
                              baselines=baselines, video=video, settings=perturb, textures=textures,
-                             first_episode=first_episode, progress=bar).lines())
+                             first_episode=first_episode, camera=camera, progress=bar).lines())
 
 
 @cli.command("eval-table")

@@ -87,6 +87,18 @@ def test_no_private_name_is_imported_across_modules():
 
 
 def test_the_cli_stays_thin():
-    """mov3d/cli.py holds the commands only (issue 22: at most 450 lines); the shared frame is mov3d.terminal."""
-    lines = (ROOT / "cli.py").read_text().splitlines()
-    assert len(lines) <= 450, len(lines)
+    """mov3d/cli.py holds the commands only: each command's body (after its docstring) parses what its options
+    mean and calls one library function, at most 12 lines; the shared frame (app, options, consoles, error guard,
+    progress) is mov3d.terminal. (Issue 22 capped the file at 450 lines; the robot commands of issue 24 made the
+    option declarations, not the logic, longer, so the cap is now per command body.)"""
+    import ast
+
+    tree = ast.parse((ROOT / "cli.py").read_text())
+    sizes = {}
+    for f in tree.body:
+        if isinstance(f, ast.FunctionDef) and any("command" in ast.unparse(d) for d in f.decorator_list):
+            body = f.body[1:] if isinstance(f.body[0], ast.Expr) and isinstance(f.body[0].value, ast.Constant) else f.body
+            sizes[f.name] = body[-1].end_lineno - body[0].lineno + 1
+    assert len(sizes) >= 20, sizes
+    assert {k: v for k, v in sizes.items() if v > 12} == {}
+    assert not [f for f in tree.body if isinstance(f, (ast.ClassDef,))]  # no library code hiding in the CLI

@@ -350,3 +350,26 @@ def test_background_texture_changes_none_of_the_policys_pixels_and_table_color_d
     assert vc.renders == 1 and vc.policy_changed == 0 and vc.camera_changed > 0 and vc.cloud_changed == 0
     assert "outside the policy's cropped workspace" in invisible_reason(vc)
     assert changed_pixel_fraction("button-press-v3", "table_color", [0], 0, *cfg) > 0.01
+
+
+def test_factors_joined_by_plus_apply_together_with_each_ones_own_draws():
+    """The paper's real-robot "all three" (light change, MO texture, distractor) is one setting: each factor draws
+    what it draws alone (its own seeded stream), so the combination is exactly the three single settings at once."""
+    from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim.perturb import setting_factors
+
+    combo = "light_color+mo_texture+distractor"
+    assert parse_settings(f"none,{combo}") == ["none", combo]
+    assert setting_factors(combo) == ("light_color", "mo_texture", "distractor")
+    with pytest.raises(Mov3dError, match="joined by"):
+        parse_settings("light_color+sunshine")
+    both = MetaWorldTask("pick-place-v3", seed=0, perturbation=Perturbation(combo))
+    both.reset(4)
+    draws = dict(both.perturbation.last_draw)
+    both.close()
+    assert {"light_color", "mo_texture", "distractor"} <= set(draws)
+    for f in ("light_color", "distractor"):
+        one = MetaWorldTask("pick-place-v3", seed=0, perturbation=Perturbation(f))
+        one.reset(4)
+        assert repr(one.perturbation.last_draw[f]) == repr(draws[f])
+        one.close()

@@ -185,7 +185,7 @@ def test_policy_config_defaults_are_base_toml_and_from_recipe_builds_the_same_fi
     base = load_recipe("base")
     backed = {f.name: f.metadata["recipe"] for f in fields(PolicyConfig) if "recipe" in f.metadata}
     assert backed == {k: f"policy.{k}" for k in base["policy"]}
-    assert {f.name for f in fields(PolicyConfig)} - set(backed) == {"patch_size", "tasks", "rot_bins", "extra"}
+    assert {f.name for f in fields(PolicyConfig)} - set(backed) == {"patch_size", "tasks", "extra"}
     assert PolicyConfig() == PolicyConfig.from_recipe(base, ())
     assert PolicyConfig().bounds == tuple(base["policy"]["bounds"]) == BOUNDS
     rl = load_recipe("finetune_rlbench", ["policy.dim=48"])

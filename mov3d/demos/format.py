@@ -48,6 +48,7 @@ class Episode:
     keyframes: list[int]  # indices into frames that are keyframes (mov3d demos: all frames after the first)
     description: str = ""
     meta: dict = field(default_factory=dict)
+    folder: Path | None = None  # where it was read from (None: not read from disk)
 
 
 def _png(arr: np.ndarray) -> bytes:
@@ -87,8 +88,9 @@ def _read_png(path: Path) -> np.ndarray:
         return np.asarray(im.convert("RGB"))
 
 
-def read_episode(folder: Path, cameras=None) -> Episode:
-    """An episode folder (mov3d's own or RLBench's) -> ``Episode`` (RLBench pickles via the safe unpickler)."""
+def read_episode(folder: Path, cameras=None, images: bool = True) -> Episode:
+    """An episode folder (mov3d's own or RLBench's) -> ``Episode`` (RLBench pickles via the safe unpickler).
+    ``images=False``: poses, gripper states and keyframes only (every frame's ``cameras`` empty)."""
     from mov3d.demos.rlbench import load_pickle, observations_of
 
     folder = Path(folder)
@@ -108,7 +110,7 @@ def read_episode(folder: Path, cameras=None) -> Episode:
         cam_data = {}
         for cam in cams:
             rgb_path = folder / f"{cam}_rgb" / f"{i}.png"
-            if not rgb_path.exists():
+            if not images or not rgb_path.exists():
                 continue
             near = float(misc.get(f"{cam}_camera_near", 0.0))
             far = float(misc.get(f"{cam}_camera_far", 1.0))
@@ -127,7 +129,7 @@ def read_episode(folder: Path, cameras=None) -> Episode:
         keys = keyframe_indices(np.array([f.gripper_pose[:3] for f in frames]),
                                 np.array([f.gripper_open for f in frames]))
     task = meta.get("task") or episode_task(folder)
-    return Episode(task, frames, keys, desc, meta)
+    return Episode(task, frames, keys, desc, meta, folder)
 
 
 def _is_episode(p: Path) -> bool:
@@ -169,7 +171,8 @@ def failure_row(folder: Path, e: BaseException) -> dict:
             "message": str(e) or type(e).__name__}
 
 
-def iter_episodes(root: Path, tasks=None, cameras=None, failures: list | None = None) -> Iterator[Episode]:
+def iter_episodes(root: Path, tasks=None, cameras=None, failures: list | None = None,
+                  images: bool = True) -> Iterator[Episode]:
     """The episodes under ``root`` (of ``tasks`` only, when given: other folders are not read; of ``cameras``
     only, when given).
 
@@ -181,7 +184,7 @@ def iter_episodes(root: Path, tasks=None, cameras=None, failures: list | None = 
         if tasks and episode_task(folder) not in tasks:
             continue
         try:
-            ep = read_episode(folder, cameras)
+            ep = read_episode(folder, cameras, images)
         except Exception as e:  # noqa: BLE001 - bad input never stops the other episodes
             logging.getLogger(__name__).warning("episode %s skipped: %s: %s", folder, type(e).__name__, e)
             if failures is not None:
@@ -259,3 +262,26 @@ def demos_summary(root: Path, require: bool = False) -> DemosSummary:
 
         raise Mov3dError(s.hint)
     return s
+
+
+def episode_number(folder: Path) -> int | None:
+    """N of an ``episode<N>`` folder (None for another name)."""
+    m = re.search(r"(\d+)$", Path(folder).name)
+    return int(m.group(1)) if m else None
+
+
+def episodes_info(root: Path, failures: list | None = None) -> dict:
+    """``mov3d demos info --json``: every episode under ``root`` (generated, RLBench or imported) with its
+    keyframe targets, read without images:
+
+        {"episodes": [{"task", "episode", "path", "keyframes": [{"position" [3] m, "quaternion" [4] x y z w,
+                                                                 "gripper_open" bool}]}]}
+
+    An episode that does not read is left out and, when ``failures`` is a list, one row appended to it."""
+    out = []
+    for ep in iter_episodes(root, failures=failures, images=False):
+        keys = [{"position": [float(v) for v in ep.frames[k].gripper_pose[:3]],
+                 "quaternion": [float(v) for v in ep.frames[k].gripper_pose[3:7]],
+                 "gripper_open": bool(ep.frames[k].gripper_open > 0.5)} for k in ep.keyframes]
+        out.append({"task": ep.task, "episode": episode_number(ep.folder), "path": str(ep.folder), "keyframes": keys})
+    return {"episodes": out}

@@ -10,8 +10,9 @@ Per view (any number of views, named as in docs/cameras.md):
 3. ``per-view blocks`` (self-attention within a view), then ``joint blocks`` over all views' tokens plus a
    task token (a learned table: the task id is the policy's only non-image input);
 4. heads: a translation heatmap per view (each token predicts a (r x r) patch of a (14 r)^2 heatmap,
-   pixel-shuffle), gripper open/close from pooled tokens, rotation bins when ``rot_bins`` > 0 (Meta-World's
-   Sawyer keeps its orientation: 0).
+   pixel-shuffle), gripper open/close from pooled tokens, and when ``rot_bins`` > 0 the orientation as
+   ``rot_bins`` classes per xyz Euler axis from the same pooled tokens (RVT: 72, 5 degrees;
+   ``mov3d.policy.rotation``; Meta-World's Sawyer keeps its orientation: 0, no head).
 
 Translation in 3D (RVT): the workspace point whose projections score highest summed over views —
 ``predict_point`` searches a coarse grid, then a finer grid around the best cell, scoring each candidate by
@@ -37,8 +38,8 @@ from mov3d.render.cameras import VIEW_ROTATIONS
 class PolicyConfig(DictConfig):
     """The policy's settings. The fields declared with ``recipe_field`` are exactly the recipe's ``[policy]``
     keys, their defaults base.toml's (read when a config is made, never at import time); ``patch_size``,
-    ``tasks``, ``rot_bins`` and ``extra`` are not recipe keys. ``from_recipe`` builds the config of a checked
-    recipe from the same fields."""
+    ``tasks`` and ``extra`` are not recipe keys. ``from_recipe`` builds the config of a checked recipe from the
+    same fields."""
 
     views: tuple = recipe_field("policy.views", tuple)
     img_size: int = recipe_field("policy.img_size")
@@ -49,11 +50,17 @@ class PolicyConfig(DictConfig):
     joint_depth: int = recipe_field("policy.joint_depth")
     heatmap_size: int = recipe_field("policy.heatmap_size")  # per view; multiple of the token grid
     tasks: tuple = ()
-    rot_bins: int = 0
+    rot_bins: int = recipe_field("policy.rot_bins")  # classes per Euler axis (policy.rotation); 0: no rotation head
     use_depth: bool = recipe_field("policy.use_depth")
     encoder_mode: str = recipe_field("policy.encoder_mode")  # finetune (jointly with the policy, the paper) | frozen
     bounds: tuple = recipe_field("policy.bounds", tuple)  # (x0, y0, z0, x1, y1, z1) m
     extra: dict = field(default_factory=dict)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PolicyConfig":
+        """A policy.json's config; one written before ``rot_bins`` was saved has no rotation head (0), whatever
+        base.toml says, and loading it reads no recipe file."""
+        return super().from_dict({"rot_bins": 0, **d})
 
     @classmethod
     def from_recipe(cls, recipe: dict, tasks=()) -> "PolicyConfig":
@@ -85,6 +92,8 @@ class MultiviewPolicy(nn.Module):
         init_weights(self.stem)
         for m in (self.per_view, self.joint, self.heat, self.grip):
             init_weights(m)
+        if self.rot is not None:  # MAE's init like the other heads; rot_bins = 0 adds no draw
+            init_weights(self.rot)
         # the GeoLink branch is built last, so that under one torch seed every shared part of the policy starts
         # from the same weights with or without it (paired training seeds across conditions)
         self.encoder = encoder

@@ -43,19 +43,20 @@ def run_expert(sim, episode: int) -> bool:
     return False
 
 
-def run_keyframe_expert(sim, episode: int, **control) -> bool:
+def run_keyframe_expert(sim, episode: int, rule: str | None = None, **control) -> bool:
     """The demonstrated keyframes of this episode, executed once: the scripted expert runs in this scene, its
     keyframes are found on its trajectory as ``demos generate`` finds them (``rollout_expert`` ->
     ``keyframe_indices``) and replayed from the same reset through ``execute_keyframe``, the controller a learned
     policy's predictions go through. Where this fails, the task's motion lies between keyframes and the controller,
-    not the policy, decides the outcome. Not a bound: a learned policy re-decides after each keyframe and may retry."""
-    from mov3d.demos.keyframes import keyframe_indices
+    not the policy, decides the outcome. Not a bound: a learned policy re-decides after each keyframe and may retry.
+    ``rule``: a named keyframe rule (``mov3d.demos.keyframes.KEYFRAME_RULES``; None: ``pause``, the demos')."""
+    from mov3d.demos.keyframes import keyframe_indices, rule_options
     from mov3d.sim.generate import rollout_expert
 
     _, ee, grip_open, success = rollout_expert(sim, EVAL_SEED_OFFSET + episode)
     if success is None:
         return False
-    plan = [(ee[k], -1.0 if grip_open[k] > 0.5 else 1.0) for k in keyframe_indices(ee, grip_open)]
+    plan = [(ee[k], -1.0 if grip_open[k] > 0.5 else 1.0) for k in keyframe_indices(ee, grip_open, **rule_options(rule))]
     sim.reset(EVAL_SEED_OFFSET + episode)
     return execute_plan(sim, plan, **control)
 
@@ -122,19 +123,13 @@ def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, 
     within the episode's step budget."""
     import torch
 
-    from mov3d.config import base_default
     from mov3d.policy.rvt import predict_point
     from mov3d.policy.views import frames_to_cloud, render_policy_views
     from mov3d.sim.metaworld import camera_dicts
 
-    if max_decisions is None:
-        max_decisions = base_default("eval.max_decisions")
     cfg = policy.cfg
-    sim.reset(EVAL_SEED_OFFSET + episode)
-    steps, grip = 0, -1.0  # Meta-World: +1 closes the gripper; episodes start open
-    for _ in range(max_decisions):
-        if steps >= sim.max_steps:
-            break
+
+    def decide():
         xyz, rgb = frames_to_cloud(camera_dicts(sim.observe()), cfg.bounds)
         views_rgb, views_depth, cameras = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size, blank=blank)
         if frames_out is not None:
@@ -143,7 +138,43 @@ def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, 
             o = policy(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]),
                        torch.from_numpy(views_depth.astype(np.int32)[None]), torch.tensor([task_index]), cfg.views)
         target = predict_point(o["heatmap"][0], cameras, cfg.bounds).numpy().astype(np.float64)
-        new_grip = 1.0 if int(o["gripper"][0].argmax()) == 0 else -1.0  # class 1 = open
+        return target, 1.0 if int(o["gripper"][0].argmax()) == 0 else -1.0  # class 1 = open
+
+    return run_decisions(sim, episode, decide, max_decisions, **control)
+
+
+def run_deployed(sim, episode: int, policy, task: str, max_decisions: int | None = None, **control) -> bool:
+    """``run_policy`` through the deployment path a robot uses: each decision is ``policy.act(rgb, depth,
+    intrinsics, camera_to_base, task)`` (``mov3d.policy.load``) on the simulator's first camera, given as a
+    camera driver gives it (ROS intrinsics, the optical frame's pose in the base frame = Meta-World's world,
+    depth in metres with 0 where there is no reading)."""
+    from mov3d.demos.transforms import camera_to_ros
+    from mov3d.sim.metaworld import CAMERA_FAR, CAMERA_NEAR
+
+    def decide():
+        f = sim.observe()[0]
+        K, camera_to_base = camera_to_ros(f.intrinsics, f.extrinsics)
+        depth = np.where((f.depth > CAMERA_NEAR) & (f.depth < CAMERA_FAR), f.depth, 0.0).astype(np.float32)
+        a = policy.act(f.rgb, depth, K, camera_to_base, task=task)
+        return np.asarray(a.position, np.float64), -1.0 if a.gripper_open else 1.0
+
+    return run_decisions(sim, episode, decide, max_decisions, **control)
+
+
+def run_decisions(sim, episode: int, decide, max_decisions: int | None = None, **control) -> bool:
+    """The episode loop every learned policy runs: reset, then at most ``max_decisions`` times ``decide()`` ->
+    (target [3] m, +1 close / -1 open) -> ``execute_keyframe``, within the step budget; True at the first
+    success. None for ``max_decisions``: the recipe's ``eval.max_decisions``."""
+    from mov3d.config import base_default
+
+    if max_decisions is None:
+        max_decisions = base_default("eval.max_decisions")
+    sim.reset(EVAL_SEED_OFFSET + episode)
+    steps, grip = 0, -1.0  # Meta-World: +1 closes the gripper; episodes start open
+    for _ in range(max_decisions):
+        if steps >= sim.max_steps:
+            break
+        target, new_grip = decide()
         n, ok = execute_keyframe(sim, target, new_grip, grip, sim.max_steps - steps, **control)
         steps, grip = steps + n, new_grip
         if ok:
@@ -212,16 +243,17 @@ def check_disjoint(demo_seeds: dict, tasks: list[str], seed: int, first_episode:
 
 def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank: bool = False, progress=None,
              video: int = 0, video_dir: Path | None = None, perturbation: str = "none",
-             textures: list | None = None, first_episode: int = 0) -> list[TaskResult]:
-    """Success per task for ``policy_spec``: a policy run folder, ``expert``, ``keyframe-expert`` (the expert's
-    keyframes replayed once through the policy's controller), ``noop`` or ``open-loop:DEMOS`` (the average
+             textures: list | None = None, first_episode: int = 0, camera: str | None = None) -> list[TaskResult]:
+    """Success per task for ``policy_spec``: a policy run folder, ``expert``, ``keyframe-expert[:RULE]`` (the
+    expert's keyframes, by the named keyframe rule, replayed once through the policy's controller), ``noop`` or ``open-loop:DEMOS`` (the average
     demonstration of each task in DEMOS, executed blind). ``perturbation``:
     ``none`` or one setting of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode; a task it does
     not apply to gets a result with ``applicable=False`` and no episodes. Episodes ``first_episode`` ..
     ``first_episode + episodes - 1`` (reset seeds 1,000,000 + e); a policy (or DEMOS) whose demonstrations
-    include one of those layouts is refused."""
+    include one of those layouts is refused. ``camera``: a learned policy acts through ``mov3d.policy.load(RUN).act``
+    on that one Meta-World camera (``run_deployed``: the deployment path, evaluated where success is counted)."""
     from mov3d.demos.format import demo_seeds
-    from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim.metaworld import DEFAULT_CAMERAS, MetaWorldTask
     from mov3d.sim.perturb import Perturbation
 
     policy, name = None, policy_spec
@@ -230,17 +262,26 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
         demos = Path(policy_spec.split(":", 1)[1])
         check_disjoint(demo_seeds(demos, tasks), tasks, seed, first_episode, episodes,
                        f"the demonstrations in {demos} contain")
-    elif policy_spec not in FIXED_POLICIES:
+    elif not is_control(policy_spec):
         from mov3d.policy.io import load_policy
 
         policy = load_policy(Path(policy_spec))
         check_disjoint(policy.meta.get("demos", {}).get("seeds", {}), tasks, seed, first_episode, episodes,
                        f"the policy {policy_spec} was trained on")
         name = str(policy_spec) + (" (blank images)" if blank else "")
+    deployed = None
+    if camera is not None and policy is not None:
+        from mov3d.errors import Mov3dError
+        from mov3d.policy import load
+
+        if blank:
+            raise Mov3dError("--blank and --camera together: the blank-image control runs on the policy's own path")
+        deployed = load(Path(policy_spec))
+        name = f"{policy_spec} (act, camera {camera})"
     results = []
     for task in tasks:
         pert = None if perturbation == CLEAN else Perturbation(perturbation, textures)
-        sim = MetaWorldTask(task, seed, perturbation=pert)
+        sim = MetaWorldTask(task, seed, cameras=(camera,) if deployed is not None else DEFAULT_CAMERAS, perturbation=pert)
         r = TaskResult(task, name, perturbation=perturbation)
         if pert is not None and not pert.applicable:
             r.applicable = False
@@ -255,8 +296,8 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
                 ok = run_open_loop(sim, e, plan)
             elif policy_spec == "expert":
                 ok = run_expert(sim, e)
-            elif policy_spec == "keyframe-expert":
-                ok = run_keyframe_expert(sim, e)
+            elif policy_spec.split(":")[0] == "keyframe-expert":
+                ok = run_keyframe_expert(sim, e, policy_spec.partition(":")[2] or None)
             elif policy_spec == "noop":
                 ok = run_noop(sim, e)
             else:
@@ -264,8 +305,9 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
                     from mov3d.errors import Mov3dError
 
                     raise Mov3dError(f"the policy was not trained on {task} (tasks: {', '.join(policy.cfg.tasks)})")
-                frames = [] if e - first_episode < video else None
-                ok = run_policy(sim, e, policy, list(policy.cfg.tasks).index(task), blank=blank, frames_out=frames)
+                frames = [] if e - first_episode < video and deployed is None else None
+                ok = (run_deployed(sim, e, deployed, task) if deployed is not None else
+                      run_policy(sim, e, policy, list(policy.cfg.tasks).index(task), blank=blank, frames_out=frames))
                 if frames and video_dir is not None:
                     tag = "" if perturbation == CLEAN else f"-{perturbation}"
                     write_video(video_dir / f"{task}{tag}-episode{e}.mp4", frames)
@@ -333,14 +375,15 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
                    tasks: list[str] | None = None, episodes: int | None = None, seed: int | None = None,
                    blank: bool = False, baselines: bool | None = None, video: int = 0,
                    settings: list[str] | str | None = None, textures: Path | None = None, first_episode: int = 0,
-                   progress=None) -> EvaluationSummary:
+                   camera: str | None = None, progress=None) -> EvaluationSummary:
     """``mov3d eval``: every policy of ``policies`` (run folders or controls; None: the newest finetune run in
     ``WORK/runs``), then the baselines (expert, no-op) unless ``baselines`` is false, each on ``tasks`` under
     every perturbation setting of ``settings`` (default: ``none``), with the user's ``textures`` folder for the
     texture factors. Writes ``out`` (default ``WORK/eval``): results.csv / results.md (``write_tables``),
     results.json (``write_results_json``, with each policy's wall seconds per episode), videos of the first
     ``video`` episodes per task, and perturbations.png (the first learned policy's views) when a setting
-    other than ``none`` ran.
+    other than ``none`` ran. ``camera``: every learned policy acts through ``mov3d.policy.load(RUN).act`` on that
+    one camera (``evaluate``); its label gets `` (act, camera NAME)``.
 
     None for ``tasks``, ``episodes``, ``seed``, ``baselines``: the recipe's ``eval.*`` (base.toml); ``tasks``
     without one are the tasks the first learned policy was trained on, else ``eval.tasks``."""
@@ -380,12 +423,15 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     for spec in specs:
         control = is_control(spec)
         ident = policy_identity(spec, blank and not control)
+        if camera is not None and not control:
+            ident = {**ident, "label": f"{ident['label']} (act, camera {camera})", "camera": camera, "via": "act"}
         label = ident["label"]
         t0, results[label] = time.perf_counter(), []
         for setting in settings:
             results[label] += evaluate(spec, tasks, episodes, seed, blank=blank and not control, progress=progress,
                                        video=video, video_dir=out / "videos", perturbation=setting,
-                                       textures=images, first_episode=first_episode)
+                                       textures=images, first_episode=first_episode,
+                                       camera=None if control else camera)
         n = sum(r.episodes for r in results[label])
         timing[label] = (time.perf_counter() - t0) / max(n, 1)
         idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})

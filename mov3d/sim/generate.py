@@ -7,6 +7,19 @@ from the same reset and render the cameras only at the initial state and at each
 frame: every camera's RGB-D and parameters, the gripper pose (position; Meta-World's Sawyer keeps a fixed
 orientation, stored as the identity quaternion) and gripper state, and the task. An episode folder that
 already has its ``meta.json`` is complete and skipped, so the command is resumable.
+
+``--as-bags AS_BAGS`` also writes every episode as a robot would record it: ``AS_BAGS/<task>/episode<N>/``, a ROS 2
+MCAP bag (``mov3d.demos.bagfile``) of the episode replayed from its reset with one camera frame per simulator step at
+30 Hz: frame 0 (stamp t0) is the state after reset, frame k (t0 + k/30 s) the state after step k-1. Topics are
+realsense2_camera's defaults: camera_info (``K`` from ``transforms.camera_to_ros``), colour rgb8, aligned depth 16UC1
+millimetres (depth outside the camera's near/far is 0, no reading); ``/tf_static`` ``base_link -> camera_link`` (the
+camera's pose; camera_link x forward, y left, z up) and ``camera_link -> camera_color_optical_frame`` (the driver's
+fixed rotation, ``transforms.T_LINK_OPTICAL``); ``/tf`` ``base_link -> tool0`` at every frame (``sim.ee_pos``, identity
+rotation, as the native episodes store it); ``/joint_states`` one joint ``gripper_finger_joint``, 0.04 m open / 0.0
+closed, from the commanded gripper state the native episodes store. Meta-World's world frame is ``base_link``. So
+``mov3d demos import`` of the bag with default options finds the native episode's keyframes. A bag is written to a
+temporary folder and renamed when complete; a native episode without its bag is replayed from the episode seed in
+its ``meta.json`` (resumable).
 """
 
 from __future__ import annotations
@@ -18,13 +31,17 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.demos.format import Episode, Frame, write_episode
-from mov3d.demos.keyframes import keyframe_indices
+from mov3d.demos.keyframes import keyframe_indices, rule_options
 
 log = logging.getLogger(__name__)
 
 SETTLE_STEPS = 20  # expert steps recorded past the first success (the last keyframe)
 MAX_ATTEMPTS = 20  # expert rollouts tried per episode before a task is given up
 SEEDS_PER_EPISODE = 1000  # episode k tries the seeds 1000 k + attempt
+BAG_RATE_HZ = 30  # --as-bags: one camera frame per simulator step, stamped at this rate
+BAG_T0_NS = 1_700_000_000 * 10**9  # --as-bags: frame 0's stamp (fixed: the same episode gives the same bag)
+GRIPPER_JOINT = "gripper_finger_joint"  # --as-bags: /joint_states' one joint
+GRIPPER_OPEN_M, GRIPPER_CLOSED_M = 0.04, 0.0  # its position, open / closed (a Franka-like finger: grows as it opens)
 DESCRIPTIONS = {
     "reach-v3": "reach the magenta goal", "button-press-v3": "press the button",
     "drawer-open-v3": "open the drawer", "pick-place-v3": "put the puck on the magenta goal",
@@ -33,6 +50,52 @@ DESCRIPTIONS = {
 
 def episode_dir(out: Path, task: str, n: int) -> Path:
     return Path(out) / task / "all_variations" / "episodes" / f"episode{n}"
+
+
+def bag_dir(as_bags: Path, task: str, n: int) -> Path:
+    return Path(as_bags) / task / f"episode{n}"
+
+
+def write_bag(sim, episode_seed: int, actions, grip, folder: Path, camera: int = 0) -> None:
+    """Replay ``actions`` from ``sim.reset(episode_seed)`` into the ROS 2 MCAP bag ``folder`` (module docstring):
+    frame k = the state after step k-1 (frame 0: after reset), stamped ``BAG_T0_NS + k / BAG_RATE_HZ`` s; ``grip[t]``
+    (1 open / 0 closed) the commanded gripper state after step t; ``camera`` the index of the camera in ``sim``."""
+    import os
+    import shutil
+    import tempfile
+
+    from mov3d.demos.bagfile import CAMERA_FRAME, CAMERA_LINK, RecordingWriter
+    from mov3d.demos.transforms import T_LINK_OPTICAL, camera_to_ros, invert
+    from mov3d.sim.metaworld import CAMERA_FAR, CAMERA_NEAR
+
+    folder = Path(folder)
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=".tmp-", dir=folder.parent))
+    try:
+        with RecordingWriter(tmp / folder.name, "mcap") as w:
+            sim.reset(episode_seed)
+            for k in range(len(actions) + 1):
+                if k > 0:
+                    sim.step(actions[k - 1])
+                stamp = BAG_T0_NS + (k * 10**9) // BAG_RATE_HZ
+                f = sim.observe()[camera]
+                K_ros, T_base_optical = camera_to_ros(f.intrinsics, f.extrinsics)
+                if k == 0:
+                    w.tf(stamp, "base_link", CAMERA_LINK, T_base_optical @ invert(T_LINK_OPTICAL), static=True)
+                    w.tf(stamp, CAMERA_LINK, CAMERA_FRAME, T_LINK_OPTICAL, static=True)
+                h, wd = f.depth.shape
+                w.camera_info(stamp, K_ros, wd, h)
+                w.color(stamp, f.rgb, "rgb8")
+                depth = np.where((f.depth > CAMERA_NEAR) & (f.depth < CAMERA_FAR), f.depth, 0.0)  # 0: no reading
+                w.depth(stamp, depth, "16UC1")
+                T_ee = np.eye(4)
+                T_ee[:3, 3] = sim.ee_pos
+                w.tf(stamp, "base_link", "tool0", T_ee)
+                is_open = 1.0 if k == 0 else grip[k - 1]
+                w.joint_state(stamp, [GRIPPER_JOINT], [GRIPPER_OPEN_M if is_open > 0.5 else GRIPPER_CLOSED_M])
+        os.replace(tmp / folder.name, folder)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def frame_from(sim, step: int, gripper_open: float) -> Frame:
@@ -71,38 +134,61 @@ class GenerateSummary:
     skipped: int = 0
     discarded: int = 0
     keyframes: dict = field(default_factory=dict)  # task -> mean keyframes per episode
+    bags: int = 0  # --as-bags: bags written by this run
+    bags_dir: Path | None = None
 
     def lines(self, out: Path) -> list[str]:
-        """What ``mov3d demos generate`` prints: episodes and keyframes per task, what was skipped."""
+        """What ``mov3d demos generate`` prints: episodes and keyframes per task, what was skipped, bags written."""
         return ([f"{t}: {n} episodes, {self.keyframes[t]:.1f} keyframes each" for t, n in self.episodes.items()]
-                + [f"{self.skipped} already present, {self.discarded} unsuccessful expert runs discarded; demos in {out}"])
+                + [f"{self.skipped} already present, {self.discarded} unsuccessful expert runs discarded; demos in {out}"]
+                + ([f"{self.bags} ROS 2 bags written in {self.bags_dir}"] if self.bags_dir is not None else []))
 
 
 def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, seed: int | None = None, cameras=None,
-                   size: int = 224, progress=None) -> GenerateSummary:
+                   size: int = 224, progress=None, as_bags: Path | None = None,
+                   bag_camera: str | None = None, keyframes: str | None = None) -> GenerateSummary:
     """``episodes`` successful expert episodes of every task in ``tasks`` under ``out`` (resumable: complete
-    episode folders are kept). None for ``tasks``, ``episodes``, ``seed``: the recipe's ``demonstrations.*``."""
+    episode folders are kept). None for ``tasks``, ``episodes``, ``seed``: the recipe's ``demonstrations.*``.
+    ``as_bags``: also write each episode as a ROS 2 bag under ``as_bags`` (module docstring), seen by
+    ``bag_camera`` (None: the first camera). ``keyframes``: the keyframe rule (``mov3d.demos.keyframes.KEYFRAME_RULES``;
+    None: the recipe's ``demonstrations.keyframes``, ``pause``); an episode records the rule it was keyed by."""
     from mov3d.config import base_default
     from mov3d.sim.metaworld import DEFAULT_CAMERAS, DEMO_SEEDS, MetaWorldTask
 
     tasks = base_default("demonstrations.tasks") if tasks is None else tasks
     episodes = base_default("demonstrations.episodes") if episodes is None else episodes
     seed = base_default("demonstrations.seed") if seed is None else seed
+    keyframes = base_default("demonstrations.keyframes") if keyframes is None else keyframes
+    rule = rule_options(keyframes)
 
     if episodes > (DEMO_SEEDS[1] - DEMO_SEEDS[0]) // SEEDS_PER_EPISODE:
         from mov3d.errors import Mov3dError
 
         raise Mov3dError(f"--episodes {episodes}: at most {(DEMO_SEEDS[1] - DEMO_SEEDS[0]) // SEEDS_PER_EPISODE} per task "
                          f"(demonstration seeds stay in [{DEMO_SEEDS[0]:,}, {DEMO_SEEDS[1]:,}), disjoint from evaluation's)")
-    s = GenerateSummary()
+    s = GenerateSummary(bags_dir=None if as_bags is None else Path(as_bags))
+    cameras = tuple(cameras or DEFAULT_CAMERAS)
+    bag_cam = bag_camera or cameras[0]
     if progress is not None:
         progress.set_total(len(tasks) * episodes)
     for task in tasks:
-        sim = MetaWorldTask(task, seed, cameras or DEFAULT_CAMERAS, size)
+        sim = MetaWorldTask(task, seed, cameras, size)
+        try:
+            bag_sim = None if as_bags is None else _bag_sim(sim, bag_cam)  # renders the bag camera only
+        except Exception:
+            sim.close()
+            raise
         kept, nkeys = 0, []
         while kept < episodes:
             folder = episode_dir(out, task, kept)
             if (folder / "meta.json").exists():
+                if as_bags is not None and not bag_dir(as_bags, task, kept).exists():
+                    import json
+
+                    episode_seed = json.loads((folder / "meta.json").read_text())["episode_seed"]
+                    actions, _, grip, _ = rollout_expert(sim, episode_seed)  # deterministic: the stored episode
+                    write_bag(bag_sim, episode_seed, actions, grip, bag_dir(as_bags, task, kept))
+                    s.bags += 1
                 kept += 1
                 s.skipped += 1
                 if progress is not None:
@@ -119,7 +205,7 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
                 log.warning("%s: the expert failed %d times for episode %d; stopping at %d episodes", task,
                             MAX_ATTEMPTS, kept, kept)
                 break
-            keys = keyframe_indices(ee, grip)  # gripper changes, pauses, the settled last step
+            keys = keyframe_indices(ee, grip, **rule)  # gripper changes, pauses (via-points), the settled last step
             sim.reset(episode_seed)
             frames = [frame_from(sim, -1, 1.0)]
             for t, a in enumerate(actions):
@@ -128,12 +214,33 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
                     frames.append(frame_from(sim, t, grip[t]))
             write_episode(folder, Episode(task, frames, list(range(1, len(frames))), DESCRIPTIONS.get(task, task),
                                           {"seed": seed, "episode_seed": episode_seed, "success_step": success,
-                                           "keyframe_steps": keys, "sim": "metaworld"}))
+                                           "keyframe_steps": keys, "sim": "metaworld",
+                                           **({} if keyframes == "pause" else {"keyframe_rule": keyframes})}))
+            if as_bags is not None and not bag_dir(as_bags, task, kept).exists():
+                write_bag(bag_sim, episode_seed, actions, grip, bag_dir(as_bags, task, kept))
+                s.bags += 1
             nkeys.append(len(keys))
             kept += 1
             if progress is not None:
                 progress.update(1)
+        if bag_sim is not None and bag_sim is not sim:
+            bag_sim.close()
         sim.close()
         s.episodes[task] = kept
         s.keyframes[task] = float(np.mean(nkeys)) if nkeys else 0.0
     return s
+
+
+def _bag_sim(sim, camera: str):
+    """``sim`` when ``camera`` is its only camera, else a simulator of the same task rendering only ``camera`` (the
+    same seeded episodes as every instance of the task)."""
+    from mov3d.sim.metaworld import MetaWorldTask
+
+    if sim.cameras == (camera,):
+        return sim
+    from mov3d.errors import Mov3dError
+
+    try:
+        return MetaWorldTask(sim.name, sim.seed, (camera,), sim.size)
+    except (ValueError, Mov3dError) as e:  # an unknown camera
+        raise Mov3dError(f"--bag-camera {camera}: {e}") from None

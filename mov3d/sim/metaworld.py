@@ -129,7 +129,11 @@ class MetaWorldTask:
             m.site_size[i] = [GOAL_RADIUS] * 3
         self._cam_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in self.cameras]
         if min(self._cam_ids) < 0:
-            raise ValueError(f"unknown camera among {self.cameras}")
+            from mov3d.errors import Mov3dError
+
+            known = ", ".join(m.camera(i).name for i in range(m.ncam))
+            bad = ", ".join(c for c, i in zip(self.cameras, self._cam_ids) if i < 0)
+            raise Mov3dError(f"unknown Meta-World camera {bad} (the scene's cameras: {known})")
         self.perturbation = perturbation.bind(self) if perturbation is not None else None
 
     @property

@@ -36,8 +36,9 @@ FIXED_POLICIES = ("expert", "keyframe-expert", "noop")  # controls that learn no
 
 
 def is_control(spec: str) -> bool:
-    """A fixed control (no policy folder): the expert, the keyframe expert, the no-op or ``open-loop:DEMOS``."""
-    return spec in FIXED_POLICIES or spec.startswith("open-loop:")
+    """A fixed control (no policy folder): the expert, the keyframe expert (``keyframe-expert[:RULE]``), the no-op
+    or ``open-loop:DEMOS``."""
+    return spec in FIXED_POLICIES or spec.startswith(("open-loop:", "keyframe-expert:"))
 
 
 @dataclass
@@ -70,7 +71,7 @@ def policy_identity(spec: str, blank: bool) -> dict:
     """label, condition, training seed and the weights' sha256 of an eval ``--policy`` entry (policy.json and a
     hash of policy.safetensors: the weights themselves are loaded by the evaluation)."""
     if is_control(spec):
-        name = spec.split(":")[0]
+        name = spec if spec.startswith("keyframe-expert:") else spec.split(":")[0]  # the rule names the control
         return {"label": name, "condition": name, "train_seed": None, "spec": spec, "blank": False}
     from mov3d.policy.io import policy_paths
     from mov3d.store.hashing import sha256_file

@@ -99,14 +99,24 @@ ROBOT_ROOTS = ("base", "mocap")
 _PRIMITIVES = ("box", "cylinder", "sphere", "capsule", "ellipsoid")
 
 
+def setting_factors(setting: str) -> tuple[str, ...]:
+    """The factors of a setting: one factor, ``all`` (every factor), or factors joined by ``+`` applied together
+    (``light_color+mo_texture+distractor``: the paper's real-robot "all three"); () for an unknown name."""
+    if setting == ALL:
+        return FACTORS
+    parts = tuple(dict.fromkeys(p.strip() for p in setting.split("+")))
+    return parts if parts and all(p in FACTORS for p in parts) else ()
+
+
 def parse_settings(spec: str) -> list[str]:
-    """``--perturb`` value -> the list of perturbation settings to evaluate (``none``, factor names, ``all``), in
-    order. An unknown name is a ``Mov3dError`` naming the valid ones."""
+    """``--perturb`` value -> the list of perturbation settings to evaluate (``none``, factor names, ``all``,
+    factors joined by ``+``), in order. An unknown name is a ``Mov3dError`` naming the valid ones."""
     names = [s.strip().lower() for s in str(spec).split(",") if s.strip()] or [CLEAN]
     valid = (CLEAN, *FACTORS, ALL)
-    bad = [n for n in names if n not in valid]
+    bad = [n for n in names if n != CLEAN and not setting_factors(n)]
     if bad:
-        raise Mov3dError(f"--perturb: unknown factor {', '.join(map(repr, bad))} (choose from {', '.join(valid)})")
+        raise Mov3dError(f"--perturb: unknown factor {', '.join(map(repr, bad))} (choose from {', '.join(valid)}, "
+                         f"or factors joined by +)")
     return list(dict.fromkeys(names))
 
 
@@ -240,10 +250,11 @@ class Perturbation:
     calls ``bind`` once and ``apply(episode)`` after every reset."""
 
     def __init__(self, setting: str, textures: list[np.ndarray] | None = None):
-        if setting not in (*FACTORS, ALL):
-            raise Mov3dError(f"unknown perturbation {setting!r} (choose from {', '.join((*FACTORS, ALL))})")
+        if not setting_factors(setting):
+            raise Mov3dError(f"unknown perturbation {setting!r} (choose from {', '.join((*FACTORS, ALL))}, or "
+                             f"factors joined by +)")
         self.setting = setting
-        self.factors = FACTORS if setting == ALL else (setting,)
+        self.factors = setting_factors(setting)
         self.textures = list(textures or [])
         self.sim = None
         self.last_draw: dict = {}

@@ -1,12 +1,18 @@
 """``mov3d train finetune``: the multiview policy on demonstrations (mov3d's Meta-World demos or RLBench's).
 
 Samples: for every episode frame but the last, the merged camera cloud of that frame (back-projected RGB-D,
-cropped to the workspace) and, as the target, the next keyframe's gripper position and open/close state.
+cropped to the workspace) and, as the target, the next keyframe's gripper position and open/close state (and,
+with ``policy.rot_bins`` > 0, its orientation: ``gripper_pose[3:7]``, x y z w).
 Each step draws a batch with ``numpy.random.default_rng([seed, step])`` — so resuming at step N draws exactly
-what an uninterrupted run would — augments points and targets together (translation, yaw), renders the
-policy views (scene mode) and trains heatmap cross-entropy + gripper cross-entropy with LAMB (warm-up,
-cosine: mov3d.train.schedule). Held-out episodes (``val_episodes`` per task) give offline metrics: translation
-error of the predicted keyframe and gripper accuracy.
+what an uninterrupted run would — augments points and targets together (translation, yaw; the yaw turns the
+target orientation too, ``R' = Rz(a) R``), renders the policy views (scene mode) and trains
+
+    loss = heatmap CE + gripper CE (+ rotation CE: the mean over the three Euler axes' ``rot_bins`` classes)
+
+with LAMB (warm-up, cosine: mov3d.train.schedule). Held-out episodes (``val_episodes`` per task) give offline
+metrics: translation error of the predicted keyframe, gripper accuracy (and ``rotation_error_deg``: the
+geodesic angle between the predicted class centres' rotation and the target's). With ``rot_bins`` = 0 none of
+the rotation code runs: the same draws, the same weights as before the rotation head existed.
 
     RUN/policy.safetensors + policy.json   weights (encoder included); config, tasks, provenance and the
                                            demonstrations' seeds (mov3d.policy.io; nothing is pickled)
@@ -32,8 +38,9 @@ import torch.nn.functional as F
 
 from mov3d.errors import Mov3dError
 from mov3d.policy.lamb import Lamb
+from mov3d.policy.rotation import bins_to_quat, geodesic_deg, quat_to_bins
 from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatmap_targets, predict_point
-from mov3d.policy.views import augment, frames_to_cloud, render_policy_views
+from mov3d.policy.views import draw_augmentation, frames_to_cloud, render_policy_views
 from mov3d.store.atomic import atomic_write_bytes
 from mov3d.train.checkpoint import read_checkpoint, write_checkpoint
 from mov3d.train.schedule import lr_at
@@ -50,13 +57,29 @@ class Sample:
     rgb: np.ndarray
     target: np.ndarray  # [3]
     gripper_open: float
+    quaternion: np.ndarray | None = None  # [4] x y z w, the target orientation (rotation training only)
+
+
+@dataclass
+class Batch:
+    """A rendered training batch."""
+
+    rgb: torch.Tensor  # [B, V, 3, S, S] uint8
+    depth: torch.Tensor  # [B, V, S, S] int32 (uint16 values)
+    task: torch.Tensor  # [B] long
+    target: torch.Tensor  # [B, 3] float32 m
+    gripper_open: torch.Tensor  # [B] bool
+    cameras: list  # the views' camera dicts (the same for every sample: fixed workspace bounds)
+    quaternion: np.ndarray | None = None  # [B, 4] float64 x y z w (augmented), when the samples carry one
+    rotation: torch.Tensor | None = None  # [B, 3] long: its classes, when cfg.rot_bins > 0
 
 
 def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int,
-                 cameras: list[str] | None = None, failures: list | None = None
+                 cameras: list[str] | None = None, failures: list | None = None, rotation: bool = False
                  ) -> tuple[list[str], list[Sample], list[Sample]]:
     """(task names, training samples, held-out samples); refuses keyframe targets outside ``bounds``. An episode
-    that does not read is skipped, with one row appended to ``failures`` (when given)."""
+    that does not read is skipped, with one row appended to ``failures`` (when given). ``rotation``: samples
+    carry the next keyframe's quaternion too."""
     from mov3d.demos.format import iter_episodes
 
     by_task: dict[str, list] = {}
@@ -74,7 +97,13 @@ def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int
             keys = [0] + list(ep.keyframes)
             for a, b in zip(keys[:-1], keys[1:]):
                 xyz, rgb = frames_to_cloud(ep.frames[a].cameras, bounds)
-                s = Sample(ti, xyz, rgb, np.asarray(ep.frames[b].gripper_pose[:3], float), float(ep.frames[b].gripper_open))
+                pose = np.asarray(ep.frames[b].gripper_pose, float)
+                if rotation and not np.linalg.norm(pose[3:7]) > 1e-6:
+                    where = getattr(ep, "folder", None) or name
+                    raise Mov3dError(f"{where}: frame {b} has no orientation (gripper_pose[3:7] = "
+                                     f"{pose[3:7].tolist()}): policy.rot_bins > 0 needs x y z w quaternions")
+                s = Sample(ti, xyz, rgb, pose[:3].copy(), float(ep.frames[b].gripper_open),
+                           pose[3:7].copy() if rotation else None)
                 (val if k >= len(eps) - n_val else train).append(s)
     return names, train, val
 
@@ -96,21 +125,31 @@ def check_targets_in_bounds(by_task: dict[str, list], bounds, tol: float = 1e-3)
                              f"demonstrations use --config finetune_rlbench (RVT's scene bounds), or set policy.bounds")
 
 
-def make_batch(samples: list[Sample], idx, cfg: PolicyConfig, rng, aug: dict | None, blank: bool = False):
-    rgbs, deps, tgts, grips, tasks = [], [], [], [], []
+def make_batch(samples: list[Sample], idx, cfg: PolicyConfig, rng, aug: dict | None, blank: bool = False) -> Batch:
+    """The samples ``idx``, augmented (``aug``: translate_frac, yaw_deg; None: as recorded) with draws from
+    ``rng``, rendered into the policy's views."""
+    rgbs, deps, tgts, grips, tasks, quats = [], [], [], [], [], []
     cams = None
     for i in idx:
         s = samples[i]
-        xyz, tgt = (augment(s.xyz, s.target, cfg.bounds, rng, aug["translate_frac"], aug["yaw_deg"])
-                    if aug else (s.xyz, s.target))
+        xyz, tgt, q = s.xyz, s.target, s.quaternion
+        if aug:
+            a = draw_augmentation(cfg.bounds, rng, aug["translate_frac"], aug["yaw_deg"])
+            xyz, tgt = a.points(s.xyz).astype(np.float32), a.points(s.target)
+            q = a.orientation(q) if q is not None else None
         rgb, dep, cams = render_policy_views(xyz, s.rgb, cfg.bounds, cfg.views, cfg.img_size, blank=blank)
         rgbs.append(rgb.transpose(0, 3, 1, 2))
         deps.append(dep.astype(np.int32))
         tgts.append(tgt)
         grips.append(s.gripper_open)
         tasks.append(s.task)
-    return (torch.from_numpy(np.stack(rgbs)), torch.from_numpy(np.stack(deps)), torch.tensor(tasks),
-            torch.tensor(np.stack(tgts), dtype=torch.float32), torch.tensor(grips) > 0.5, cams)
+        quats.append(q)
+    quat = np.stack(quats) if all(q is not None for q in quats) else None
+    if cfg.rot_bins and quat is None:
+        raise Mov3dError("policy.rot_bins > 0 but the samples carry no orientation (load_samples(rotation=True))")
+    rot = torch.from_numpy(quat_to_bins(quat, cfg.rot_bins)) if cfg.rot_bins else None
+    return Batch(torch.from_numpy(np.stack(rgbs)), torch.from_numpy(np.stack(deps)), torch.tensor(tasks),
+                 torch.tensor(np.stack(tgts), dtype=torch.float32), torch.tensor(grips) > 0.5, cams, quat, rot)
 
 
 def build_encoder(spec: str | None, recipe: dict):
@@ -169,8 +208,9 @@ class FinetuneSummary:
                        f"{self.losses[-1][1]:.3f}")
         if self.offline:
             o = self.offline
+            rot = f", rotation error {o['rotation_error_deg']:.1f} deg" if "rotation_error_deg" in o else ""
             out.append(f"held-out demos: translation error {100 * o['translation_error_m']:.1f} cm, "
-                       f"gripper accuracy {100 * o['gripper_accuracy']:.0f}% ({o['samples']} keyframes)")
+                       f"gripper accuracy {100 * o['gripper_accuracy']:.0f}%{rot} ({o['samples']} keyframes)")
         return out + [f"policy: {run / 'policy.safetensors'} (+ policy.json)"]
 
 
@@ -196,7 +236,8 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     out = Path(out)
     failures: list[dict] = []
     tasks, train, val = load_samples(Path(demos), fc["tasks"] or None, recipe["policy"]["bounds"],
-                                     int(fc["val_episodes"]), list(fc["cameras"]), failures)
+                                     int(fc["val_episodes"]), list(fc["cameras"]), failures,
+                                     rotation=int(recipe["policy"]["rot_bins"]) > 0)
     if not train:
         raise Mov3dError("no training samples: every episode was held out (lower finetune.val_episodes)")
     demos_info = {"path": str(demos), "seeds": demo_seeds(Path(demos), tasks)}  # every episode, held-out ones too
@@ -232,14 +273,18 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     while step < stop:
         rng = np.random.default_rng([int(fc["seed"]), step])
         idx = rng.choice(len(train), size=min(batch, len(train)), replace=len(train) < batch)
-        rgb, dep, task, tgt, grip, cams = make_batch(train, idx, cfg, rng, aug)
+        bt = make_batch(train, idx, cfg, rng, aug)
         base_lr = lr_at(step, total, warmup, float(fc["lr"]))
         for g in opt.param_groups:
             g["lr"] = base_lr * g["lr_mult"]
-        o = model(rgb, dep, task, cfg.views)
-        l_t = heatmap_loss(o["heatmap"], heatmap_targets(tgt, cams, cfg.heatmap_size))
-        l_g = F.cross_entropy(o["gripper"], grip.long())
+        o = model(bt.rgb, bt.depth, bt.task, cfg.views)
+        l_t = heatmap_loss(o["heatmap"], heatmap_targets(bt.target, bt.cameras, cfg.heatmap_size))
+        l_g = F.cross_entropy(o["gripper"], bt.gripper_open.long())
         loss = l_t + l_g
+        l_r = None
+        if cfg.rot_bins:
+            l_r = rotation_loss(o["rotation"], bt.rotation)
+            loss = loss + l_r
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -250,6 +295,8 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
         writer.add_scalar("train/loss", lv, step)
         writer.add_scalar("train/translation_ce", float(l_t.detach()), step)
         writer.add_scalar("train/gripper_ce", float(l_g.detach()), step)
+        if l_r is not None:
+            writer.add_scalar("train/rotation_ce", float(l_r.detach()), step)
         writer.add_scalar("train/lr", base_lr, step)
         if progress is not None:
             progress.update(1)
@@ -272,16 +319,31 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     return summary
 
 
+def rotation_loss(logits: torch.Tensor, classes: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy of each Euler axis' classes, mean over the batch and the three axes:
+    logits [B, 3, bins], classes [B, 3] long -> scalar."""
+    return F.cross_entropy(logits.flatten(0, 1), classes.flatten())
+
+
 @torch.no_grad()
 def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyConfig) -> dict:
-    """Mean translation error (m) of the predicted next keyframe and gripper accuracy on held-out samples."""
+    """On held-out samples: mean translation error (m) of the predicted next keyframe, gripper accuracy and, with
+    a rotation head, the mean geodesic angle (degrees) between the predicted classes' centre rotation and the
+    target orientation (the target itself, not its classes: the discretisation's own error counts)."""
     model.eval()
-    errs, acc = [], []
+    errs, acc, rot = [], [], []
     for i in range(len(samples)):
-        rgb, dep, task, tgt, grip, cams = make_batch(samples, [i], cfg, None, None)
-        o = model(rgb, dep, task, cfg.views)
-        p = predict_point(o["heatmap"][0], cams, cfg.bounds)
-        errs.append(float(torch.linalg.norm(p - tgt[0])))
-        acc.append(float((o["gripper"][0].argmax() == grip[0].long()).item()))
+        bt = make_batch(samples, [i], cfg, None, None)
+        o = model(bt.rgb, bt.depth, bt.task, cfg.views)
+        p = predict_point(o["heatmap"][0], bt.cameras, cfg.bounds)
+        errs.append(float(torch.linalg.norm(p - bt.target[0])))
+        acc.append(float((o["gripper"][0].argmax() == bt.gripper_open[0].long()).item()))
+        if cfg.rot_bins:
+            q = bins_to_quat(o["rotation"][0].argmax(-1).numpy(), cfg.rot_bins)
+            rot.append(float(geodesic_deg(q, bt.quaternion[0])))
     model.train()
-    return {"translation_error_m": float(np.mean(errs)), "gripper_accuracy": float(np.mean(acc)), "samples": len(samples)}
+    out = {"translation_error_m": float(np.mean(errs)), "gripper_accuracy": float(np.mean(acc)),
+           "samples": len(samples)}
+    if rot:
+        out["rotation_error_deg"] = float(np.mean(rot))
+    return out

@@ -1,0 +1,192 @@
+"""A trained policy on a robot: one call per control step, a camera driver's arrays in, the next keyframe out.
+
+    policy = mov3d.policy.load("RUN")               # the run folder, or RUN/policy.safetensors
+    action = policy.act(rgb, depth, K, T_base_optical, task="pick-bear")
+    action.position, action.quaternion, action.gripper_open      # base frame; x y z w; bool
+
+Inputs, as ROS camera drivers give them (docs/deploy.md; frames after ROS REP 103/105):
+
+- ``rgb`` (H, W, 3) uint8, RGB order; ``depth`` (H, W) float metres, aligned to the colour image (0 or NaN =
+  no reading, as are inf, negative values and readings beyond frames_to_cloud's 10 m; a driver's 16UC1
+  millimetres: ``depth_mm * 0.001``);
+- ``intrinsics``: camera_info ``K`` (3 x 3, or its 9 row-major values), ROS's pixel convention (a pixel's
+  centre at integer coordinates);
+- ``camera_to_base``: the 4 x 4 pose ``T_base_optical`` of the camera's *optical* frame (x right, y down, z
+  forward) in the robot's base frame: ``p_base = T @ p_optical``;
+- several cameras: a list (or tuple) of each, in the same order.
+
+``act`` takes the simulator's path (``mov3d.sim.evaluate.run_policy``) after one conversion:
+
+1. ``transforms.camera_from_ros`` -> mov3d camera dicts; ``views.frames_to_cloud`` -> the coloured cloud in the
+   base frame, cropped to the policy's workspace ``bounds``;
+2. ``views.render_policy_views`` -> the policy's orthographic views (with the [render] settings of the recipe
+   the policy was trained with, recorded in policy.json);
+3. the network under ``torch.no_grad`` in eval mode; position = ``rvt.predict_point`` (the workspace point
+   whose projections score highest over the views); gripper open = class 1 of the gripper head; orientation =
+   the centre of each Euler axis' highest class (``rotation.bins_to_quat``), identity (0, 0, 0, 1) when the
+   policy predicts none (``rot_bins`` = 0).
+
+Deterministic: the same inputs give the identical Action (no sampling, no dropout in eval mode; the same
+threads and device). Nothing here imports the trainer, the simulator or a recipe file.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from mov3d.demos.transforms import camera_from_ros
+from mov3d.errors import Mov3dError
+from mov3d.policy.rotation import bins_to_quat
+from mov3d.policy.rvt import MultiviewPolicy, predict_point
+from mov3d.policy.views import RENDER_KEYS, frames_to_cloud, render_policy_views
+
+log = logging.getLogger(__name__)
+
+IDENTITY = (0.0, 0.0, 0.0, 1.0)  # x y z w
+
+
+@dataclass(frozen=True, eq=False)
+class Action:
+    """The next keyframe: the end effector's target pose in the base frame and the gripper command."""
+
+    position: np.ndarray  # (3,) metres, base frame
+    quaternion: np.ndarray  # (4,) unit, x y z w, base frame (identity when the policy predicts no rotation)
+    gripper_open: bool
+
+    def __post_init__(self):
+        for name, n in (("position", 3), ("quaternion", 4)):
+            a = np.array(getattr(self, name), np.float64).reshape(n)
+            a.setflags(write=False)
+            object.__setattr__(self, name, a)
+        object.__setattr__(self, "gripper_open", bool(self.gripper_open))
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, Action) and np.array_equal(self.position, other.position)
+                and np.array_equal(self.quaternion, other.quaternion) and self.gripper_open == other.gripper_open)
+
+    __hash__ = None
+
+    def as_dict(self) -> dict:
+        """Plain floats and a bool: ``{"position": [x, y, z], "quaternion": [x, y, z, w], "gripper_open": b}``."""
+        return {"position": [float(v) for v in self.position], "quaternion": [float(v) for v in self.quaternion],
+                "gripper_open": bool(self.gripper_open)}
+
+
+def _listed(x) -> list:
+    return list(x) if isinstance(x, (list, tuple)) else [x]
+
+
+class Policy:
+    """A multiview policy ready to act (module docstring). ``tasks``: the task names it was trained on, in the
+    order of its task table; ``bounds``: its workspace (x0, y0, z0, x1, y1, z1) m in the base frame; ``views``:
+    the virtual views it renders."""
+
+    def __init__(self, model: MultiviewPolicy, render: dict | None = None, device: str | torch.device = "cpu"):
+        """``render``: the recipe [render] table the policy was trained with (``RENDER_KEYS``); None: base.toml's."""
+        self.device = torch.device(device)
+        self.model = model.to(self.device).eval()
+        self.cfg = model.cfg
+        self.tasks = tuple(self.cfg.tasks)
+        self.bounds = tuple(float(v) for v in self.cfg.bounds)
+        self.views = tuple(self.cfg.views)
+        self.render = {k: render[k] for k in RENDER_KEYS} if render is not None else None
+        self.meta = getattr(model, "meta", {})
+
+    def __repr__(self) -> str:
+        return (f"Policy(tasks={self.tasks}, views={self.views}, bounds={self.bounds}, rot_bins={self.cfg.rot_bins}, "
+                f"device={self.device})")
+
+    # ------------------------------------------------------------------------------------------- inputs
+
+    def task_index(self, task: str | None) -> int:
+        """The task's row in the policy's task table; None is allowed when it has one task (or none)."""
+        if task is None:
+            if len(self.tasks) <= 1:
+                return 0
+            raise Mov3dError(f"this policy was trained on {len(self.tasks)} tasks; name one with task=...: "
+                             f"{', '.join(self.tasks)}")
+        if task not in self.tasks:
+            raise Mov3dError(f"unknown task {task!r}; this policy knows: {', '.join(self.tasks) or '(none)'}")
+        return self.tasks.index(task)
+
+    def cameras(self, rgb, depth, intrinsics, camera_to_base) -> dict[str, dict]:
+        """ROS-convention camera arrays (one camera, or lists of them) -> mov3d camera dicts ``camera0``, ...
+        (``transforms.camera_from_ros``; depth float64 metres with NaN and inf set to 0: no reading)."""
+        rgbs, depths, Ks, Ts = (_listed(x) for x in (rgb, depth, intrinsics, camera_to_base))
+        if not len(rgbs) == len(depths) == len(Ks) == len(Ts) or not rgbs:
+            raise Mov3dError(f"give one rgb, depth, intrinsics and camera_to_base per camera (got {len(rgbs)}, "
+                             f"{len(depths)}, {len(Ks)}, {len(Ts)})")
+        out = {}
+        for i, (c, d, K, T) in enumerate(zip(rgbs, depths, Ks, Ts)):
+            c, d = np.asarray(c), np.asarray(d)
+            where = f"camera {i}"
+            if c.dtype != np.uint8 or c.ndim != 3 or c.shape[2] != 3:
+                raise Mov3dError(f"{where}: rgb must be (H, W, 3) uint8, got {c.shape} {c.dtype}")
+            if not np.issubdtype(d.dtype, np.floating):
+                raise Mov3dError(f"{where}: depth must be float metres, got {d.dtype} (a 16UC1 image in "
+                                 f"millimetres: depth_mm * 0.001)")
+            if d.shape != c.shape[:2]:
+                raise Mov3dError(f"{where}: depth {d.shape} is not aligned to rgb {c.shape[:2]} (use the driver's "
+                                 f"aligned depth, e.g. aligned_depth_to_color)")
+            K, T = np.asarray(K, np.float64), np.asarray(T, np.float64)
+            if K.size != 9:
+                raise Mov3dError(f"{where}: intrinsics must be camera_info K (3 x 3 or 9 values), got {K.shape}")
+            if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]) or \
+                    not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-4):
+                raise Mov3dError(f"{where}: camera_to_base must be a rigid 4 x 4 transform (T_base_optical)")
+            K_m, E_m = camera_from_ros(K.reshape(3, 3), T)
+            out[f"camera{i}"] = {"rgb": c, "depth": np.where(np.isfinite(d), d, 0.0).astype(np.float64),
+                                 "intrinsics": K_m, "extrinsics": E_m}
+        return out
+
+    def cloud(self, rgb, depth, intrinsics, camera_to_base) -> tuple[np.ndarray, np.ndarray]:
+        """The cameras' coloured cloud in the base frame, cropped to ``bounds``: (xyz (N, 3) float32 m,
+        rgb (N, 3) uint8); pixels without a reading are dropped."""
+        return frames_to_cloud(self.cameras(rgb, depth, intrinsics, camera_to_base), self.bounds)
+
+    # ------------------------------------------------------------------------------------------- acting
+
+    def act(self, rgb, depth, intrinsics, camera_to_base, task: str | None = None) -> Action:
+        """One control step: the cameras' images and calibration -> the next keyframe (module docstring)."""
+        ti = self.task_index(task)
+        xyz, colours = self.cloud(rgb, depth, intrinsics, camera_to_base)
+        return self.act_on_cloud(xyz, colours, ti)
+
+    def act_on_cloud(self, xyz: np.ndarray, rgb: np.ndarray, task: str | int | None = None) -> Action:
+        """The next keyframe from a base-frame cloud (N, 3) m with colours (N, 3) uint8 (points outside
+        ``bounds`` are dropped); ``task`` a name or a task-table row."""
+        ti = task if isinstance(task, int) else self.task_index(task)
+        if len(xyz) == 0:
+            log.warning("no depth reading lies inside the policy's bounds %s: check camera_to_base "
+                        "(T_base_optical) and policy.bounds; acting on empty views", self.bounds)
+        cfg = self.cfg
+        views_rgb, views_depth, cams = render_policy_views(xyz, rgb, self.bounds, self.views, cfg.img_size,
+                                                           render=self.render)
+        self.model.eval()
+        with torch.no_grad():
+            o = self.model(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]).to(self.device),
+                           torch.from_numpy(views_depth.astype(np.int32)[None]).to(self.device),
+                           torch.tensor([ti], device=self.device), self.views)
+            position = predict_point(o["heatmap"][0].cpu(), cams, self.bounds).numpy()
+            gripper_open = int(o["gripper"][0].argmax()) == 1  # class 1 = open (as sim.evaluate.run_policy)
+            if "rotation" in o:
+                quaternion = bins_to_quat(o["rotation"][0].argmax(-1).cpu().numpy(), cfg.rot_bins)
+            else:
+                quaternion = np.array(IDENTITY)
+        return Action(position, quaternion, gripper_open)
+
+
+def load(run: str | Path, device: str | torch.device = "cpu") -> Policy:
+    """A trained policy ready to act: ``run`` is the run folder or its ``policy.safetensors``
+    (``mov3d.policy.io.load_policy``; nothing is unpickled). Its views are rendered with the [render] settings
+    recorded in its policy.json (base.toml's for a policy.json without them)."""
+    from mov3d.policy.io import load_policy
+
+    model = load_policy(Path(run))
+    render = (model.meta.get("recipe") or {}).get("render") or {}
+    return Policy(model, render if all(k in render for k in RENDER_KEYS) else None, device)

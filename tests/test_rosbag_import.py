@@ -1,0 +1,503 @@
+"""ROS bag recordings -> mov3d episodes (mov3d.demos.rosbag), on bags written by mov3d.demos.bagfile.
+
+The synthetic recording: a 32 x 24 RGB-D camera looking down at a depth ramp whose every pixel's depth is known to
+the millimetre (and encodes the frame number), placed by a static tf chain base_link -> camera_link ->
+camera_color_optical_frame; tool0 moves 1 cm per frame, pauses while the gripper closes, moves on. Truth is float64,
+computed with ROS's optical-frame formulas (x = (u - cx) z / fx), independently of mov3d's OpenGL-convention camera
+dicts."""
+
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("rosbags")
+
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from mov3d.demos.bagfile import RecordingWriter  # noqa: E402
+from mov3d.demos.transforms import T_LINK_OPTICAL  # noqa: E402
+from mov3d.demos.format import read_episode  # noqa: E402
+from mov3d.demos.keyframes import keyframe_indices  # noqa: E402
+from mov3d.demos.rosbag import ImportOptions, TfBuffer, import_recordings, pair_stamps, read_frame  # noqa: E402
+from mov3d.demos.transforms import make_transform  # noqa: E402
+from mov3d.errors import Mov3dError  # noqa: E402
+from mov3d.policy.views import frames_to_cloud  # noqa: E402
+
+W, H = 32, 24
+K_ROS = np.array([[30.0, 0.0, 15.5], [0.0, 30.0, 11.5], [0.0, 0.0, 1.0]])
+T0 = 1_700_000_000 * 10**9  # ns
+DT = 33_333_333  # ns: 30 Hz
+N = 40
+CLOSE_AT = 19  # the first closed frame
+T_BASE_LINK = make_transform([0.9, 0.05, 0.7], Rotation.from_euler("ZY", [180, 40], degrees=True).as_quat())
+T_TOOL_LINK = make_transform([0.0, 0.05, 0.02], Rotation.from_euler("Y", 90, degrees=True).as_quat())  # wrist camera
+EVERYWHERE = [-100, -100, -100, 100, 100, 100]
+
+
+def trajectory(n: int = N):
+    """tool0 poses [n, 4, 4] and gripper open [n]: +x 1 cm/frame (frames 1-14), rest (15-24, closing at 19),
+    then up and sideways; yawing throughout."""
+    p, out = np.array([0.4, 0.0, 0.3]), []
+    for k in range(n):
+        if 1 <= k <= 14:
+            p = p + [0.01, 0.0, 0.0]
+        elif k > 24:
+            p = p + [0.0, 0.005, 0.01]
+        out.append(make_transform(p, Rotation.from_euler("z", 0.01 * k).as_quat()))
+    return np.stack(out), (np.arange(n) < CLOSE_AT).astype(float)
+
+
+def depth_of(k: int) -> np.ndarray:
+    """Frame k's depth [H, W] metres, whole millimetres: 600 + 2u + v + 10k mm."""
+    v, u = np.mgrid[0:H, 0:W]
+    return (600 + 2 * u + v + 10 * k) / 1000.0
+
+
+def rgb_of(k: int) -> np.ndarray:
+    """Frame k's colour [H, W, 3]: red = 5k, green and blue smooth ramps."""
+    v, u = np.mgrid[0:H, 0:W]
+    return np.stack([np.full((H, W), 5 * k), 40 + 6 * u, 30 + 8 * v], -1).astype(np.uint8)
+
+
+def record(path, storage="mcap", n=N, color_enc="rgb8", depth_enc="16UC1", camera_tf="static", wrist=False,
+           skip_depth=(), extra_depth=(), depth_offset_ns=5_000_000, receipt_delay_ns=0, tf_from=0,
+           gripper="joint", gripper_offset_ns=0, holes=False, topics=("color", "depth", "info")):
+    """Write a synthetic recording; returns the truth: stamps [n], T_base_tool0 [n], open [n], T_base_optical [n]."""
+    ee, opened = trajectory(n)
+    cams = []
+    with RecordingWriter(path, storage) as w:
+        if camera_tf == "static" and not wrist:
+            w.tf(T0, "base_link", "camera_link", T_BASE_LINK, static=True)
+        if camera_tf in ("static", "link_only"):
+            w.tf(T0, "tool0" if wrist else "camera_link", "camera_link" if wrist else "camera_color_optical_frame",
+                 T_TOOL_LINK if wrist else T_LINK_OPTICAL, static=True)
+            if wrist:
+                w.tf(T0, "camera_link", "camera_color_optical_frame", T_LINK_OPTICAL, static=True)
+        for k in range(n):
+            s = T0 + k * DT
+            late = receipt_delay_ns + (k % 3) * 7_000_000  # a recorder receives late, with jitter
+            if "info" in topics:
+                w.camera_info(s, K_ROS, W, H, receipt_ns=s + late)
+            if "color" in topics:
+                w.color(s, rgb_of(k), color_enc, receipt_ns=s + late)
+            if "depth" in topics and k not in skip_depth:
+                d = depth_of(k)
+                if holes:
+                    d = d.copy()
+                    d[::5, ::7] = np.nan if depth_enc == "32FC1" else 0.0
+                w.depth(s + depth_offset_ns, d, depth_enc, receipt_ns=s + late)
+            if k >= tf_from:
+                w.tf(s, "base_link", "tool0", ee[k], receipt_ns=s + late)
+            if gripper == "joint":
+                w.joint_state(s + gripper_offset_ns, ["shoulder_joint", "panda_finger_joint1"],
+                              [0.1 * k, 0.04 * opened[k]], receipt_ns=s + late)
+            elif gripper == "robotiq":
+                w.joint_state(s, ["finger_joint"], [0.8 * (1 - opened[k])], receipt_ns=s + late)
+            elif gripper == "bool":
+                w.gripper(s, not opened[k], "/gripper/closed")
+            T_link = ee[k] @ T_TOOL_LINK if wrist else T_BASE_LINK
+            cams.append(T_link @ T_LINK_OPTICAL)
+        for s in extra_depth:
+            w.depth(s, depth_of(0), depth_enc)
+    return {"stamps": T0 + np.arange(n) * DT, "ee": ee, "open": opened, "cam": np.stack(cams)}
+
+
+def truth_points(k: int, T_base_optical: np.ndarray, holes=False) -> np.ndarray:
+    """Frame k's pixels back-projected in float64 with ROS's formulas, in frames_to_cloud's order (row-major)."""
+    v, u = np.mgrid[0:H, 0:W]
+    z = depth_of(k)
+    ok = np.ones((H, W), bool)
+    if holes:
+        ok[::5, ::7] = False
+    x, y = (u - K_ROS[0, 2]) * z / K_ROS[0, 0], (v - K_ROS[1, 2]) * z / K_ROS[1, 1]
+    p = np.stack([x[ok], y[ok], z[ok], np.ones(ok.sum())], 1)  # [N, 4] optical frame
+    return (p @ T_base_optical.T)[:, :3]
+
+
+def episode(out: Path, n: int = 0, task: str = "pick"):
+    folder = out / task / "all_variations" / "episodes" / f"episode{n}"
+    return read_episode(folder), json.loads((folder / "meta.json").read_text())
+
+
+def frame_numbers(meta) -> list:
+    return [(s - T0) // DT for s in meta["stamps_ns"]]
+
+
+def check_episode(out, truth, kept=None, n=0, holes=False, points=True):
+    """The stored frames are frame 0 + the keyframes of the kept frames' trajectory; poses, gripper states and
+    back-projected points match the truth."""
+    ep, meta = episode(out, n)
+    kept = list(range(len(truth["stamps"]))) if kept is None else kept
+    ee_pos, opened = truth["ee"][kept, :3, 3], truth["open"][kept]
+    keys = keyframe_indices(ee_pos[1:], opened[1:])
+    assert len(keys) >= 2 and meta["keyframe_steps"] == keys
+    expect = [kept[0]] + [kept[k + 1] for k in keys]
+    assert frame_numbers(meta) == expect
+    assert len(ep.frames) == len(expect) and ep.keyframes == list(range(1, len(expect)))
+    assert sorted(set(opened[[0] + [k + 1 for k in keys]])) == [0.0, 1.0]  # both gripper states stored
+    for fr, k in zip(ep.frames, expect):
+        np.testing.assert_allclose(fr.gripper_pose[:3], truth["ee"][k][:3, 3], atol=1e-9)
+        q = Rotation.from_matrix(truth["ee"][k][:3, :3]).as_quat()
+        assert min(np.abs(fr.gripper_pose[3:] - q).max(), np.abs(fr.gripper_pose[3:] + q).max()) < 1e-9
+        assert fr.gripper_open == truth["open"][k]
+        cam = fr.cameras["camera"]
+        assert cam["rgb"].shape == (H, W, 3) and cam["depth"].shape == (H, W)
+        assert int(np.median(cam["rgb"][..., 0])) == 5 * k  # the colour image of that frame
+        if points:
+            xyz, _ = frames_to_cloud({"camera": cam}, EVERYWHERE)
+            np.testing.assert_allclose(xyz, truth_points(k, truth["cam"][k], holes), atol=1e-4)
+    return ep, meta
+
+
+# -- containers ------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3", "ros1"])
+def test_import_reproduces_keyframes_poses_and_world_points(tmp_path, storage):
+    rec = tmp_path / ("rec.bag" if storage == "ros1" else "rec")
+    truth = record(rec, storage)
+    s = import_recordings([rec], tmp_path / "out", "pick")
+    assert [(r, n, f) for r, n, f, _ in s.imported] == [(str(rec), 0, N)]
+    assert s.failures == [] and s.dropped_unpaired == s.dropped_no_pose == s.dropped_no_gripper == 0
+    ep, meta = check_episode(tmp_path / "out", truth)
+    assert meta["source"] == "rosbag" and meta["recording"] == str(rec) and meta["recording_name"] == rec.name
+    assert meta["camera_pose"] == "tf" and meta["gripper"] == "joint panda_finger_joint1"
+    assert meta["counts"]["frames"] == N and meta["options"]["ee_frame"] == "tool0"
+    K = ep.frames[0].cameras["camera"]["intrinsics"]
+    np.testing.assert_allclose(K, K_ROS + [[0, 0, 0.5], [0, 0, 0.5], [0, 0, 0]])  # mov3d: pixel centres at +0.5
+    assert any("episode0" in line and f"{N} frames" in line for line in s.lines())
+
+
+def test_writer_is_deterministic(tmp_path):
+    for parent in ("a", "b"):
+        record(tmp_path / parent / "rec", n=5)
+    for name in ("rec.mcap", "metadata.yaml"):
+        assert (tmp_path / "a" / "rec" / name).read_bytes() == (tmp_path / "b" / "rec" / name).read_bytes()
+
+
+# -- images ----------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("enc", ["bgr8", "png", "jpeg"])
+def test_colour_encodings(tmp_path, enc):
+    truth = record(tmp_path / "rec", color_enc=enc, n=30)
+    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    ep, meta = episode(tmp_path / "out")
+    assert meta["color_topic"].endswith("/compressed") == (enc != "bgr8")
+    for fr, k in zip(ep.frames, frame_numbers(meta)):
+        err = np.abs(fr.cameras["camera"]["rgb"].astype(int) - rgb_of(k))
+        assert (err.max(), err.mean()) <= ((12, 2.0) if enc == "jpeg" else (0, 0)), (enc, err.max(), err.mean())
+    np.testing.assert_array_equal(read_frame(tmp_path / "rec").rgb.shape, (H, W, 3))
+    assert truth["stamps"][frame_numbers(meta)[0]] == meta["stamps_ns"][0]
+
+
+@pytest.mark.parametrize("enc", ["16UC1", "32FC1"])
+def test_depth_encodings_and_holes(tmp_path, enc):
+    truth = record(tmp_path / "rec", depth_enc=enc, holes=True)
+    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    ep, meta = check_episode(tmp_path / "out", truth, holes=True)
+    d = ep.frames[0].cameras["camera"]["depth"]
+    assert (d[::5, ::7] == 0).all() and np.isfinite(d).all()
+    raw = read_frame(tmp_path / "rec").depth  # decoded, before the episode's depth packing
+    assert (raw[::5, ::7] == 0).all() and np.isfinite(raw).all()
+    np.testing.assert_allclose(d[1:, 1:][d[1:, 1:] > 0], depth_of(0)[1:, 1:][d[1:, 1:] > 0], atol=2e-6)
+
+
+def test_depth_scale_for_other_units(tmp_path):
+    record(tmp_path / "rec", n=30)  # 16UC1 millimetres, read as if in units of 0.5 mm
+    fr = read_frame(tmp_path / "rec", options=ImportOptions(depth_scale=0.0005))
+    np.testing.assert_allclose(fr.depth, depth_of(0) / 2, atol=1e-6)
+
+
+def test_size_mismatch_suggests_aligned_depth(tmp_path):
+    with RecordingWriter(tmp_path / "rec") as w:
+        w.camera_info(T0, K_ROS, W, H)
+        w.color(T0, rgb_of(0))
+        w.depth(T0, np.ones((H + 2, W + 4)))
+        w.tf(T0, "base_link", "camera_color_optical_frame", np.eye(4), static=True)
+    with pytest.raises(Mov3dError, match=r"36x26.*32x24.*aligned_depth_to_color"):
+        read_frame(tmp_path / "rec")
+
+
+# -- time ------------------------------------------------------------------------------------------------------------
+
+def test_header_stamps_not_receipt_times(tmp_path):
+    """Every message arrives 0.3-0.31 s late; tf, gripper and pairing must follow the header stamps. Joint states
+    are stamped 10 ms before their image: a frame's gripper state is the latest reading at or before its stamp."""
+    truth = record(tmp_path / "rec", receipt_delay_ns=300_000_000, gripper_offset_ns=-10_000_000)
+    s = import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    assert s.dropped_unpaired == s.dropped_no_pose == 0
+    check_episode(tmp_path / "out", truth)
+
+
+def test_skew_pairing_drops_and_tf_range_are_counted(tmp_path):
+    """Depth 5 ms after colour pairs; frames 3 and 7 have no depth, one depth image has no colour, frames 0-1
+    precede the first tool0 transform: 2 + 1 unpaired, 2 without a pose; the rest pair with their own depth."""
+    truth = record(tmp_path / "rec", skip_depth=(3, 7), extra_depth=(T0 + N * DT + 10**9,), tf_from=2)
+    s = import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    assert (s.dropped_unpaired, s.dropped_no_pose, s.dropped_no_gripper) == (3, 2, 0)
+    kept = [k for k in range(N) if k not in (0, 1, 3, 7)]
+    assert s.imported[0][2] == len(kept)
+    ep, meta = check_episode(tmp_path / "out", truth, kept=kept)  # depth of frame k (600 + 10k mm) with colour k
+    assert meta["counts"]["unpaired_color"] == 2 and meta["counts"]["unpaired_depth"] == 1
+    assert "3 unpaired colour/depth images" in "\n".join(s.lines())
+    # too tight a tolerance pairs nothing: no usable frame is a failure row, not a crash
+    s = import_recordings([tmp_path / "rec"], tmp_path / "out2", "pick", options=ImportOptions(max_skew=0.001))
+    assert s.imported == [] and s.failures[0]["error_type"] == "empty"
+
+
+def test_pair_stamps_nearest_one_to_one():
+    a = np.array([0, 100, 200, 300])
+    b = np.array([205, 95, 10, 1000, 110])
+    assert pair_stamps(a, b, 20) == [(0, 2), (1, 1), (2, 0)]  # 110 loses 100 to 95, nearer
+
+
+def test_tf_buffer_interpolates_and_walks_up_the_tree():
+    tf = TfBuffer()
+    tf.add("world", "base_link", make_transform([1, 0, 0], [0, 0, 0, 1]), static=True)
+    tf.add("base_link", "tool0", make_transform([0, 0, 0], [0, 0, 0, 1]), stamp=0)
+    tf.add("base_link", "tool0", make_transform([0, 0, 1], Rotation.from_euler("z", 90, degrees=True).as_quat()),
+           stamp=100)
+    T = tf.lookup("world", "tool0", 25)
+    np.testing.assert_allclose(T[:3, 3], [1, 0, 0.25], atol=1e-12)
+    np.testing.assert_allclose(Rotation.from_matrix(T[:3, :3]).as_euler("zyx", degrees=True), [22.5, 0, 0],
+                               atol=1e-9)
+    np.testing.assert_allclose(tf.lookup("tool0", "world", 25) @ T, np.eye(4), atol=1e-12)  # the inverse direction
+    assert tf.lookup("world", "tool0", 101) is None and tf.lookup("world", "tool0", -1) is None
+    assert "camera" in tf.gap("world", "camera")
+
+
+def test_wrist_camera_is_looked_up_per_frame(tmp_path):
+    truth = record(tmp_path / "rec", wrist=True)
+    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    ep, _ = check_episode(tmp_path / "out", truth)
+    assert not np.allclose(ep.frames[0].cameras["camera"]["extrinsics"], ep.frames[-1].cameras["camera"]["extrinsics"])
+
+
+# -- gripper ---------------------------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("gripper,options", [
+    ("robotiq", ImportOptions(gripper_closes_increasing=True)),
+    ("bool", ImportOptions(gripper_topic="/gripper/closed")),
+    ("joint", ImportOptions(gripper_joint="panda_finger_joint1", gripper_threshold=0.01)),
+])
+def test_gripper_sources(tmp_path, gripper, options):
+    truth = record(tmp_path / "rec", gripper=gripper)
+    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick", options=options)
+    check_episode(tmp_path / "out", truth, points=False)
+
+
+def test_gripper_joint_ambiguous_or_absent(tmp_path):
+    with RecordingWriter(tmp_path / "rec") as w:
+        for k in range(3):
+            w.camera_info(T0 + k, K_ROS, W, H)
+            w.color(T0 + k, rgb_of(0))
+            w.depth(T0 + k, depth_of(0))
+            w.tf(T0 + k, "base_link", "camera_color_optical_frame", np.eye(4), static=True)
+            w.tf(T0 + k, "base_link", "tool0", np.eye(4))
+            w.joint_state(T0 + k, ["panda_finger_joint1", "panda_finger_joint2", "panda_joint1"], [0.04, 0.04, 0])
+    with pytest.raises(Mov3dError, match="several.*panda_finger_joint1, panda_finger_joint2.*--gripper-joint"):
+        import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    with pytest.raises(Mov3dError, match="no joint hand.*panda_joint1"):
+        import_recordings([tmp_path / "rec"], tmp_path / "out", "pick", options=ImportOptions(gripper_joint="hand"))
+
+
+# -- placing the camera ----------------------------------------------------------------------------------------------
+
+def test_calibration_text_matrix_when_no_tf_to_the_camera(tmp_path):
+    truth = record(tmp_path / "rec", camera_tf="none")
+    cal = tmp_path / "base_to_optical.txt"
+    np.savetxt(cal, T_BASE_LINK @ T_LINK_OPTICAL)  # parent: base_link, child: camera_info's frame (the defaults)
+    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick", options=ImportOptions(calibration=cal))
+    _, meta = check_episode(tmp_path / "out", truth)
+    assert meta["camera_pose"] == "calibration"
+
+
+@pytest.mark.parametrize("form", ["mov3d", "easy_handeye"])
+def test_calibration_json_completes_the_driver_chain(tmp_path, form):
+    """A hand-eye calibration base_link -> camera_link + the driver's static camera_link -> optical frame."""
+    truth = record(tmp_path / "rec", camera_tf="link_only")
+    t, q = T_BASE_LINK[:3, 3].tolist(), Rotation.from_matrix(T_BASE_LINK[:3, :3]).as_quat().tolist()
+    if form == "mov3d":
+        doc = {"parent_frame": "base_link", "child_frame": "camera_link", "translation": t, "rotation": q}
+    else:
+        doc = {"parameters": {"eye_on_hand": False, "robot_base_frame": "base_link",
+                              "tracking_base_frame": "camera_link"},
+               "transformation": dict(zip(["x", "y", "z", "qx", "qy", "qz", "qw"], t + q))}
+    cal = tmp_path / "cal.json"
+    cal.write_text(json.dumps(doc))
+    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick", options=ImportOptions(calibration=cal))
+    check_episode(tmp_path / "out", truth)
+    fr = read_frame(tmp_path / "rec", options=ImportOptions(calibration=cal))
+    np.testing.assert_allclose(fr.camera_to_base, truth["cam"][0], atol=1e-9)
+
+
+def test_no_camera_pose_names_the_missing_frames(tmp_path):
+    record(tmp_path / "rec", camera_tf="none", n=5)
+    with pytest.raises(Mov3dError, match=r"camera_color_optical_frame is not in the tf tree.*--calibration FILE"):
+        import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    record(tmp_path / "rec2", camera_tf="link_only", n=5)  # camera_link -> optical, but nothing joins base_link
+    with pytest.raises(Mov3dError, match=r"separate tf trees.*--calibration FILE"):
+        read_frame(tmp_path / "rec2")
+    with pytest.raises(Mov3dError, match=r"end effector flange: flange is not in the tf tree"):
+        import_recordings([tmp_path / "rec2"], tmp_path / "o", "pick",
+                          options=ImportOptions(ee_frame="flange", calibration=_calibration_file(tmp_path)))
+
+
+def _calibration_file(tmp_path):
+    cal = tmp_path / "cal.txt"
+    np.savetxt(cal, T_BASE_LINK)
+    return cal
+
+
+def test_bad_calibration_file_is_a_user_error(tmp_path):
+    record(tmp_path / "rec", camera_tf="none", n=5)
+    cal = tmp_path / "cal.txt"
+    cal.write_text("1 0 0\n0 1 0\n0 0 1\n")
+    with pytest.raises(Mov3dError, match="3 x 3 matrix, expected 4 x 4"):
+        read_frame(tmp_path / "rec", options=ImportOptions(calibration=cal))
+
+
+# -- bad input -------------------------------------------------------------------------------------------------------
+
+def test_missing_topic_names_it_and_lists_the_topics(tmp_path):
+    record(tmp_path / "rec", topics=("color", "info"), n=5)
+    with pytest.raises(Mov3dError) as e:
+        import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    msg = str(e.value)
+    assert "/camera/camera/aligned_depth_to_color/image_raw is not in the recording" in msg
+    assert "/camera/camera/color/image_raw (sensor_msgs/msg/Image)" in msg and "/joint_states" in msg
+    assert "--depth-topic" in msg
+    with pytest.raises(Mov3dError, match="colour topic /cam/rgb is not in the recording"):
+        read_frame(tmp_path / "rec", options=ImportOptions(color_topic="/cam/rgb"))
+
+
+def test_truncated_recording_is_a_failure_row_and_reruns_resume(tmp_path):
+    import pyarrow.parquet as pq
+
+    recs = tmp_path / "recs"
+    for name in ("a", "b", "c"):
+        record(recs / name, n=30)
+    with open(recs / "b" / "b.mcap", "r+b") as f:
+        f.truncate((recs / "b" / "b.mcap").stat().st_size // 2)
+    out = tmp_path / "out"
+    given = [recs / "c", recs / "b", recs / "a"]
+    s = import_recordings(given, out, "pick")
+    assert [(Path(r).name, n) for r, n, *_ in s.imported] == [("a", 0), ("c", 1)]  # sorted order
+    rows = pq.read_table(out / "failures.parquet").to_pylist()
+    assert [(r["path"], r["source"], r["stage"]) for r in rows] == [(str(recs / "b"), "rosbag", "import")]
+    assert rows[0]["error_type"] and rows[0]["message"]
+    lines = "\n".join(s.lines())
+    assert f"failed: {recs / 'b'}" in lines and "failures.parquet" in lines
+
+    s = import_recordings(given, out, "pick")  # a rerun: nothing new
+    assert s.imported == [] and sorted(n for _, n in s.skipped) == [0, 1] and len(s.failures) == 1
+    assert "2 already imported" in "\n".join(s.lines())
+    assert sorted(p.name for p in (out / "pick" / "all_variations" / "episodes").iterdir()) == ["episode0", "episode1"]
+
+    shutil.rmtree(recs / "b")
+    record(recs / "b", n=30)  # repaired: the next episode number, and its failure row goes
+    s = import_recordings(given, out, "pick")
+    assert [(Path(r).name, n) for r, n, *_ in s.imported] == [("b", 2)] and s.failures == []
+    assert pq.read_table(out / "failures.parquet").num_rows == 0
+
+
+def test_progress_counts_messages(tmp_path):
+    class Count:
+        total = done = 0
+
+        def set_total(self, n):
+            self.total = n
+
+        def update(self, n=1):
+            self.done += n
+
+    record(tmp_path / "rec", n=10)
+    p = Count()
+    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick", progress=p)
+    assert p.total == p.done == 2 + 10 * 5  # 2 static tf + per frame: info, colour, depth, tf, joints
+
+
+def test_read_frame(tmp_path):
+    truth = record(tmp_path / "rec")
+    fr = read_frame(tmp_path / "rec", at=0.5)  # frame 15 is 0.5 s after frame 0
+    assert fr.stamp_ns == truth["stamps"][15]
+    np.testing.assert_array_equal(fr.rgb, rgb_of(15))
+    np.testing.assert_allclose(fr.depth, depth_of(15), atol=1e-6)
+    np.testing.assert_allclose(fr.intrinsics, K_ROS)
+    np.testing.assert_allclose(fr.camera_to_base, truth["cam"][15], atol=1e-9)
+    assert fr.camera_frame == "camera_color_optical_frame" and fr.depth.dtype == np.float32
+    assert read_frame(tmp_path / "rec").stamp_ns == truth["stamps"][0]
+
+
+# -- Meta-World: demos generate --as-bags, then import ---------------------------------------------------------------
+
+@pytest.mark.parametrize("task", ["reach-v3", pytest.param("pick-place-v3", marks=pytest.mark.slow)])
+def test_metaworld_bags_import_to_the_native_keyframes(tmp_path, task):
+    """reach-v3 as the issue asks; pick-place-v3 (8 s) because its gripper closes."""
+    from mov3d.sim.generate import generate_demos
+
+    bags = tmp_path / "bags"
+    s = generate_demos([task], 1, tmp_path / "demos", cameras=("corner",), size=32, as_bags=bags)
+    assert s.bags == 1 and any("1 ROS 2 bags written" in line for line in s.lines(tmp_path / "demos"))
+    native = read_episode(tmp_path / "demos" / task / "all_variations" / "episodes" / "episode0")
+    rec = bags / task / "episode0"
+    assert (rec / "metadata.yaml").exists() and not [p for p in (bags / task).iterdir() if p.name.startswith(".")]
+    imp = import_recordings([rec], tmp_path / "imported", task)
+    assert imp.failures == [] and imp.dropped_unpaired == imp.dropped_no_pose == 0
+    got, meta = episode(tmp_path / "imported", 0, task)
+    assert meta["keyframe_steps"] == native.meta["keyframe_steps"]
+    assert len(got.frames) == len(native.frames)
+    for a, b in zip(got.frames, native.frames):
+        assert a.gripper_open == b.gripper_open
+        assert np.abs(a.gripper_pose[:3] - b.gripper_pose[:3]).max() < 2e-3
+        np.testing.assert_allclose(a.cameras["camera"]["extrinsics"], b.cameras["corner"]["extrinsics"], atol=1e-6)
+        np.testing.assert_allclose(a.cameras["camera"]["intrinsics"], b.cameras["corner"]["intrinsics"], atol=1e-9)
+    # the bag itself: one frame per step, tool0 at the expert's positions, the finger at its commanded state
+    from mov3d.sim.generate import rollout_expert
+    from mov3d.sim.metaworld import MetaWorldTask
+
+    sim = MetaWorldTask(task, native.meta["seed"], ("corner",), 32)
+    _, ee, grip, _ = rollout_expert(sim, native.meta["episode_seed"])
+    sim.close()
+    finger, tool = bag_series(rec)
+    np.testing.assert_array_equal(finger, np.r_[0.04, 0.04 * grip])
+    np.testing.assert_allclose(tool[1:], ee, atol=1e-12)
+    # resumable: a native episode without its bag gets the bag written from its episode seed
+    shutil.rmtree(rec)
+    s = generate_demos([task], 1, tmp_path / "demos", cameras=("corner",), size=32, as_bags=bags)
+    assert s.skipped == 1 and s.bags == 1 and (rec / "metadata.yaml").exists()
+    assert math.isclose(imp.imported[0][2], native.meta["keyframe_steps"][-1] + 2)  # every step is a frame
+
+
+def bag_series(rec):
+    """(gripper_finger_joint [T], tool0 positions [T, 3]) of a bag, in header-stamp order."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    finger, tool = [], []
+    with AnyReader([rec], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as r:
+        for conn, _, raw in r.messages([c for c in r.connections if c.topic in ("/joint_states", "/tf")]):
+            m = r.deserialize(raw, conn.msgtype)
+            if conn.topic == "/joint_states":
+                assert list(m.name) == ["gripper_finger_joint"]
+                finger.append((m.header.stamp.sec, m.header.stamp.nanosec, m.position[0]))
+            else:
+                t = m.transforms[0]
+                assert (t.header.frame_id, t.child_frame_id) == ("base_link", "tool0")
+                v = t.transform.translation
+                tool.append((t.header.stamp.sec, t.header.stamp.nanosec, v.x, v.y, v.z))
+    finger, tool = sorted(finger), sorted(tool)
+    stamps = [s * 10**9 + ns for s, ns, *_ in finger]
+    assert np.all(np.diff(stamps) > 0) and abs((stamps[-1] - stamps[0]) / (len(stamps) - 1) - 1e9 / 30) < 1  # 30 Hz
+    return np.array([f[2] for f in finger]), np.array([t[2:] for t in tool])
+
+
+def test_unknown_bag_camera_is_a_user_error(tmp_path):
+    from mov3d.sim.generate import generate_demos
+
+    with pytest.raises(Mov3dError, match="--bag-camera nope"):
+        generate_demos(["reach-v3"], 1, tmp_path / "demos", cameras=("corner",), size=32, as_bags=tmp_path / "bags",
+                       bag_camera="nope")
