@@ -30,21 +30,10 @@ import torch
 import torch.nn.functional as F
 
 from mov3d.config import load_recipe
+from mov3d.demos.transforms import look_at
 from mov3d.policy.deploy import Policy
 from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatmap_targets
 from mov3d.policy.views import render_policy_views
-
-
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """T_base_optical of a camera at ``eye`` looking at ``target`` (optical: x right, y down, z forward)."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
-    T[:3, 3] = eye
-    return T
 
 
 def synthetic_frame(K, T, w=640, h=480, seed=0):

@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from mov3d.demos.transforms import camera_from_ros
+from mov3d.demos.transforms import camera_from_ros, look_at
 from mov3d.errors import Mov3dError
 from mov3d.policy import Action, load
 from mov3d.policy.deploy import Policy
@@ -23,16 +23,6 @@ BOUNDS = (-0.55, 0.25, -0.05, 0.55, 1.05, 0.55)  # base.toml's (Meta-World's tab
 K = np.array([[300.0, 0.0, 160.0], [0.0, 300.0, 120.0], [0.0, 0.0, 1.0]])  # camera_info K of a 320 x 240 image
 
 
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """T_base_optical of a camera at ``eye`` looking at ``target`` (optical frame: x right, y down, z forward)."""
-    eye, target = np.asarray(eye, float), np.asarray(target, float)
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, up)
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
-    T[:3, 3] = eye
-    return T
 
 
 def scene_frame(K, T, w=320, h=240, table=0.1, box=((0.05, 0.7), 0.08, 0.25)):

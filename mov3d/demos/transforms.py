@@ -111,3 +111,16 @@ def project_points(points, K_mov3d, E_mov3d) -> tuple[np.ndarray, np.ndarray]:
         u = K[0, 0] * cam[:, 0] / z + K[0, 2] - 0.5
         v = K[1, 2] - 0.5 - K[1, 1] * cam[:, 1] / z
     return np.stack([u, v], axis=1), z
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """``T_base_optical`` of a camera at ``eye`` looking at ``target`` (optical frame: x right, y down, z forward;
+    image up towards ``up``)."""
+    eye, target = np.asarray(eye, np.float64), np.asarray(target, np.float64)
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, up)
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, np.cross(z, x), z], 1)
+    T[:3, 3] = eye
+    return T
