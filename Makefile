@@ -311,5 +311,5 @@ $(EXPR)/eval/controls/results.json: | install
 exp-robot-pilot: $(EXPR)/eval/rvt-s0/results.json | install
 	cat $(EXPR)/eval/rvt-s0/results.md
 exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval/controls/results.json | install
-	$(BIN)/mov3d eval-table $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) --out $(EXPR)/table.md
+	$(BIN)/mov3d eval-table $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) --relative --out $(EXPR)/table.md
 	$(BIN)/mov3d results $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) $(EXPR)/eval/controls --out $(EXPR)/results

@@ -397,13 +397,14 @@ def eval_table_cmd(
     results: Annotated[list[Path], typer.Argument(help="`mov3d eval` output folders (or their results.csv / results.json): each policy's clean evaluation and its `--perturb` evaluations; the per-episode outcomes are read from results.json.")],
     out: Annotated[Optional[Path], typer.Option("--out", help="Also write the table to this markdown file.", show_default=False)] = None,
     pixels: Annotated[bool, typer.Option("--pixels", help="Also render the clean and perturbed scenes of the first 3 episodes per task as the policies see them and report the share of pixels each setting changes.")] = False,
+    relative: Annotated[bool, typer.Option("--relative", help="First the table in the paper's form: successes k/n per condition and task, and the relative drop from clean on the same episodes.")] = False,
 ) -> None:
     """COLOSSEUM's Fig. 1b: success per condition and perturbation, training seeds (policies named <condition>-s<seed>) pooled,
     each drop paired with the clean outcomes of the same episodes (t-interval over training seeds, p); a setting that changes
     no outcome is marked; then each condition's drop against the first condition's (t-interval, p, minimal detectable difference)."""
     from mov3d.sim.tables import eval_table
 
-    table = eval_table(results, out, pixels=pixels)
+    table = eval_table(results, out, pixels=pixels, relative=relative)
     term.show([table] + ([f"table: {out}"] if out is not None else []))
 
 

@@ -373,3 +373,15 @@ def test_factors_joined_by_plus_apply_together_with_each_ones_own_draws():
         one.reset(4)
         assert repr(one.perturbation.last_draw[f]) == repr(draws[f])
         one.close()
+
+
+def test_the_papers_form_gives_successes_and_the_relative_drop_on_the_same_episodes(tmp_path):
+    """HyperMVP's real-robot table: k/n clean and per setting, the relative drop 100 (k_clean - k) / k_clean taken
+    on the same episodes (here 11 of 20 perturbed vs 13 of the same 20 clean: 15.4 %, not vs 28 of 50)."""
+    from mov3d.sim.tables import eval_table
+
+    table = eval_table(_two_seeds(tmp_path, CLEAN_S0[:10], [1] * 6 + [0] * 4), relative=True)
+    assert "| ft-a (2 seeds) | reach-v3 | 28/50 | 11/20 (15.4 %) |" in table, table
+    assert "| ft-a (2 seeds) | all | 28/50 | 11/20 (15.4 %) |" in table
+    assert table.index("| policy | task | clean | table_color |") < table.index("| setting | tasks × episodes")
+    assert "(15.4 %)" not in eval_table(_two_seeds(tmp_path / "b", CLEAN_S0[:10], [1] * 6 + [0] * 4))

@@ -85,7 +85,7 @@ def test_bags_in_policy_out(tmp_path):
          "--first-episode", 5, "--out", tmp_path / "eval"])
     doc = json.loads((tmp_path / "eval" / "results.json").read_text())
     p = doc["policies"][0]
-    assert p["camera"] == "corner" and p["via"] == "act" and p["tasks"]["reach-v3"]["episodes"] == 1
+    assert p["label"] == "run" and p["camera"] == "corner" and p["via"] == "act" and p["tasks"]["reach-v3"]["episodes"] == 1
     r = runner.invoke(app, ["eval", "--policy", str(run), "--camera", "wrist", "--tasks", "reach-v3",
                             "--episodes", "1", "--no-baselines", "--out", str(tmp_path / "e2")])
     assert r.exit_code == 2 and "unknown Meta-World camera wrist" in r.output

@@ -383,7 +383,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     results.json (``write_results_json``, with each policy's wall seconds per episode), videos of the first
     ``video`` episodes per task, and perturbations.png (the first learned policy's views) when a setting
     other than ``none`` ran. ``camera``: every learned policy acts through ``mov3d.policy.load(RUN).act`` on that
-    one camera (``evaluate``); its label gets `` (act, camera NAME)``.
+    one camera (``evaluate``); results.json records ``camera`` and ``via: act`` with the policy.
 
     None for ``tasks``, ``episodes``, ``seed``, ``baselines``: the recipe's ``eval.*`` (base.toml); ``tasks``
     without one are the tasks the first learned policy was trained on, else ``eval.tasks``."""
@@ -424,7 +424,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
         control = is_control(spec)
         ident = policy_identity(spec, blank and not control)
         if camera is not None and not control:
-            ident = {**ident, "label": f"{ident['label']} (act, camera {camera})", "camera": camera, "via": "act"}
+            ident = {**ident, "camera": camera, "via": "act"}  # the label stays the run's: seeds pool by it
         label = ident["label"]
         t0, results[label] = time.perf_counter(), []
         for setting in settings:

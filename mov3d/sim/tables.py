@@ -313,15 +313,17 @@ def results_json_paths(results: list[Path]) -> list[Path]:
     return paths
 
 
-def eval_table(results: list[Path], out: Path | None = None, pixels: bool = False) -> str:
+def eval_table(results: list[Path], out: Path | None = None, pixels: bool = False, relative: bool = False) -> str:
     """``mov3d eval-table``: the perturbation table of ``results`` (eval output folders, or their results.csv /
     results.json), also written to ``out`` when given. ``pixels``: also render, for the first ``PIXEL_EPISODES``
     episodes per task of the factor evaluations, the clean and the perturbed scene as the policies see them
-    (``mov3d.sim.visibility``) and report the share of the policy's pixels each setting changes."""
+    (``mov3d.sim.visibility``) and report the share of the policy's pixels each setting changes. ``relative``:
+    first the table in the paper's form (``relative_drop_table``)."""
     paths = results_json_paths(results)
     records = read_outcomes(paths)
     changes = view_changes_of(records) if pixels else None
-    table = pooled_perturbation_table(records, changes) + _timing_line(episode_seconds(paths))
+    table = ((relative_drop_table(records) + "\n" if relative else "") + pooled_perturbation_table(records, changes)
+             + _timing_line(episode_seconds(paths)))
     if out is not None:
         atomic_write_bytes(out, table.encode())
     return table
@@ -494,6 +496,41 @@ def pooled_perturbation_table(records: list[EpisodeOutcomes], changes: dict | No
         lines += ["", text]
     lines += paired_drop_table(groups, factors, {k: seed_drops(v) for k, v in pairs.items()}, invisible)
     return "\n".join(lines) + "\n"
+
+
+def relative_drop_table(records: list[EpisodeOutcomes]) -> str:
+    """The paper's real-robot table: per condition (training seeds pooled) and task, successes k / n clean and
+    under each setting, with the relative drop from clean of the same episodes, 100 (k_clean - k) / k_clean %
+    (HyperMVP: RVT 9 -> 3 of 10 is a 66.7 % drop). Rows: condition × task, then the condition over all tasks."""
+    pairs_by: dict = {}  # (condition, task, setting) -> [perturbed successes, clean successes, episodes]
+    for r in records:
+        if r.perturbation == CLEAN:
+            continue
+        _, y, x = pair_with_clean(r, clean_counterpart(r, records))
+        acc = pairs_by.setdefault((condition_of(r.policy), r.task, r.perturbation), [0, 0, 0])
+        acc[0], acc[1], acc[2] = acc[0] + int(y.sum()), acc[1] + int(x.sum()), acc[2] + len(y)
+    settings = [c for c in dict.fromkeys(r.perturbation for r in records) if c != CLEAN]
+    groups = list(dict.fromkeys(condition_of(r.policy) for r in records))
+    tasks = list(dict.fromkeys(r.task for r in records))
+    n_seeds = {g: len({r.policy for r in records if condition_of(r.policy) == g}) for g in groups}
+
+    def cell(k, kc, n):
+        rel = "n/a" if kc == 0 else f"{100 * (kc - k) / kc:.1f} %"
+        return f"{k}/{n} ({rel})"
+
+    lines = ["| policy | task | clean | " + " | ".join(settings) + " |", "|---|---|---|" + "---|" * len(settings)]
+    for g in groups:
+        for t in tasks + ["all"]:
+            rs = [r for r in records if condition_of(r.policy) == g and r.perturbation == CLEAN and (t == "all" or r.task == t)]
+            k, n = sum(sum(r.outcomes) for r in rs), sum(len(r.outcomes) for r in rs)
+            row = [f"{g} ({n_seeds[g]} seeds)", t, f"{k}/{n}"]
+            for c in settings:
+                got = [v for (gg, tt, cc), v in pairs_by.items() if gg == g and cc == c and (t == "all" or tt == t)]
+                row.append(cell(*map(sum, zip(*got))) if got else "n/a")
+            lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines + ["", "Successes k/n over the training seeds' episodes; in brackets the relative drop from "
+                              "clean on the same episodes, 100 (k_clean − k) / k_clean (the paper's form). The "
+                              "tables below pair each drop by episode and test it over training seeds."]) + "\n"
 
 
 def _vpct(vc: ViewChange, which: str) -> str:
