@@ -77,6 +77,12 @@ def test_bags_in_policy_out(tmp_path):
     _ok(["train", "finetune", "--demos", real, "--config", "finetune_real", "--encoder", "none", "--out", run,
          "--set", "finetune.steps=2", "--set", "finetune.warmup_steps=1", "--set", "finetune.batch_size=2",
          "--set", "finetune.val_episodes=1"])
+    from mov3d.demos.format import demos_fingerprint
+
+    meta = json.loads((run / "policy.json").read_text())
+    assert meta["demos"]["sha256"] == demos_fingerprint(real)  # the demonstrations' bytes it was trained on
+    prov = json.loads((run / "metrics.json").read_text())["provenance"]
+    assert prov["machine"]["cpu_capability"] and prov["versions"]["torch"]
     out = json.loads(_ok(["predict", recordings[0], "--policy", run, "--at", "0.5"]).stdout)
     a = out["action"]
     assert out["task"] == "reach-v3" and len(a["position"]) == 3 and isinstance(a["gripper_open"], bool)

@@ -208,6 +208,22 @@ def demo_seeds(root: Path, tasks=None) -> dict[str, list]:
     return out
 
 
+def demos_fingerprint(root: Path, tasks=None) -> str:
+    """The sha256 of every file of every episode under ``root`` (of ``tasks`` only, when given): over the sorted
+    (path relative to ``root``, file sha256) pairs, so two folders holding the same episodes' bytes agree wherever
+    they lie. A policy records it (policy.json ``demos.sha256``): the demonstrations it was trained on."""
+    from mov3d.store.hashing import sha256_file, sha256_text
+
+    root = Path(root)
+    lines = []
+    for folder in episode_folders(root):
+        if tasks and episode_task(folder) not in tasks:
+            continue
+        for f in sorted(p for p in folder.rglob("*") if p.is_file()):
+            lines.append(f"{f.relative_to(root).as_posix()} {sha256_file(f)}")
+    return sha256_text("\n".join(sorted(lines)))
+
+
 def target_extent(episodes) -> dict[str, np.ndarray]:
     """Per task, the [min, max] (2 x 3, metres) of every keyframe's gripper position: the targets a policy learns."""
     out: dict[str, list] = {}

@@ -43,6 +43,7 @@ from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatma
 from mov3d.policy.views import draw_augmentation, frames_to_cloud, render_policy_views
 from mov3d.store.atomic import atomic_write_bytes
 from mov3d.train.checkpoint import read_checkpoint, write_checkpoint
+from mov3d.train.provenance import git_commit, machine, versions
 from mov3d.train.schedule import lr_at
 
 log = logging.getLogger(__name__)
@@ -229,7 +230,7 @@ def param_groups(model: MultiviewPolicy, lr: float, encoder_lr_mult: float) -> l
 
 def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resume: bool = False, progress=None,
                  max_steps: int | None = None) -> FinetuneSummary:
-    from mov3d.demos.format import demo_seeds
+    from mov3d.demos.format import demo_seeds, demos_fingerprint
     from mov3d.policy.io import save_policy
 
     fc = recipe["finetune"]
@@ -240,7 +241,8 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
                                      rotation=int(recipe["policy"]["rot_bins"]) > 0)
     if not train:
         raise Mov3dError("no training samples: every episode was held out (lower finetune.val_episodes)")
-    demos_info = {"path": str(demos), "seeds": demo_seeds(Path(demos), tasks)}  # every episode, held-out ones too
+    demos_info = {"path": str(demos), "seeds": demo_seeds(Path(demos), tasks),  # every episode, held-out ones too
+                  "sha256": demos_fingerprint(Path(demos), tasks)}  # the bytes trained on: a retrained run checks them
     cfg = PolicyConfig.from_recipe(recipe, tasks)
     enc, enc_info = build_encoder(encoder, recipe)
     torch.manual_seed(int(fc["seed"]))
@@ -314,6 +316,8 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     atomic_write_bytes(out / "metrics.json", json.dumps({"steps": step, "offline": summary.offline,
                                                          "train_samples": len(train), "val_samples": len(val),
                                                          "tasks": tasks, "encoder": enc_info,
+                                                         "provenance": {"git_commit": git_commit(), "versions": versions(),
+                                                                        "machine": machine()},
                                                          "train_time_this_sitting": train_time}, indent=2,
                                                         default=str).encode())
     return summary

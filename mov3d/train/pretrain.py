@@ -38,8 +38,6 @@ import datetime
 import json
 import logging
 import os
-import platform
-import subprocess
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +46,7 @@ import numpy as np
 import torch
 
 from mov3d.errors import Mov3dError
+from mov3d.train.provenance import git_commit, machine, versions
 from mov3d.models.geolink import LOSS_TERMS, GeoLink, GeoLinkConfig
 from mov3d.models.preprocess import denormalise, normalise
 from mov3d.store.atomic import atomic_write_bytes
@@ -100,24 +99,6 @@ def pick_device(name: str, dist: Dist | None = None) -> torch.device:
     if name == "cuda":
         return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")))
     return torch.device(name)
-
-
-def git_commit() -> str | None:
-    try:
-        here = Path(__file__).resolve().parent
-        return subprocess.run(["git", "rev-parse", "HEAD"], cwd=here, capture_output=True, text=True,
-                              timeout=5).stdout.strip() or None
-    except Exception:
-        return None
-
-
-def versions() -> dict:
-    import webdataset
-
-    import mov3d
-
-    return {"mov3d": mov3d.__version__, "torch": torch.__version__, "numpy": np.__version__,
-            "webdataset": getattr(webdataset, "__version__", "?"), "python": platform.python_version()}
 
 
 # ---------------------------------------------------------------------------------------------- data
@@ -328,7 +309,7 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
     writer = None
     if dist.main:
         run.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(run / "run.json", json.dumps({"recipe": recipe, "versions": versions(), "git_commit": git_commit(),
+        atomic_write_bytes(run / "run.json", json.dumps({"recipe": recipe, "versions": versions(), "git_commit": git_commit(), "machine": machine(),
                                                          "world_size": dist.world, "device": str(device),
                                                          "steps": total, "steps_per_epoch": spe[:3]},
                                                         indent=2, sort_keys=True, default=str).encode())
