@@ -191,8 +191,12 @@ $(EXP)/eval-heldout/%/results.json: | install $(EXP_HELDOUT_RUNS)/%/metrics.json
 exp-reproduce: | install
 	$(BIN)/mov3d results $(dir $(wildcard $(EXP)/retrain/eval/*/results.json)) --out $(EXP)/retrain \
 	    --reproduces $(EXP)/eval
-exp-heldout: $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)/results.json) | install
+# The held-out tables over all runs, and over the runs whose retrained policy reproduced its committed episodes
+# 0..24 exactly (EXP/retrain/reproduce.md: the very policies the committed tables report).
+exp_reproduced = $$(awk -F'|' '$$5 ~ /identical/ {gsub(/ /, "", $$2); print "$(EXP)/eval-heldout/" $$2}' $(EXP)/retrain/reproduce.md)
+exp-heldout: $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)/results.json) exp-reproduce | install
 	$(BIN)/mov3d results $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)) --out $(EXP)/results-heldout
+	$(BIN)/mov3d results $(exp_reproduced) --out $(EXP)/results-heldout-reproduced
 
 # ---------------------------------------------------------------------------------------------------------
 # Generalisation under perturbation (COLOSSEUM's factors; docs/policy.md "Perturbations", docs/results.md).
