@@ -501,3 +501,12 @@ def test_unknown_bag_camera_is_a_user_error(tmp_path):
     with pytest.raises(Mov3dError, match="--bag-camera nope"):
         generate_demos(["reach-v3"], 1, tmp_path / "demos", cameras=("corner",), size=32, as_bags=tmp_path / "bags",
                        bag_camera="nope")
+
+
+def test_recordings_are_numbered_in_natural_order(tmp_path):
+    """episode2 before episode10: a folder of recordings imports in the order it was recorded."""
+    recs = tmp_path / "recs"
+    for name in ("episode10", "episode2", "episode1"):
+        record(recs / name, n=12)
+    s = import_recordings(sorted(recs.iterdir()), tmp_path / "out", "pick")
+    assert [(Path(r).name, n) for r, n, *_ in s.imported] == [("episode1", 0), ("episode2", 1), ("episode10", 2)]

@@ -67,7 +67,7 @@ Bad input: a missing topic or frame is a ``Mov3dError`` naming it and what the r
 recording that does not read (truncated, corrupt) or has no usable frame is a row of ``OUT/failures.parquet``
 (``FAILURES_SCHEMA``, source ``rosbag``, stage ``import``) and the other recordings are still imported. Resumable:
 a recording whose name and size an episode's ``meta.json`` already records is skipped; new ones take the next
-episode numbers, in sorted order.
+episode numbers, in natural order (``episode2`` before ``episode10``).
 """
 
 from __future__ import annotations
@@ -806,6 +806,14 @@ def _write_failures(out: Path, rows: list, recordings: list) -> None:
     write_manifest(path, merged, FAILURES_SCHEMA)
 
 
+def natural_key(path: Path) -> list:
+    """Sort key of a path with its numbers as numbers: ``episode2`` before ``episode10`` (the order recordings are
+    numbered in)."""
+    import re
+
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(path))]
+
+
 def _message_count(rec: Path) -> int:
     try:
         with _reader(rec) as reader:
@@ -824,7 +832,7 @@ def import_recordings(recordings: list[Path], out: Path, task: str, description:
     o = options or ImportOptions()
     o.check()
     out = Path(out)
-    recs = sorted(dict.fromkeys(Path(r) for r in recordings), key=str)
+    recs = sorted(dict.fromkeys(Path(r) for r in recordings), key=natural_key)
     if not recs:
         raise Mov3dError("no recordings given: pass ROS 1 .bag files or ROS 2 bag folders")
     missing = [str(r) for r in recs if not r.exists()]
