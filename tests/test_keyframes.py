@@ -60,7 +60,14 @@ def test_the_via_rule_makes_peg_insert_side_replayable():
     from mov3d.sim.metaworld import MetaWorldTask
 
     sim = MetaWorldTask("peg-insert-side-v3", seed=0)
-    via = [run_keyframe_expert(sim, e, "via") for e in range(3)]
-    pause = [run_keyframe_expert(sim, e) for e in range(3)]
+    via, pause, grasped = [], [], []
+    for e in range(3):
+        via.append(run_keyframe_expert(sim, e, "via"))
+        grasped.append(sim.grasped)  # the grasp stage: the peg held and lifted
+        pause.append(run_keyframe_expert(sim, e))
+    sim.reset(1_000_000)
+    for _ in range(20):
+        sim.step(np.zeros(4))
+    assert not sim.grasped  # nothing held: no grasp stage
     sim.close()
-    assert via == [True, True, True] and pause == [False, False, False]
+    assert via == [True, True, True] and pause == [False, False, False] and grasped == [True, True, True]

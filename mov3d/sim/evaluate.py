@@ -314,6 +314,7 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
             r.successes += int(ok)
             r.episodes += 1
             r.outcomes.append(int(ok))
+            r.grasped.append(int(sim.grasped))  # the grasp stage (held and lifted; 0 where nothing lifts)
             if progress is not None:
                 progress.update(1)
         sim.close()

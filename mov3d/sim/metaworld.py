@@ -37,6 +37,8 @@ GOAL_RADIUS = 0.02
 #: scenes), beyond CAMERA_NEAR, so no rendered pixel is ever at or below it; empty pixels lie at MuJoCo's far
 #: clip (~113 m), beyond CAMERA_FAR.
 CAMERA_NEAR, CAMERA_FAR = 0.01, 5.0
+#: The grasp stage (``MetaWorldTask.grasped``): the object lifted this far (m) above its start, the gripper this close.
+GRASP_LIFT, GRASP_REACH = 0.02, 0.05
 
 
 def require_metaworld():
@@ -135,6 +137,7 @@ class MetaWorldTask:
             bad = ", ".join(c for c, i in zip(self.cameras, self._cam_ids) if i < 0)
             raise Mov3dError(f"unknown Meta-World camera {bad} (the scene's cameras: {known})")
         self.perturbation = perturbation.bind(self) if perturbation is not None else None
+        self.grasped, self._obj0 = False, None
 
     @property
     def goal_sites(self) -> tuple[int, ...]:
@@ -169,6 +172,7 @@ class MetaWorldTask:
         u._last_rand_vec = np.array(u._last_rand_vec, copy=True)
         u._freeze_rand_vec = True
         obs, _ = self.env.reset()
+        self.grasped, self._obj0 = False, self.obj_pos  # the grasp stage (``step``), from the object's start
         if self.perturbation is not None:
             self.perturbation.apply(episode)  # after the layout: colours, sizes, distractors, light, cameras
         return obs
@@ -179,7 +183,14 @@ class MetaWorldTask:
         return np.r_[np.asarray(u._target_pos, np.float64), np.asarray(u._get_pos_objects(), np.float64).ravel()]
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
+        """One simulator step -> (state vector, success). Also keeps the episode's grasp stage (the paper's
+        "grasping" stage of its insertion task): ``grasped`` turns true at the first step where the object is
+        ``GRASP_LIFT`` above where it started and within ``GRASP_REACH`` of the gripper — held and lifted.
+        (Meta-World's own ``info["grasp_success"]`` is not that: in peg-insert-side it requires an open gripper.)"""
         obs, _, _, _, info = self.env.step(np.asarray(action, np.float32))
+        if not self.grasped and self._obj0 is not None:
+            obj = self.obj_pos
+            self.grasped = bool(obj[2] > self._obj0[2] + GRASP_LIFT and np.linalg.norm(self.ee_pos - obj) < GRASP_REACH)
         return obs, bool(info.get("success", False))
 
     @property

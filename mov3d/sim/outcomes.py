@@ -50,6 +50,7 @@ class TaskResult:
     outcomes: list = field(default_factory=list)  # 1 / 0 per episode, in episode order
     perturbation: str = CLEAN  # the setting: none, a factor of mov3d.sim.perturb, or all
     applicable: bool = True  # False: the factor has nothing to change in this task (reported as n/a)
+    grasped: list = field(default_factory=list)  # 1 / 0 per episode: the grasp stage reached (tasks that report it)
 
     @property
     def rate(self) -> float:
@@ -100,7 +101,8 @@ def write_results_json(out: Path, identities: list[dict], results: list[list], s
             doc["policies"].append({**ident, "label": ident["label"] + tag, "condition": ident["condition"] + tag,
                                     "perturbation": setting,
                                     "tasks": {r.task: {"successes": r.successes, "episodes": r.episodes,
-                                                       "outcomes": list(r.outcomes)}
+                                                       "outcomes": list(r.outcomes),
+                                                       **({"grasped": list(r.grasped)} if getattr(r, "grasped", None) else {})}
                                               for r in rs if getattr(r, "applicable", True)}})  # n/a tasks left out
     path = Path(out) / "results.json"
     atomic_write_bytes(path, (json.dumps(doc, indent=1, default=str) + "\n").encode())
