@@ -278,6 +278,7 @@ exp-probe-curve: | install $(EXP)/runs/pt-geolink-curve/encoder.safetensors
 # first, then raise EXPR_STEPS or take the nearest learnable task of the same kind.
 EXPR          ?= experiments/robot
 EXPR_TASKS    ?= pick-place-v3,peg-insert-side-v3
+EXPR_INSERTION ?= peg-insert-side-v3   # its stages are reported: grasp, then insertion
 EXPR_DEMOS    ?= 50
 EXPR_CAMERA   ?= corner
 EXPR_SEEDS    ?= 0 1 2
@@ -315,5 +316,5 @@ $(EXPR)/eval/controls/results.json: | install
 exp-robot-pilot: $(EXPR)/eval/rvt-s0/results.json | install
 	cat $(EXPR)/eval/rvt-s0/results.md
 exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval/controls/results.json | install
-	$(BIN)/mov3d eval-table $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) --relative --out $(EXPR)/table.md
+	$(BIN)/mov3d eval-table $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) --relative --grasp-stage $(EXPR_INSERTION) --out $(EXPR)/table.md
 	$(BIN)/mov3d results $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) $(EXPR)/eval/controls --out $(EXPR)/results

@@ -398,13 +398,14 @@ def eval_table_cmd(
     out: Annotated[Optional[Path], typer.Option("--out", help="Also write the table to this markdown file.", show_default=False)] = None,
     pixels: Annotated[bool, typer.Option("--pixels", help="Also render the clean and perturbed scenes of the first 3 episodes per task as the policies see them and report the share of pixels each setting changes.")] = False,
     relative: Annotated[bool, typer.Option("--relative", help="First the table in the paper's form: successes k/n per condition and task, and the relative drop from clean on the same episodes.")] = False,
+    grasp_stage: Annotated[Optional[str], typer.Option("--grasp-stage", help="Comma-separated tasks whose grasp stage (the object held and lifted) gets the same table: the stages of an insertion task.", show_default=False)] = None,
 ) -> None:
     """COLOSSEUM's Fig. 1b: success per condition and perturbation, training seeds (policies named <condition>-s<seed>) pooled,
     each drop paired with the clean outcomes of the same episodes (t-interval over training seeds, p); a setting that changes
     no outcome is marked; then each condition's drop against the first condition's (t-interval, p, minimal detectable difference)."""
     from mov3d.sim.tables import eval_table
 
-    table = eval_table(results, out, pixels=pixels, relative=relative)
+    table = eval_table(results, out, pixels=pixels, relative=relative, grasp_tasks=term.split(grasp_stage) or ())
     term.show([table] + ([f"table: {out}"] if out is not None else []))
 
 

@@ -385,3 +385,21 @@ def test_the_papers_form_gives_successes_and_the_relative_drop_on_the_same_episo
     assert "| ft-a (2 seeds) | all | 28/50 | 11/20 (15.4 %) |" in table
     assert table.index("| policy | task | clean | table_color |") < table.index("| setting | tasks × episodes")
     assert "(15.4 %)" not in eval_table(_two_seeds(tmp_path / "b", CLEAN_S0[:10], [1] * 6 + [0] * 4))
+
+
+def test_an_insertion_tasks_grasp_stage_gets_its_own_table(tmp_path):
+    """The paper reports its insertion task's stages: grasped (held and lifted), then inserted. The grasp stage's
+    table pairs by episode like the outcomes' (clean 4 of 4 grasped, under the factor 2 of the same 4: 50 %)."""
+    from mov3d.sim.outcomes import TaskResult, write_results_json
+    from mov3d.sim.tables import eval_table
+
+    ident = {"label": "ft-a-s0", "condition": "ft-a", "train_seed": 0, "spec": "runs/ft-a-s0", "blank": False}
+    res = [TaskResult("peg-insert-side-v3", "ft-a-s0", 2, 4, [0, 0, 1, 1], grasped=[1, 1, 1, 1]),
+           TaskResult("peg-insert-side-v3", "ft-a-s0", 1, 4, [0, 0, 0, 1], perturbation="distractor", grasped=[1, 0, 1, 0])]
+    write_results_json(tmp_path, [ident], [res], 0, 0, 4, ["peg-insert-side-v3"])
+    table = eval_table([tmp_path], relative=True, grasp_tasks=["peg-insert-side-v3"])
+    assert "| ft-a (1 seeds) | peg-insert-side-v3 | 2/4 | 1/4 (50.0 %) |" in table
+    stage = table.split("Grasp stage", 1)[1]
+    assert "| ft-a (1 seeds) | peg-insert-side-v3 | 4/4 | 2/4 (50.0 %) |" in stage, table
+    with pytest.raises(Mov3dError, match="no grasp stage"):
+        eval_table([d for d in _two_seeds(tmp_path / "old", CLEAN_S0[:10], CLEAN_S1[:10])], grasp_tasks=["reach-v3"])

@@ -210,6 +210,7 @@ class EpisodeOutcomes:
     weights_sha256: str | None = None
     spec: str | None = None  # the evaluated run folder (or control)
     source: str = ""  # the results.json it came from
+    grasped: list | None = None  # per episode, the grasp stage reached (evaluations that record it)
 
     @property
     def episodes(self) -> np.ndarray:
@@ -236,7 +237,22 @@ def read_outcomes(paths: list[Path]) -> list[EpisodeOutcomes]:
                 seen[key] = path
                 out.append(EpisodeOutcomes(label, setting, task, int(doc["seed"]), int(doc["first_episode"]),
                                            [int(x) for x in v["outcomes"]], p.get("weights_sha256"), p.get("spec"),
-                                           str(path)))
+                                           str(path), [int(x) for x in v["grasped"]] if "grasped" in v else None))
+    return out
+
+
+def grasp_stage(records: list[EpisodeOutcomes], tasks) -> list[EpisodeOutcomes]:
+    """The records of ``tasks`` with their grasp stage as the outcome (the episode's object held and lifted), for
+    the tables of a task's stages; an error where an evaluation did not record it."""
+    from dataclasses import replace
+
+    out = []
+    for r in records:
+        if r.task not in tasks:
+            continue
+        if r.grasped is None:
+            raise Mov3dError(f"{r.policy} {r.task} ({r.source}) has no grasp stage: evaluate it with this version")
+        out.append(replace(r, outcomes=list(r.grasped)))
     return out
 
 

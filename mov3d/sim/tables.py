@@ -42,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.errors import Mov3dError
-from mov3d.sim.outcomes import (BLANK, Condition, EpisodeOutcomes, TaskResult, clean_counterpart, condition_of,
+from mov3d.sim.outcomes import (BLANK, Condition, EpisodeOutcomes, TaskResult, clean_counterpart, condition_of, grasp_stage,
                                 pair_by_episode, pair_with_clean, read_evals, read_outcomes, seed_average, task_set, train_seed_of)
 from mov3d.sim.perturb import CLEAN
 from mov3d.sim.stats import paired, wilson
@@ -313,17 +313,23 @@ def results_json_paths(results: list[Path]) -> list[Path]:
     return paths
 
 
-def eval_table(results: list[Path], out: Path | None = None, pixels: bool = False, relative: bool = False) -> str:
+def eval_table(results: list[Path], out: Path | None = None, pixels: bool = False, relative: bool = False,
+               grasp_tasks=()) -> str:
     """``mov3d eval-table``: the perturbation table of ``results`` (eval output folders, or their results.csv /
     results.json), also written to ``out`` when given. ``pixels``: also render, for the first ``PIXEL_EPISODES``
     episodes per task of the factor evaluations, the clean and the perturbed scene as the policies see them
     (``mov3d.sim.visibility``) and report the share of the policy's pixels each setting changes. ``relative``:
-    first the table in the paper's form (``relative_drop_table``)."""
+    first the table in the paper's form (``relative_drop_table``); ``grasp_tasks``: then the same for those tasks'
+    grasp stage (the object held and lifted: ``outcomes.grasp_stage``), the paper's stages of its insertion task."""
     paths = results_json_paths(results)
     records = read_outcomes(paths)
     changes = view_changes_of(records) if pixels else None
-    table = ((relative_drop_table(records) + "\n" if relative else "") + pooled_perturbation_table(records, changes)
-             + _timing_line(episode_seconds(paths)))
+    stages = ""
+    if grasp_tasks:
+        stages = ("Grasp stage (the object held and lifted at some step), " + ", ".join(grasp_tasks) + ":\n\n"
+                  + relative_drop_table(grasp_stage(records, grasp_tasks)) + "\n")
+    table = ((relative_drop_table(records) + "\n" if relative else "") + stages
+             + pooled_perturbation_table(records, changes) + _timing_line(episode_seconds(paths)))
     if out is not None:
         atomic_write_bytes(out, table.encode())
     return table
