@@ -403,3 +403,14 @@ def test_an_insertion_tasks_grasp_stage_gets_its_own_table(tmp_path):
     assert "| ft-a (1 seeds) | peg-insert-side-v3 | 4/4 | 2/4 (50.0 %) |" in stage, table
     with pytest.raises(Mov3dError, match="no grasp stage"):
         eval_table([d for d in _two_seeds(tmp_path / "old", CLEAN_S0[:10], CLEAN_S1[:10])], grasp_tasks=["reach-v3"])
+
+
+def test_the_peg_is_peg_insert_sides_manipulated_object():
+    """The insertion task of the real-robot protocol: MO texture must paint the peg (not be n/a)."""
+    from mov3d.sim.metaworld import MetaWorldTask
+
+    sim = MetaWorldTask("peg-insert-side-v3", seed=0, perturbation=Perturbation("mo_texture"))
+    m = sim.env.unwrapped.model
+    assert sim.perturbation.applies("mo_texture")
+    assert {m.body(m.geom_bodyid[g]).name for g in sim.perturbation.mo_visible} == {"peg"}
+    sim.close()

@@ -72,7 +72,7 @@ PALETTE = {
 #: Reach has none: the gripper itself is what moves to the goal, so mo_* are n/a there.
 MANIPULATED = {"button-press-v3": ("button",), "drawer-open-v3": ("drawer_link",), "pick-place-v3": ("obj",),
                "reach-v3": (), "button-press-wall-v3": ("button",), "handle-press-side-v3": ("handle_link",),
-               "reach-wall-v3": ()}
+               "reach-wall-v3": (), "peg-insert-side-v3": ("peg",)}
 #: mo_size ranges within which the scripted expert still succeeds (tests/test_perturb.py checks >= 90 %).
 SIZE_RANGE = {"pick-place-v3": (0.8, 1.2), "button-press-v3": (0.8, 1.2), "drawer-open-v3": (0.8, 1.0),
               "button-press-wall-v3": (0.8, 1.2)}
