@@ -15,7 +15,8 @@ Inputs, as ROS camera drivers give them (docs/deploy.md; frames after ROS REP 10
   forward) in the robot's base frame: ``p_base = T @ p_optical``;
 - several cameras: a list (or tuple) of each, in the same order.
 
-``act`` takes the simulator's path (``mov3d.sim.evaluate.run_policy``) after one conversion:
+``act`` is the simulator's path too (``mov3d.sim.evaluate.run_policy`` calls ``act_on_cloud``), after one
+conversion:
 
 1. ``transforms.camera_from_ros`` -> mov3d camera dicts; ``views.frames_to_cloud`` -> the coloured cloud in the
    base frame, cropped to the policy's workspace ``bounds``;
@@ -157,23 +158,27 @@ class Policy:
         xyz, colours = self.cloud(rgb, depth, intrinsics, camera_to_base)
         return self.act_on_cloud(xyz, colours, ti)
 
-    def act_on_cloud(self, xyz: np.ndarray, rgb: np.ndarray, task: str | int | None = None) -> Action:
+    def act_on_cloud(self, xyz: np.ndarray, rgb: np.ndarray, task: str | int | None = None, blank: bool = False,
+                     views_out: list | None = None) -> Action:
         """The next keyframe from a base-frame cloud (N, 3) m with colours (N, 3) uint8 (points outside
-        ``bounds`` are dropped); ``task`` a name or a task-table row."""
+        ``bounds`` are dropped); ``task`` a name or a task-table row. The evaluation's options: ``blank`` renders
+        empty views (the blank-image control); ``views_out`` gets the rendered views side by side (S, V*S, 3)."""
         ti = task if isinstance(task, int) else self.task_index(task)
-        if len(xyz) == 0:
+        if len(xyz) == 0 and not blank:
             log.warning("no depth reading lies inside the policy's bounds %s: check camera_to_base "
                         "(T_base_optical) and policy.bounds; acting on empty views", self.bounds)
         cfg = self.cfg
         views_rgb, views_depth, cams = render_policy_views(xyz, rgb, self.bounds, self.views, cfg.img_size,
-                                                           render=self.render)
+                                                           blank=blank, render=self.render)
+        if views_out is not None:
+            views_out.append(np.concatenate(list(views_rgb), axis=1))
         self.model.eval()
         with torch.no_grad():
             o = self.model(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]).to(self.device),
                            torch.from_numpy(views_depth.astype(np.int32)[None]).to(self.device),
                            torch.tensor([ti], device=self.device), self.views)
             position = predict_point(o["heatmap"][0].cpu(), cams, self.bounds).numpy()
-            gripper_open = int(o["gripper"][0].argmax()) == 1  # class 1 = open (as sim.evaluate.run_policy)
+            gripper_open = int(o["gripper"][0].argmax()) == 1  # class 1 = open
             if "rotation" in o:
                 quaternion = bins_to_quat(o["rotation"][0].argmax(-1).cpu().numpy(), cfg.rot_bins)
             else:
@@ -187,6 +192,11 @@ def load(run: str | Path, device: str | torch.device = "cpu") -> Policy:
     recorded in its policy.json (base.toml's for a policy.json without them)."""
     from mov3d.policy.io import load_policy
 
-    model = load_policy(Path(run))
-    render = (model.meta.get("recipe") or {}).get("render") or {}
+    return from_model(load_policy(Path(run)), device)
+
+
+def from_model(model: MultiviewPolicy, device: str | torch.device = "cpu") -> Policy:
+    """A loaded (or just trained) model as a ``Policy``, rendering with the [render] settings its policy.json
+    records (``model.meta["recipe"]["render"]``; base.toml's when it records none)."""
+    render = ((getattr(model, "meta", None) or {}).get("recipe") or {}).get("render") or {}
     return Policy(model, render if all(k in render for k in RENDER_KEYS) else None, device)

@@ -118,27 +118,20 @@ def execute_keyframe(sim, target: np.ndarray, new_grip: float, grip: float, budg
 
 def run_policy(sim, episode: int, policy, task_index: int, blank: bool = False, max_decisions: int | None = None,
                frames_out: list | None = None, **control) -> bool:
-    """One episode keyframe by keyframe: observe -> predict (target, gripper) -> ``execute_keyframe``; at most
+    """One episode keyframe by keyframe: observe -> ``Policy.act_on_cloud`` (the deployment path on the
+    simulator's cloud; ``policy`` a Policy or a MultiviewPolicy) -> ``execute_keyframe``; at most
     ``max_decisions`` keyframes (None: the recipe's ``eval.max_decisions``, PerAct/RVT's episode length, 25)
     within the episode's step budget."""
-    import torch
-
-    from mov3d.policy.rvt import predict_point
-    from mov3d.policy.views import frames_to_cloud, render_policy_views
+    from mov3d.policy.deploy import Policy, from_model
+    from mov3d.policy.views import frames_to_cloud
     from mov3d.sim.metaworld import camera_dicts
 
-    cfg = policy.cfg
+    deployed = policy if isinstance(policy, Policy) else from_model(policy)
 
     def decide():
-        xyz, rgb = frames_to_cloud(camera_dicts(sim.observe()), cfg.bounds)
-        views_rgb, views_depth, cameras = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size, blank=blank)
-        if frames_out is not None:
-            frames_out.append(np.concatenate(list(views_rgb), axis=1))
-        with torch.no_grad():
-            o = policy(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]),
-                       torch.from_numpy(views_depth.astype(np.int32)[None]), torch.tensor([task_index]), cfg.views)
-        target = predict_point(o["heatmap"][0], cameras, cfg.bounds).numpy().astype(np.float64)
-        return target, 1.0 if int(o["gripper"][0].argmax()) == 0 else -1.0  # class 1 = open
+        xyz, rgb = frames_to_cloud(camera_dicts(sim.observe()), deployed.bounds)
+        a = deployed.act_on_cloud(xyz, rgb, task_index, blank=blank, views_out=frames_out)
+        return np.asarray(a.position, np.float64), -1.0 if a.gripper_open else 1.0
 
     return run_decisions(sim, episode, decide, max_decisions, **control)
 
@@ -263,25 +256,23 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
         check_disjoint(demo_seeds(demos, tasks), tasks, seed, first_episode, episodes,
                        f"the demonstrations in {demos} contain")
     elif not is_control(policy_spec):
-        from mov3d.policy.io import load_policy
+        from mov3d.policy import load
 
-        policy = load_policy(Path(policy_spec))
+        policy = load(Path(policy_spec))  # the deployment object: run_policy and run_deployed both act through it
         check_disjoint(policy.meta.get("demos", {}).get("seeds", {}), tasks, seed, first_episode, episodes,
                        f"the policy {policy_spec} was trained on")
         name = str(policy_spec) + (" (blank images)" if blank else "")
-    deployed = None
-    if camera is not None and policy is not None:
+    deployed = camera is not None and policy is not None
+    if deployed:
         from mov3d.errors import Mov3dError
-        from mov3d.policy import load
 
         if blank:
             raise Mov3dError("--blank and --camera together: the blank-image control runs on the policy's own path")
-        deployed = load(Path(policy_spec))
         name = f"{policy_spec} (act, camera {camera})"
     results = []
     for task in tasks:
         pert = None if perturbation == CLEAN else Perturbation(perturbation, textures)
-        sim = MetaWorldTask(task, seed, cameras=(camera,) if deployed is not None else DEFAULT_CAMERAS, perturbation=pert)
+        sim = MetaWorldTask(task, seed, cameras=(camera,) if deployed else DEFAULT_CAMERAS, perturbation=pert)
         r = TaskResult(task, name, perturbation=perturbation)
         if pert is not None and not pert.applicable:
             r.applicable = False
@@ -305,8 +296,8 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
                     from mov3d.errors import Mov3dError
 
                     raise Mov3dError(f"the policy was not trained on {task} (tasks: {', '.join(policy.cfg.tasks)})")
-                frames = [] if e - first_episode < video and deployed is None else None
-                ok = (run_deployed(sim, e, deployed, task) if deployed is not None else
+                frames = [] if e - first_episode < video and not deployed else None
+                ok = (run_deployed(sim, e, policy, task) if deployed else
                       run_policy(sim, e, policy, list(policy.cfg.tasks).index(task), blank=blank, frames_out=frames))
                 if frames and video_dir is not None:
                     tag = "" if perturbation == CLEAN else f"-{perturbation}"
