@@ -177,13 +177,20 @@ class Policy:
             o = self.model(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]).to(self.device),
                            torch.from_numpy(views_depth.astype(np.int32)[None]).to(self.device),
                            torch.tensor([ti], device=self.device), self.views)
-            position = predict_point(o["heatmap"][0].cpu(), cams, self.bounds).numpy()
-            gripper_open = int(o["gripper"][0].argmax()) == 1  # class 1 = open
-            if "rotation" in o:
-                quaternion = bins_to_quat(o["rotation"][0].argmax(-1).cpu().numpy(), cfg.rot_bins)
-            else:
-                quaternion = np.array(IDENTITY)
-        return Action(position, quaternion, gripper_open)
+        return decode(o, cams, self.bounds, cfg.rot_bins)
+
+
+def decode(out: dict, cameras, bounds, rot_bins: int, b: int = 0) -> Action:
+    """Sample ``b`` of the network's output -> Action: position = ``rvt.predict_point`` over the views'
+    ``cameras``; gripper open = class 1 of the gripper head; orientation = the centre of each Euler axis'
+    highest class (identity without a rotation head). Used by ``act`` and by the finetune's offline metrics."""
+    position = predict_point(out["heatmap"][b].cpu(), cameras, bounds).numpy()
+    gripper_open = int(out["gripper"][b].argmax()) == 1  # class 1 = open
+    if "rotation" in out and rot_bins:
+        quaternion = bins_to_quat(out["rotation"][b].argmax(-1).cpu().numpy(), rot_bins)
+    else:
+        quaternion = np.array(IDENTITY)
+    return Action(position, quaternion, gripper_open)
 
 
 def load(run: str | Path, device: str | torch.device = "cpu") -> Policy:

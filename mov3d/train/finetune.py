@@ -37,9 +37,10 @@ import torch
 import torch.nn.functional as F
 
 from mov3d.errors import Mov3dError
+from mov3d.policy.deploy import decode
 from mov3d.policy.lamb import Lamb
-from mov3d.policy.rotation import bins_to_quat, geodesic_deg, quat_to_bins
-from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatmap_targets, predict_point
+from mov3d.policy.rotation import geodesic_deg, quat_to_bins
+from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatmap_targets
 from mov3d.policy.views import draw_augmentation, frames_to_cloud, render_policy_views
 from mov3d.store.atomic import atomic_write_bytes
 from mov3d.train.checkpoint import read_checkpoint, write_checkpoint
@@ -338,13 +339,11 @@ def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyCo
     errs, acc, rot = [], [], []
     for i in range(len(samples)):
         bt = make_batch(samples, [i], cfg, None, None)
-        o = model(bt.rgb, bt.depth, bt.task, cfg.views)
-        p = predict_point(o["heatmap"][0], bt.cameras, cfg.bounds)
-        errs.append(float(torch.linalg.norm(p - bt.target[0])))
-        acc.append(float((o["gripper"][0].argmax() == bt.gripper_open[0].long()).item()))
+        a = decode(model(bt.rgb, bt.depth, bt.task, cfg.views), bt.cameras, cfg.bounds, cfg.rot_bins)
+        errs.append(float(np.linalg.norm(a.position - bt.target[0].numpy())))
+        acc.append(float(a.gripper_open == bool(bt.gripper_open[0])))
         if cfg.rot_bins:
-            q = bins_to_quat(o["rotation"][0].argmax(-1).numpy(), cfg.rot_bins)
-            rot.append(float(geodesic_deg(q, bt.quaternion[0])))
+            rot.append(float(geodesic_deg(a.quaternion, bt.quaternion[0])))
     model.train()
     out = {"translation_error_m": float(np.mean(errs)), "gripper_accuracy": float(np.mean(acc)),
            "samples": len(samples)}
