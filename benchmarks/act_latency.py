@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
 
 import numpy as np
 import torch
@@ -34,6 +33,7 @@ from mov3d.demos.transforms import look_at
 from mov3d.policy.deploy import Policy
 from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatmap_targets
 from mov3d.policy.views import render_policy_views
+from timing import median_ms  # benchmarks/timing.py (a script's folder is on sys.path)
 
 
 def synthetic_frame(K, T, w=640, h=480, seed=0):
@@ -67,16 +67,6 @@ def build_policy(encoder: str) -> tuple[MultiviewPolicy, int]:
         enc = Encoder(GeoLinkConfig.from_recipe(load_recipe("pretrain_tiny", ["model.img_size=224", "model.topk=8"])))
     torch.manual_seed(0)
     return MultiviewPolicy(cfg, enc), int(rec["finetune"]["batch_size"])
-
-
-def median_ms(fn, iters: int) -> float:
-    fn()  # warm-up
-    t = []
-    for _ in range(iters):
-        t0 = time.perf_counter()
-        fn()
-        t.append(time.perf_counter() - t0)
-    return 1000 * float(np.median(t))
 
 
 def main() -> None:

@@ -28,6 +28,7 @@ import numpy as np
 
 from mov3d.render import render_views
 from mov3d.render.cameras import VIEW_ROTATIONS, Cube
+from timing import median_ms  # benchmarks/timing.py (a script's folder is on sys.path)
 
 VIEWS = ("top", "front", "back", "left", "right")
 
@@ -119,16 +120,6 @@ def cloud(n: int = 100_000, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     p *= 1 + 0.02 * rng.normal(size=(n, 1))
     rgb = ((p * 0.5 + 0.5).clip(0, 1) * 255).astype(np.uint8)
     return p.astype(np.float32), rgb
-
-
-def median_ms(f, repeat: int) -> float:
-    f()
-    ts = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        f()
-        ts.append(time.perf_counter() - t)
-    return 1000 * float(np.median(ts))
 
 
 def bench_renderer(repeat: int) -> None:
