@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 WORK   ?= mov3d-work
 DEMO_TASKS = reach-v3,button-press-v3
 
-.PHONY: demo test install system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
+.PHONY: demo test test-slow test-all install system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
         exp-scratch exp-mae exp-geolink exp-controls exp-blank exp-results exp-all exp-pilot
 
 system:
@@ -39,8 +39,15 @@ demo: install
 	$(BIN)/mov3d eval --work $(WORK) --episodes 4
 	$(BIN)/mov3d stats --work $(WORK)
 
+# `make test`: every test but the longer end-to-end ones (marked slow: `make test-slow`); CI (.ci/run) runs both,
+# `make test-all` runs both here.
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -m 'not gpu and not slow'
+
+test-slow: install
+	$(BIN)/python -m pytest -q -m 'slow and not gpu'
+
+test-all: test test-slow
 
 docs: install
 	$(BIN)/python -m mov3d.docs_cli > docs/cli.md

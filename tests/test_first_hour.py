@@ -38,6 +38,7 @@ def demo_build(tmp_path_factory):
     return cwd
 
 
+@pytest.mark.slow
 def test_design_card_commands_as_typed_in_a_demo_work_dir(demo_build):
     cwd, work = demo_build, demo_build / "mov3d-work"
     assert json.loads((work / "build.json").read_text())["recipe"] == "demo"

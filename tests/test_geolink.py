@@ -139,6 +139,7 @@ def test_paper_size_config():
     assert GeoLink(GeoLinkConfig(depth=1)).num_patches == 196  # 14 x 14 at 224 px
 
 
+@pytest.mark.slow
 def test_no_nan_under_bf16_autocast_on_cpu_for_200_steps():
     torch.manual_seed(0)
     m = geolink_tiny(img_size=32, patch_size=8, embed_dim=32, depth=1, num_heads=2, decoder_dim=32,

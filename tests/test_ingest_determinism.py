@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
 import trimesh
 
 from mov3d.ingest import ingest
@@ -33,6 +34,7 @@ def _stat(work: WorkDir) -> dict[str, tuple]:
     return out
 
 
+@pytest.mark.slow
 def test_workers_and_order_do_not_change_bytes_and_rerun_writes_nothing(tmp_path, monkeypatch):
     from mov3d.config import load_recipe
 
@@ -80,6 +82,7 @@ def _objects(root: Path, n: int) -> None:
         (root / f"obj_{i:03d}.stl").write_bytes(m.export(file_type="stl"))
 
 
+@pytest.mark.slow
 def test_kill_minus_nine_then_rerun_is_byte_identical(tmp_path):
     from mov3d.config import load_recipe
 

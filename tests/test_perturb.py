@@ -55,6 +55,7 @@ def test_procedural_and_user_textures(tmp_path):
         load_user_textures(tmp_path / "missing")
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(300)
 def test_each_factor_changes_the_camera_pixels_and_clean_episodes_are_unchanged(tmp_path):
     """Every factor changes what the cameras see; the extended model with nothing applied (and after a
@@ -132,6 +133,7 @@ def test_camera_pose_moves_the_cameras_and_backprojection_stays_right():
     sim.close()
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_expert_succeeds_under_the_physical_factors_and_visual_ones_leave_physics_alone():
     """mo_size and distractor change the physics: the scripted expert keeps >= 90 % on the experiment's tasks
@@ -176,6 +178,7 @@ def test_expert_succeeds_under_the_physical_factors_and_visual_ones_leave_physic
         sim.close()
 
 
+@pytest.mark.slow
 def test_eval_cli_perturbation_column_na_and_figure(tmp_path):
     from typer.testing import CliRunner
 

@@ -288,6 +288,7 @@ def test_expert_keyframes_replayed_by_the_eval_controller_succeed():
     assert wins == 2
 
 
+@pytest.mark.slow
 def test_demo_generation_resumes_to_the_same_episodes(tmp_path):
     import json
 
@@ -325,6 +326,7 @@ def test_metaworld_scenes_are_deterministic_coloured_toscene_npz(tmp_path):
     assert magenta.sum() > 10  # the goal marker is in the corpus too
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(500)
 def test_generate_finetune_eval_end_to_end(tmp_path):
     from typer.testing import CliRunner

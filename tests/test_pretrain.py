@@ -75,6 +75,7 @@ def test_corrupt_samples_are_counted_and_skipped(demo_shards, tmp_path):
     assert len(out) == n_samples - broken and out[-1]["corrupt"] == broken
 
 
+@pytest.mark.slow
 def test_tiny_model_overfits_16_demo_samples(demo_shards):
     train = ShardList.from_dir(demo_shards.shards, "train")
     batch = next(iter(MultiviewStream(train, 0, 0, 0, 1, 1, 16, 64, 1)))
@@ -190,6 +191,7 @@ def test_one_schedule_gives_both_old_schedules_to_the_bit():
             assert all(a >= b for a, b in zip(got[warmup:], got[warmup + 1:]))  # never rises after the warm-up
 
 
+@pytest.mark.slow
 def test_cli_pretrain_writes_run_and_loss_falls(demo_shards, tmp_path):
     from typer.testing import CliRunner
 
@@ -260,6 +262,7 @@ def _torchrun(args, port, timeout=300):
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-3000:]
 
 
+@pytest.mark.slow
 @pytest.mark.timeout(500)
 def test_ddp_resume_is_exact_with_two_gloo_ranks(demo_shards, tmp_path):
     """2 gloo ranks: 2N steps == N + resume + N, past warm-up and across an epoch boundary (each rank's own

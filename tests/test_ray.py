@@ -38,6 +38,7 @@ def _digest(work: WorkDir, folders=("clouds", "manifests", "shards")) -> dict:
     return out
 
 
+@pytest.mark.slow
 def test_ray_ingest_and_render_are_byte_identical_to_local(tmp_path, ray_executor):
     recipe = load_recipe("demo")
     local, remote = WorkDir(tmp_path / "local"), WorkDir(tmp_path / "ray")

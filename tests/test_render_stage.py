@@ -41,6 +41,7 @@ def _digest(work):
     return {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(paths)}
 
 
+@pytest.mark.slow
 def test_plain_webdataset_reader_gets_views_and_bit_equal_depth(demo_work):
     out = demo_work.root / "plain.npz"
     r = subprocess.run([sys.executable, str(HERE / "readers" / "read_shards_plain.py"),
@@ -120,6 +121,7 @@ def test_workers_and_manifest_order_do_not_change_bytes(demo_work, tmp_path):
     assert s.shards_written == 0 and {p: p.stat().st_mtime_ns for p in other.shards.glob("*.tar")} == before
 
 
+@pytest.mark.slow
 def test_kill_minus_nine_mid_render_then_rerun_is_byte_identical(tmp_path):
     work = WorkDir(tmp_path / "w")
     ingest_procedural(work, load_recipe("demo"), n=10)
