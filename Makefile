@@ -84,6 +84,7 @@ exp_encoder_scratch = scratch:$(EXP)/runs/pt-geolink/encoder.safetensors
 exp_encoder_mae     = $(EXP)/runs/pt-mae/encoder.safetensors
 exp_encoder_geolink = $(EXP)/runs/pt-geolink/encoder.safetensors
 EXP_RUNS      = $(foreach s,$(EXP_SEEDS),$(foreach c,$(EXP_CONDS),$(c)-s$(s)))
+EXP_RUNS_BY_CONDITION = $(foreach c,$(EXP_CONDS),$(foreach s,$(EXP_SEEDS),$(c)-s$(s)))  # tables list conditions in this order
 exp_evals     = $(foreach r,$(1),$(EXP)/eval/$(r)/results.json)
 # $(1) tasks, $(2) episodes per task: every evaluation of the experiment runs the same seeded episodes
 exp_eval      = $(BIN)/mov3d eval --sim metaworld --tasks $(1) --episodes $(2) --seed 0 --no-baselines
@@ -196,11 +197,12 @@ $(EXP)/eval-heldout/%/results.json: | install $(EXP_HELDOUT_RUNS)/%/metrics.json
 # reproduction evaluations written so far.
 .PHONY: exp-reproduce
 exp-reproduce: | install
-	$(BIN)/mov3d results $(dir $(wildcard $(EXP)/retrain/eval/*/results.json)) --out $(EXP)/retrain \
+	$(BIN)/mov3d results $(foreach r,$(EXP_RUNS_BY_CONDITION),$(dir $(wildcard $(EXP)/retrain/eval/$(r)/results.json))) --out $(EXP)/retrain \
 	    --reproduces $(EXP)/eval
 # The held-out tables over all runs, and over the runs whose retrained policy reproduced its committed episodes
 # 0..24 exactly (EXP/retrain/reproduce.md: the very policies the committed tables report).
-exp_reproduced = $$(awk -F'|' '$$5 ~ /identical/ {gsub(/ /, "", $$2); print "$(EXP)/eval-heldout/" $$2}' $(EXP)/retrain/reproduce.md)
+exp_reproduced = $$(same=$$(awk -F'|' '$$5 ~ /identical/ {gsub(/ /, "", $$2); print $$2}' $(EXP)/retrain/reproduce.md); \
+    for r in $(EXP_RUNS_BY_CONDITION); do echo "$$same" | grep -qx $$r && echo $(EXP)/eval-heldout/$$r; done)
 exp-heldout: $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)/results.json) exp-reproduce | install
 	$(BIN)/mov3d results $(foreach r,$(EXP_RUNS),$(EXP)/eval-heldout/$(r)) --out $(EXP)/results-heldout
 	$(BIN)/mov3d results $(exp_reproduced) --out $(EXP)/results-heldout-reproduced
