@@ -7,20 +7,28 @@ BIN    := $(VENV)/bin
 WORK   ?= mov3d-work
 DEMO_TASKS = reach-v3,button-press-v3
 
-.PHONY: demo test test-slow test-all install system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
+.PHONY: demo test test-slow test-all install install-test system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
         exp-scratch exp-mae exp-geolink exp-controls exp-blank exp-results exp-all exp-pilot
 
 system:
 	@PYTHON=$(PYTHON) bash .ci/system-packages
 
+# What the demo and the experiments need (mov3d with the robot extra); the tests add pytest and Ray on top
+# (`install-test`), so `make demo` does not wait for Ray's install.
 $(BIN)/.mov3d-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	# the CPU build, from the local wheel: a bare `torch` would pull a multi-GB CUDA build
 	$(BIN)/python -m pip install --quiet torch==2.13.0
+	$(BIN)/python -m pip install --quiet -e '.[robot]'
+	touch $@
+
+$(BIN)/.mov3d-test-installed: $(BIN)/.mov3d-installed
 	$(BIN)/python -m pip install --quiet -e '.[test,ray,robot]'
 	touch $@
 
 install: system $(BIN)/.mov3d-installed
+
+install-test: system $(BIN)/.mov3d-test-installed
 
 # One OpenMP/BLAS thread per process: on a small shared machine torch's two threads per process fight for the
 # cores (pretrain and finetune ran 3x slower with 2 than with 1 on this 2-core machine under load); override by
@@ -41,10 +49,10 @@ demo: install
 
 # `make test`: every test but the longer end-to-end ones (marked slow: `make test-slow`); CI (.ci/run) runs both,
 # `make test-all` runs both here.
-test: install
+test: install-test
 	$(BIN)/python -m pytest -q -m 'not gpu and not slow'
 
-test-slow: install
+test-slow: install-test
 	$(BIN)/python -m pytest -q -m 'slow and not gpu'
 
 test-all: test test-slow
