@@ -299,9 +299,13 @@ EXPR_INSERTION ?= peg-insert-side-v3   # its stages are reported: grasp, then in
 EXPR_DEMOS    ?= 50
 EXPR_CAMERA   ?= corner
 EXPR_SEEDS    ?= 0 1 2
-EXPR_STEPS    ?= 500
+# the first pilot's 500 steps gave 0 % clean on both tasks (EXPR/pilot-steps500)
+EXPR_STEPS    ?= 2000
 EXPR_EPISODES ?= 25
-EXPR_BOUNDS   ?= [-0.55,0.25,-0.05,0.55,1.05,0.55]
+# the workspace a user sets for the two tasks (finetune_real's bounds are placeholders): their keyframe targets span
+# x -0.24..0.24, y 0.40..0.90, z 0.00..0.29 m (`mov3d demos info EXPR/demos`); the first pilot used the policy
+# experiment's table-wide [-0.55,0.25,-0.05,0.55,1.05,0.55]
+EXPR_BOUNDS   ?= [-0.35,0.3,-0.05,0.35,1.0,0.45]
 EXPR_SETTINGS  = none,light_color,mo_texture,distractor,light_color+mo_texture+distractor
 EXPR_CONDS     = rvt geolink
 exp_robot_encoder_rvt     = none
