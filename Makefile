@@ -294,7 +294,9 @@ exp-probe-curve: | install $(EXP)/runs/pt-geolink-curve/encoder.safetensors
 # Pilot rule: a task whose clean RVT-alone rate (seed 0) is 0 % or 100 % resolves nothing: `make exp-robot-pilot`
 # first, then raise EXPR_STEPS or take the nearest learnable task of the same kind.
 EXPR          ?= experiments/robot
-EXPR_TASKS    ?= pick-place-v3,peg-insert-side-v3
+# the second pilot (EXPR/pilot-steps2000) did pick-place-v3 in 25 of 25: by the pilot rule it resolves nothing, so
+# the pick-and-place is its nearest harder kin, pick-place-wall-v3 (docs/results.md "Real-robot protocol")
+EXPR_TASKS    ?= pick-place-wall-v3,peg-insert-side-v3
 EXPR_INSERTION ?= peg-insert-side-v3   # its stages are reported: grasp, then insertion
 EXPR_DEMOS    ?= 50
 EXPR_CAMERA   ?= corner
@@ -302,9 +304,10 @@ EXPR_SEEDS    ?= 0 1 2
 # the first pilot's 500 steps gave 0 % clean on both tasks (EXPR/pilot-steps500)
 EXPR_STEPS    ?= 2000
 EXPR_EPISODES ?= 25
-# the workspace a user sets for the two tasks (finetune_real's bounds are placeholders): their keyframe targets span
-# x -0.24..0.24, y 0.40..0.90, z 0.00..0.29 m (`mov3d demos info EXPR/demos`); the first pilot used the policy
-# experiment's table-wide [-0.55,0.25,-0.05,0.55,1.05,0.55]
+# the workspace a user sets for the tasks (finetune_real's bounds are placeholders): pick-place-v3's and
+# peg-insert-side-v3's keyframe targets span x -0.24..0.24, y 0.40..0.90, z 0.00..0.29 m (`mov3d demos info
+# EXPR/demos`; `train finetune` refuses targets outside the bounds, naming their extent); the first pilot used the
+# policy experiment's table-wide [-0.55,0.25,-0.05,0.55,1.05,0.55]
 EXPR_BOUNDS   ?= [-0.35,0.3,-0.05,0.35,1.0,0.45]
 EXPR_SETTINGS  = none,light_color,mo_texture,distractor,light_color+mo_texture+distractor
 EXPR_CONDS     = rvt geolink
@@ -316,18 +319,22 @@ exp_robot_eval = $(BIN)/mov3d eval --sim metaworld --tasks $(EXPR_TASKS) --episo
 .PRECIOUS: $(EXPR)/runs/%/metrics.json $(EXPR)/eval/%/results.json
 .PHONY: exp-robot exp-robot-pilot
 
-$(EXPR)/bags/.done: | install  # native episodes (kept for the keyframe check) + the bags a robot would record
-	$(BIN)/mov3d demos generate --sim metaworld --tasks $(EXPR_TASKS) --episodes $(EXPR_DEMOS) --seed 0 \
+# per task (a stamp each under EXPR/.stamps), so a changed EXPR_TASKS generates and imports only the new task
+expr_task_list  = $(subst $(comma), ,$(EXPR_TASKS))
+expr_tasks_toml = [$(subst $(space),$(comma),$(patsubst %,"%",$(expr_task_list)))]
+$(EXPR)/.stamps/bags-%: | install  # native episodes (kept for the keyframe check) + the bags a robot would record
+	$(BIN)/mov3d demos generate --sim metaworld --tasks $* --episodes $(EXPR_DEMOS) --seed 0 \
 	    --keyframes via --out $(EXPR)/native --as-bags $(EXPR)/bags --bag-camera $(EXPR_CAMERA)
+	mkdir -p $(@D) && touch $@
+$(EXPR)/.stamps/demos-%: $(EXPR)/.stamps/bags-% | install  # the robot path: bags -> episodes, each task's own folder
+	$(BIN)/mov3d demos import $(EXPR)/bags/$*/episode* --out $(EXPR)/demos --task $* --keyframes via
+	$(BIN)/mov3d demos info $(EXPR)/demos/$*
 	touch $@
-$(EXPR)/demos/.done: $(EXPR)/bags/.done | install  # the robot path: bags -> episodes, each task's own folder
-	for t in $(subst $(comma), ,$(EXPR_TASKS)); do \
-	    $(BIN)/mov3d demos import $(EXPR)/bags/$$t/episode* --out $(EXPR)/demos --task $$t --keyframes via || exit 1; done
-	$(BIN)/mov3d demos info $(EXPR)/demos
-	touch $@
-$(EXPR)/runs/%/metrics.json: | install $(EXPR)/demos/.done $(EXP)/runs/pt-geolink/encoder.safetensors
+$(EXPR)/runs/%/metrics.json: | install $(foreach t,$(expr_task_list),$(EXPR)/.stamps/demos-$(t)) \
+                               $(EXP)/runs/pt-geolink/encoder.safetensors
 	$(BIN)/mov3d train finetune --config finetune_real --demos $(EXPR)/demos --out $(EXPR)/runs/$* \
 	    --encoder $(exp_robot_encoder_$(firstword $(subst -s, ,$*))) --set finetune.seed=$(lastword $(subst -s, ,$*)) \
+	    --set 'finetune.tasks=$(expr_tasks_toml)' \
 	    --set finetune.steps=$(EXPR_STEPS) --set finetune.warmup_steps=$$(( $(EXPR_STEPS) / 2 )) \
 	    --set 'policy.bounds=$(EXPR_BOUNDS)' $(call exp_resume,$(EXPR)/runs/$*)
 $(EXPR)/eval/%/results.json: | install $(EXPR)/runs/%/metrics.json
