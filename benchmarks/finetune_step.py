@@ -1,0 +1,70 @@
+"""Finetune step, this checkout against a baseline commit (issue 25: d8bd993), side by side in one run.
+
+Both versions run the same command in turn — ``mov3d train finetune --config finetune_metaworld_cpu --encoder ENC
+--max-steps STEPS`` on the same demonstrations, one thread (OMP_NUM_THREADS=1) — the baseline from a ``git archive``
+of ``--base`` put first on PYTHONPATH (the same virtual environment, so only mov3d's code differs). CPU seconds per
+step come from each run's metrics.json (``train_time_this_sitting``: the training loop, ``time.process_time``);
+the runs alternate ``--repeat`` times so that load on the machine falls on both alike, and the ratio is baseline /
+this checkout of the per-version medians (> 1: this checkout is faster).
+
+Usage: python benchmarks/finetune_step.py [--base d8bd993] [--steps 8] [--repeat 2] [--demos DEMOS]
+       [--encoder experiments/policy/runs/pt-geolink/encoder.safetensors]
+(without --demos, 2 Meta-World episodes of reach-v3 and button-press-v3 are generated into a temporary folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run(pythonpath: Path, args: list[str]) -> None:
+    env = {**os.environ, "PYTHONPATH": str(pythonpath), "OMP_NUM_THREADS": "1"}
+    env.pop("MOV3D_WORK", None)
+    subprocess.run([sys.executable, "-m", "mov3d", *args], env=env, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--base", default="d8bd993")
+    ap.add_argument("--steps", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=2)
+    ap.add_argument("--demos", type=Path)
+    ap.add_argument("--encoder", default=str(ROOT / "experiments/policy/runs/pt-geolink/encoder.safetensors"))
+    a = ap.parse_args()
+    tmp = Path(tempfile.mkdtemp(prefix="mov3d-step-"))
+    base = tmp / "base"
+    base.mkdir()
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", a.base], check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(base)], input=archive, check=True)
+    demos = a.demos
+    if demos is None:
+        demos = tmp / "demos"
+        run(ROOT, ["demos", "generate", "--sim", "metaworld", "--tasks", "reach-v3,button-press-v3", "--episodes", "2",
+                   "--out", str(demos)])
+    per_step: dict[str, list[float]] = {"base": [], "this": []}
+    for r in range(a.repeat):
+        for name, path in (("base", base), ("this", ROOT)):
+            out = tmp / f"{name}-{r}"
+            run(path, ["train", "finetune", "--config", "finetune_metaworld_cpu", "--demos", str(demos),
+                       "--encoder", a.encoder, "--out", str(out), "--max-steps", str(a.steps)])
+            t = json.loads((out / "metrics.json").read_text())["train_time_this_sitting"]
+            per_step[name].append(t["cpu_s"] / t["steps"])
+            print(f"{name} ({a.base if name == 'base' else 'this checkout'}) run {r}: "
+                  f"{per_step[name][-1]:.3f} CPU-s per step", flush=True)
+    b, t = statistics.median(per_step["base"]), statistics.median(per_step["this"])
+    print(f"finetune step (finetune_metaworld_cpu, {Path(a.encoder).parent.name} finetuned jointly, 1 thread): "
+          f"{a.base} {b:.3f} CPU-s, this checkout {t:.3f} CPU-s -> x{b / t:.2f}")
+
+
+if __name__ == "__main__":
+    main()
