@@ -97,7 +97,6 @@ exp_evals     = $(foreach r,$(1),$(EXP)/eval/$(r)/results.json)
 # $(1) tasks, $(2) episodes per task: every evaluation of the experiment runs the same seeded episodes
 exp_eval      = $(BIN)/mov3d eval --sim metaworld --tasks $(1) --episodes $(2) --seed 0 --no-baselines
 exp_resume    = $$(test -f $(1)/checkpoints/last.safetensors && echo --resume)
-exp_pt_resume = $$(test -f $(1)/checkpoints/last.safetensors && echo --resume)
 comma        := ,
 empty        :=
 space        := $(empty) $(empty)
@@ -122,7 +121,7 @@ $(EXP)/corpus/.done: | install  # the pretraining corpus: 500 Meta-World scenes 
 # $(1) recipe, $(2) run name
 define exp_pretrain
 	$(BIN)/mov3d train pretrain --config $(1) --shards $(EXP)/corpus/shards --out $(EXP)/runs/$(2) $(EXP_PT_SET) \
-	    $(call exp_pt_resume,$(EXP)/runs/$(2))
+	    $(call exp_resume,$(EXP)/runs/$(2))
 endef
 exp-pretrain-geolink: $(EXP)/runs/pt-geolink/encoder.safetensors
 exp-pretrain-mae: $(EXP)/runs/pt-mae/encoder.safetensors
