@@ -10,6 +10,8 @@ DEMO_TASKS = reach-v3,button-press-v3
 .PHONY: demo test test-slow test-all install install-test system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
         exp-scratch exp-mae exp-geolink exp-controls exp-blank exp-results exp-all exp-pilot
 
+compile_site = -$(BIN)/python -m compileall -q -j 0 "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null
+
 system:
 	@PYTHON=$(PYTHON) bash .ci/system-packages
 
@@ -17,23 +19,28 @@ system:
 # (`install-test`), so `make demo` does not wait for Ray's install.
 $(BIN)/.mov3d-installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	# the CPU build, from the local wheel: a bare `torch` would pull a multi-GB CUDA build
-	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[robot]'
+	# the CPU build, from the local wheel: a bare `torch` would pull a multi-GB CUDA build. pip byte-compiles on
+	# one core; compileall does the same on every core (a file that does not compile is left to import time, as
+	# pip leaves it)
+	$(BIN)/python -m pip install --quiet --no-compile torch==2.13.0
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[robot]'
+	$(compile_site)
 	touch $@
 
 $(BIN)/.mov3d-test-installed: $(BIN)/.mov3d-installed
-	$(BIN)/python -m pip install --quiet -e '.[test,ray,robot]'
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[test,ray,robot]'
+	$(compile_site)
 	touch $@
 
 install: system $(BIN)/.mov3d-installed
 
 install-test: system $(BIN)/.mov3d-test-installed
 
-# One OpenMP/BLAS thread per process: on a small shared machine torch's two threads per process fight for the
-# cores (pretrain and finetune ran 3x slower with 2 than with 1 on this 2-core machine under load); override by
-# setting OMP_NUM_THREADS.
-demo: export OMP_NUM_THREADS ?= 1
+# The demo's stages run one at a time, so each uses every core (its finetune: 43 s with 2 threads, 80 s with 1, on
+# an idle 2-core machine). On a machine other jobs load, torch's threads fight for the cores (pretrain and finetune
+# ran 3x slower with 2 than with 1 on a loaded 2-core machine): `OMP_NUM_THREADS=1 make demo` there. The
+# experiments below run one process per core, one thread each (`OMP_NUM_THREADS=1 make -j2 ...`).
+demo: export OMP_NUM_THREADS ?= $(shell nproc)
 
 # Every command after `build demo` runs with the work directory's defaults (WORK/build.json): the demo's tiny
 # pretraining and finetuning recipes, WORK/demos, the newest finetune run. A second `make demo` skips every
