@@ -10,7 +10,7 @@ DEMO_TASKS = reach-v3,button-press-v3
 .PHONY: demo test test-slow test-all install install-test system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
         exp-scratch exp-mae exp-geolink exp-controls exp-blank exp-results exp-all exp-pilot
 
-compile_site = -$(BIN)/python -m compileall -q -j 0 "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null
+compile_site = $(BIN)/python -m compileall -q -j 0 "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null || true
 
 system:
 	@PYTHON=$(PYTHON) bash .ci/system-packages
