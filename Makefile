@@ -310,6 +310,9 @@ EXPR_SEEDS    ?= 0 1 2
 # the first pilot's 500 steps gave 0 % clean on both tasks (EXPR/pilot-steps500)
 EXPR_STEPS    ?= 2000
 EXPR_EPISODES ?= 25
+# a checkpoint every 100 steps (about 5 minutes of one core): an interrupted run loses little when `make` resumes
+# it (the interval is not a result parameter: a run resumes under another one)
+EXPR_CKPT_EVERY ?= 100
 # the workspace a user sets for the tasks (finetune_real's bounds are placeholders): pick-place-v3's and
 # peg-insert-side-v3's keyframe targets span x -0.24..0.24, y 0.40..0.90, z 0.00..0.29 m (`mov3d demos info
 # EXPR/demos`; `train finetune` refuses targets outside the bounds, naming their extent); the first pilot used the
@@ -342,7 +345,7 @@ $(EXPR)/runs/%/metrics.json: | install $(foreach t,$(expr_task_list),$(EXPR)/.st
 	    --encoder $(exp_robot_encoder_$(firstword $(subst -s, ,$*))) --set finetune.seed=$(lastword $(subst -s, ,$*)) \
 	    --set 'finetune.tasks=$(expr_tasks_toml)' \
 	    --set finetune.steps=$(EXPR_STEPS) --set finetune.warmup_steps=$$(( $(EXPR_STEPS) / 2 )) \
-	    --set 'policy.bounds=$(EXPR_BOUNDS)' $(call exp_resume,$(EXPR)/runs/$*)
+	    --set 'policy.bounds=$(EXPR_BOUNDS)' --set finetune.ckpt_every=$(EXPR_CKPT_EVERY) $(call exp_resume,$(EXPR)/runs/$*)
 $(EXPR)/eval/%/results.json: | install $(EXPR)/runs/%/metrics.json
 	$(exp_robot_eval) --camera $(EXPR_CAMERA) --policy $(EXPR)/runs/$* --out $(EXPR)/eval/$*
 $(EXPR)/eval/controls/results.json: | install

@@ -16,21 +16,11 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import statistics
-import subprocess
-import sys
 import tempfile
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def run(pythonpath: Path, args: list[str]) -> None:
-    env = {**os.environ, "PYTHONPATH": str(pythonpath), "OMP_NUM_THREADS": "1"}
-    env.pop("MOV3D_WORK", None)
-    subprocess.run([sys.executable, "-m", "mov3d", *args], env=env, check=True, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
+from timing import ROOT, archive_commit, run_mov3d
 
 
 def main() -> None:
@@ -42,20 +32,17 @@ def main() -> None:
     ap.add_argument("--encoder", default=str(ROOT / "experiments/policy/runs/pt-geolink/encoder.safetensors"))
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="mov3d-step-"))
-    base = tmp / "base"
-    base.mkdir()
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", a.base], check=True, capture_output=True).stdout
-    subprocess.run(["tar", "-x", "-C", str(base)], input=archive, check=True)
+    base = archive_commit(a.base, tmp / "base")
     demos = a.demos
     if demos is None:
         demos = tmp / "demos"
-        run(ROOT, ["demos", "generate", "--sim", "metaworld", "--tasks", "reach-v3,button-press-v3", "--episodes", "2",
+        run_mov3d(ROOT, ["demos", "generate", "--sim", "metaworld", "--tasks", "reach-v3,button-press-v3", "--episodes", "2",
                    "--out", str(demos)])
     per_step: dict[str, list[float]] = {"base": [], "this": []}
     for r in range(a.repeat):
         for name, path in (("base", base), ("this", ROOT)):
             out = tmp / f"{name}-{r}"
-            run(path, ["train", "finetune", "--config", "finetune_metaworld_cpu", "--demos", str(demos),
+            run_mov3d(path, ["train", "finetune", "--config", "finetune_metaworld_cpu", "--demos", str(demos),
                        "--encoder", a.encoder, "--out", str(out), "--max-steps", str(a.steps)])
             t = json.loads((out / "metrics.json").read_text())["train_time_this_sitting"]
             per_step[name].append(t["cpu_s"] / t["steps"])

@@ -1,10 +1,19 @@
-"""What every benchmark here times with: the median wall milliseconds of a call, after one warm-up call."""
+"""What the benchmarks here time with: the median wall milliseconds of a call after one warm-up call, and (for the
+side-by-side ratios against a baseline commit) a ``git archive`` of that commit and ``mov3d`` run from either
+checkout in a subprocess, one thread, its CPU seconds counted."""
 
 from __future__ import annotations
 
+import os
+import resource
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def median_ms(fn, repeat: int) -> float:
@@ -16,3 +25,23 @@ def median_ms(fn, repeat: int) -> float:
         fn()
         ts.append(time.perf_counter() - t0)
     return 1000 * float(np.median(ts))
+
+
+def archive_commit(commit: str, dest: Path) -> Path:
+    """The tree of ``commit`` extracted into ``dest`` (a folder to put first on PYTHONPATH): the baseline's code in
+    this virtual environment, so that only mov3d's code differs between the two sides."""
+    dest.mkdir(parents=True, exist_ok=True)
+    tree = subprocess.run(["git", "-C", str(ROOT), "archive", commit], check=True, capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(dest)], input=tree, check=True)
+    return dest
+
+
+def run_mov3d(pythonpath: Path, args: list[str]) -> float:
+    """``python -m mov3d ARGS`` with the mov3d of ``pythonpath``, one thread; the CPU seconds (user + system) it took."""
+    env = {**os.environ, "PYTHONPATH": str(pythonpath), "OMP_NUM_THREADS": "1"}
+    env.pop("MOV3D_WORK", None)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run([sys.executable, "-m", "mov3d", *args], env=env, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)

@@ -99,3 +99,23 @@ def test_a_record_made_before_a_key_existed_matches_it_at_its_default(tmp_path):
     with pytest.raises(ParamsChanged, match="encoder_every"):
         check_and_record(rec, "pretrain", {**old, "pretrain.encoder_every": 250}, has_outputs=True, rebuild=False,
                          what="the run")
+
+
+def test_a_run_resumes_with_another_checkpoint_interval_but_not_with_another_learning_rate(tmp_path):
+    """``ckpt_every`` changes how often a run saves, not what it computes: a run with a checkpoint resumes under a
+    new interval (recorded), while any other changed key is still refused, naming it."""
+    import json
+
+    from mov3d.store.record import ParamsChanged
+    from mov3d.train.checkpoint import CHECKPOINT
+    from mov3d.train.runs import prepare_run
+
+    run, inputs = tmp_path / "run", {"demos": "/d", "encoder": "none"}
+    assert prepare_run(run, "finetune", load_recipe("finetune_tiny"), inputs) is False  # fresh
+    (run / CHECKPOINT).parent.mkdir(parents=True)
+    (run / CHECKPOINT).write_bytes(b"x")
+    assert prepare_run(run, "finetune", load_recipe("finetune_tiny", ["finetune.ckpt_every=10"]), inputs) is True
+    assert json.loads((run / "params.json").read_text())["stages"]["finetune"]["finetune.ckpt_every"] == 10
+    with pytest.raises(ParamsChanged, match="finetune.lr"):
+        prepare_run(run, "finetune", load_recipe("finetune_tiny", ["finetune.ckpt_every=10", "finetune.lr=0.1"]), inputs)
+    assert (run / CHECKPOINT).exists()

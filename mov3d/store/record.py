@@ -100,9 +100,12 @@ def _show(v: Any) -> str:
 
 def check_and_record(path: Path, stage: str, params: dict, *, has_outputs: bool, rebuild: bool,
                      what: str, recipe: str | None = None, extra: dict | None = None, dry: bool = False,
-                     more: str = "") -> bool:
+                     more: str = "", neutral: frozenset = frozenset()) -> bool:
     """Refuse ``params`` that differ from the recorded ones of ``stage`` when ``has_outputs`` (unless
     ``rebuild``); record them otherwise. Returns True when the parameters changed (a rebuild).
+
+    Keys in ``neutral`` change how a stage runs, not what it makes (how often a run saves a checkpoint): a new
+    value is recorded, never refused, and is not a change.
 
     ``what`` names the outputs in the message (``the shards in WORK``); ``recipe`` is recorded as the
     record's recipe when it has none yet; ``extra`` top-level keys are stored beside the stages; ``dry``:
@@ -112,7 +115,7 @@ def check_and_record(path: Path, stage: str, params: dict, *, has_outputs: bool,
     old = doc.get("stages", {}).get(stage)
     if old is not None:  # a key added to mov3d after the record was made, at base.toml's default: nothing changed
         old = {**{k: v for k, v in params.items() if k not in old and _is_base_default(k, v)}, **old}
-    changed = old is not None and old != params
+    changed = old is not None and _without(old, neutral) != _without(params, neutral)
     if changed and has_outputs and not rebuild:
         diff = differences(old, params)
         shown = "; ".join(diff[:6]) + (f"; and {len(diff) - 6} more" if len(diff) > 6 else "")
@@ -129,6 +132,10 @@ def check_and_record(path: Path, stage: str, params: dict, *, has_outputs: bool,
     if old != params or not Path(path).exists():
         write_record(path, doc)
     return changed
+
+
+def _without(params: dict, keys: frozenset) -> dict:
+    return {k: v for k, v in params.items() if k not in keys}
 
 
 def _is_base_default(key: str, value: Any) -> bool:

@@ -11,7 +11,8 @@ parameters a run was started with (its recipe sections, flattened, and its input
 * a checkpoint and the same parameters: continue it (a finished run is a no-op) — rerunning the command
   as typed never needs ``--resume``;
 * a checkpoint and other parameters: refused, naming the keys, unless ``rebuild`` (the run folder is
-  removed and the run starts again);
+  removed and the run starts again); ``ckpt_every`` is not such a parameter (``RESULT_NEUTRAL``): a run resumes
+  with another checkpoint interval, which is recorded;
 * a checkpoint and no record (a run made before records existed): ``--resume`` continues it, as before.
 """
 
@@ -52,6 +53,10 @@ def run_params(stage: str, recipe: dict, inputs: dict) -> dict:
     return params
 
 
+#: what a run may change when it resumes: how often it saves a checkpoint does not change what it computes (a resumed
+#: run is bit-identical to an uninterrupted one: tests/test_pretrain.py, tests/test_policy_experiment.py)
+RESULT_NEUTRAL = frozenset({"pretrain.ckpt_every", "finetune.ckpt_every"})
+
 #: where a run (of either stage) keeps its last checkpoint: safetensors, or mov3d's older .pt (refused on resume)
 CHECKPOINTS = (CHECKPOINT, OLD_CHECKPOINT)
 
@@ -72,10 +77,11 @@ def prepare_run(run: Path, stage: str, recipe: dict, inputs: dict, resume: bool 
         shutil.rmtree(run)
     if main:
         check_and_record(rec_path, stage, params, has_outputs=had_ckpt, rebuild=rebuild, what=f"the run in {run}",
-                         recipe=recipe.get("recipe", {}).get("name"), extra={"stage": stage}, more=_NEW_RUN)
+                         recipe=recipe.get("recipe", {}).get("name"), extra={"stage": stage}, more=_NEW_RUN,
+                         neutral=RESULT_NEUTRAL)
     else:
         check_and_record(rec_path, stage, params, has_outputs=had_ckpt, rebuild=rebuild, what=f"the run in {run}",
-                         dry=True, more=_NEW_RUN)
+                         dry=True, more=_NEW_RUN, neutral=RESULT_NEUTRAL)
     return had_ckpt and not rebuild
 
 
