@@ -16,11 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import tempfile
 from pathlib import Path
 
-from timing import ROOT, archive_commit, run_mov3d
+from timing import ROOT, run_mov3d, side_by_side
 
 
 def outcomes(out: Path) -> list[int]:
@@ -37,25 +36,21 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=2)
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="mov3d-eval-"))
-    base = archive_commit(a.base, tmp / "base")
     n_tasks = len(json.loads((a.policy / "policy.json").read_text())["config"]["tasks"])
-    per_ep: dict[str, list[float]] = {"base": [], "this": []}
-    seen: dict[str, list[int]] = {}  # the first run's outcomes: every run evaluates the same episodes
-    for r in range(a.repeat):
-        for name, path in (("base", base), ("this", ROOT)):
-            out = tmp / f"{name}-{r}"
-            cpu = run_mov3d(path, ["eval", "--sim", "metaworld", "--policy", str(a.policy), "--episodes",
-                                   str(a.episodes), "--seed", "0", "--no-baselines", "--out", str(out)])
-            per_ep[name].append(cpu / (n_tasks * a.episodes))
-            got = outcomes(out)
-            if seen.setdefault("outcomes", got) != got:
-                raise SystemExit(f"{name} run {r}: outcomes {got} differ from the first run's {seen['outcomes']}")
-            print(f"{name} ({a.base if name == 'base' else 'this checkout'}) run {r}: "
-                  f"{per_ep[name][-1]:.2f} CPU-s per episode, {sum(got)}/{len(got)} successes", flush=True)
-    b, t = statistics.median(per_ep["base"]), statistics.median(per_ep["this"])
+    first: list[list[int]] = []  # the first run's outcomes: every run evaluates the same episodes
+
+    def measure(pythonpath: Path, out: Path) -> tuple[float, str]:
+        cpu = run_mov3d(pythonpath, ["eval", "--sim", "metaworld", "--policy", str(a.policy), "--episodes",
+                                     str(a.episodes), "--seed", "0", "--no-baselines", "--out", str(out)])
+        got = outcomes(out)
+        first.append(got)
+        if got != first[0]:
+            raise SystemExit(f"{out.name}: outcomes {got} differ from the first run's {first[0]}")
+        return cpu / (n_tasks * a.episodes), f", {sum(got)}/{len(got)} successes"
+
+    b, t = side_by_side(a.base, tmp, a.repeat, measure, "CPU-s per episode")
     print(f"evaluation ({a.policy.name}, {n_tasks} tasks x {a.episodes} episodes, start-up included, 1 thread): "
           f"{a.base} {b:.2f} CPU-s per episode, this checkout {t:.2f} -> x{b / t:.2f}")
-
 
 if __name__ == "__main__":
     main()

@@ -16,11 +16,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import statistics
 import tempfile
 from pathlib import Path
 
-from timing import ROOT, archive_commit, run_mov3d
+from timing import ROOT, run_mov3d, side_by_side
 
 
 def main() -> None:
@@ -32,23 +31,19 @@ def main() -> None:
     ap.add_argument("--encoder", default=str(ROOT / "experiments/policy/runs/pt-geolink/encoder.safetensors"))
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="mov3d-step-"))
-    base = archive_commit(a.base, tmp / "base")
     demos = a.demos
     if demos is None:
         demos = tmp / "demos"
-        run_mov3d(ROOT, ["demos", "generate", "--sim", "metaworld", "--tasks", "reach-v3,button-press-v3", "--episodes", "2",
-                   "--out", str(demos)])
-    per_step: dict[str, list[float]] = {"base": [], "this": []}
-    for r in range(a.repeat):
-        for name, path in (("base", base), ("this", ROOT)):
-            out = tmp / f"{name}-{r}"
-            run_mov3d(path, ["train", "finetune", "--config", "finetune_metaworld_cpu", "--demos", str(demos),
-                       "--encoder", a.encoder, "--out", str(out), "--max-steps", str(a.steps)])
-            t = json.loads((out / "metrics.json").read_text())["train_time_this_sitting"]
-            per_step[name].append(t["cpu_s"] / t["steps"])
-            print(f"{name} ({a.base if name == 'base' else 'this checkout'}) run {r}: "
-                  f"{per_step[name][-1]:.3f} CPU-s per step", flush=True)
-    b, t = statistics.median(per_step["base"]), statistics.median(per_step["this"])
+        run_mov3d(ROOT, ["demos", "generate", "--sim", "metaworld", "--tasks", "reach-v3,button-press-v3",
+                         "--episodes", "2", "--out", str(demos)])
+
+    def measure(pythonpath: Path, out: Path) -> tuple[float, str]:
+        run_mov3d(pythonpath, ["train", "finetune", "--config", "finetune_metaworld_cpu", "--demos", str(demos),
+                               "--encoder", a.encoder, "--out", str(out), "--max-steps", str(a.steps)])
+        t = json.loads((out / "metrics.json").read_text())["train_time_this_sitting"]
+        return t["cpu_s"] / t["steps"], ""
+
+    b, t = side_by_side(a.base, tmp, a.repeat, measure, "CPU-s per step")
     print(f"finetune step (finetune_metaworld_cpu, {Path(a.encoder).parent.name} finetuned jointly, 1 thread): "
           f"{a.base} {b:.3f} CPU-s, this checkout {t:.3f} CPU-s -> x{b / t:.2f}")
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import resource
+import statistics
 import subprocess
 import sys
 import time
@@ -45,3 +46,17 @@ def run_mov3d(pythonpath: Path, args: list[str]) -> float:
                    stderr=subprocess.DEVNULL)
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def side_by_side(commit: str, tmp: Path, repeat: int, measure, unit: str) -> tuple[float, float]:
+    """``measure(pythonpath, out) -> (value, note)`` for the baseline ``commit`` (archived into ``tmp/base``) and
+    this checkout in turn, ``repeat`` times, so that load on the machine falls on both alike; each value printed in
+    ``unit`` with its note. Returns the per-version medians (baseline, this checkout)."""
+    base = archive_commit(commit, tmp / "base")
+    values: dict[str, list[float]] = {"base": [], "this": []}
+    for r in range(repeat):
+        for name, path in (("base", base), ("this", ROOT)):
+            v, note = measure(path, tmp / f"{name}-{r}")
+            values[name].append(v)
+            print(f"{commit if name == 'base' else 'this checkout'} run {r}: {v:.3f} {unit}{note}", flush=True)
+    return statistics.median(values["base"]), statistics.median(values["this"])
