@@ -9,7 +9,8 @@ this checkout of the per-version medians (> 1: this checkout is faster).
 
 Usage: python benchmarks/finetune_step.py [--base d8bd993] [--steps 8] [--repeat 2] [--demos DEMOS]
        [--encoder experiments/policy/runs/pt-geolink/encoder.safetensors]
-(without --demos, 2 Meta-World episodes of reach-v3 and button-press-v3 are generated into a temporary folder).
+(without --demos, 4 Meta-World episodes each of reach-v3 and button-press-v3 are generated into a temporary folder:
+with one per task held out, enough keyframes to fill the recipe's batch of 8, which the run checks).
 """
 
 from __future__ import annotations
@@ -20,6 +21,10 @@ import tempfile
 from pathlib import Path
 
 from timing import ROOT, run_mov3d, side_by_side
+
+from mov3d.config import load_recipe
+
+BATCH = int(load_recipe("finetune_metaworld_cpu")["finetune"]["batch_size"])
 
 
 def main() -> None:
@@ -35,12 +40,15 @@ def main() -> None:
     if demos is None:
         demos = tmp / "demos"
         run_mov3d(ROOT, ["demos", "generate", "--sim", "metaworld", "--tasks", "reach-v3,button-press-v3",
-                         "--episodes", "2", "--out", str(demos)])
+                         "--episodes", "4", "--out", str(demos)])
 
     def measure(pythonpath: Path, out: Path) -> tuple[float, str]:
         run_mov3d(pythonpath, ["train", "finetune", "--config", "finetune_metaworld_cpu", "--demos", str(demos),
                                "--encoder", a.encoder, "--out", str(out), "--max-steps", str(a.steps)])
-        t = json.loads((out / "metrics.json").read_text())["train_time_this_sitting"]
+        m = json.loads((out / "metrics.json").read_text())
+        if m["train_samples"] < BATCH:  # the trainer draws min(batch, samples) per step: a smaller step
+            raise SystemExit(f"{demos}: {m['train_samples']} training samples, fewer than the recipe's batch {BATCH}")
+        t = m["train_time_this_sitting"]
         return t["cpu_s"] / t["steps"], ""
 
     b, t = side_by_side(a.base, tmp, a.repeat, measure, "CPU-s per step")
