@@ -401,9 +401,9 @@ def test_an_insertion_tasks_grasp_stage_gets_its_own_table(tmp_path):
            TaskResult("peg-insert-side-v3", "ft-a-s0", 1, 4, [0, 0, 0, 1], perturbation="distractor", grasped=[1, 0, 1, 0])]
     write_results_json(tmp_path, [ident], [res], 0, 0, 4, ["peg-insert-side-v3"])
     table = eval_table([tmp_path], relative=True, grasp_tasks=["peg-insert-side-v3"])
-    assert "| ft-a (1 seeds) | peg-insert-side-v3 | 2/4 | 1/4 (50.0 %) |" in table
+    assert "| ft-a (1 seed) | peg-insert-side-v3 | 2/4 | 1/4 (50.0 %) |" in table
     stage = table.split("Grasp stage", 1)[1]
-    assert "| ft-a (1 seeds) | peg-insert-side-v3 | 4/4 | 2/4 (50.0 %) |" in stage, table
+    assert "| ft-a (1 seed) | peg-insert-side-v3 | 4/4 | 2/4 (50.0 %) |" in stage, table
     with pytest.raises(Mov3dError, match="no grasp stage"):
         eval_table([d for d in _two_seeds(tmp_path / "old", CLEAN_S0[:10], CLEAN_S1[:10])], grasp_tasks=["reach-v3"])
 

@@ -50,6 +50,10 @@ from mov3d.sim.visibility import ViewChange, invisible_reason, pct
 from mov3d.store.atomic import atomic_write_bytes
 
 
+
+def _seeds(n: int) -> str:
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
 def rate_cell(rate: float, lo: float, hi: float) -> str:
     """A success-rate cell, ``"56% [53, 59]"``: a rate and its 95 % interval, all three in points (0-100),
     each rounded to a whole point (Python's round half to even).
@@ -458,7 +462,7 @@ def pooled_perturbation_table(records: list[EpisodeOutcomes], changes: dict | No
     seen = [c for c in unchanged if changes is not None and c in changes and invisible_reason(changes[c]) is None]
     invisible = [c for c in unchanged if c not in seen]
     head = ["setting", "tasks × episodes"] + (["policy's pixels changed", "cameras' pixels changed"] if changes else [])
-    lines = ["| " + " | ".join(head + [f"{g} ({n_seeds[g]} seeds)" for g in groups]) + " |",
+    lines = ["| " + " | ".join(head + [f"{g} ({_seeds(n_seeds[g])})" for g in groups]) + " |",
              "|" + "---|" * (len(head) + len(groups))]
     for c in settings:
         mine = [r for r in records if r.perturbation == c]
@@ -529,7 +533,7 @@ def relative_drop_table(records: list[EpisodeOutcomes]) -> str:
         for t in tasks + ["all"]:
             rs = [r for r in records if condition_of(r.policy) == g and r.perturbation == CLEAN and (t == "all" or r.task == t)]
             k, n = sum(sum(r.outcomes) for r in rs), sum(len(r.outcomes) for r in rs)
-            row = [f"{g} ({n_seeds[g]} seeds)", t, f"{k}/{n}"]
+            row = [f"{g} ({_seeds(n_seeds[g])})", t, f"{k}/{n}"]
             for c in settings:
                 got = [v for (gg, tt, cc), v in pairs_by.items() if gg == g and cc == c and (t == "all" or tt == t)]
                 row.append(cell(*map(sum, zip(*got))) if got else "n/a")
