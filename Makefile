@@ -313,10 +313,11 @@ EXPR_EPISODES ?= 25
 # a checkpoint every 100 steps (about 5 minutes of one core): an interrupted run loses little when `make` resumes
 # it (the interval is not a result parameter: a run resumes under another one)
 EXPR_CKPT_EVERY ?= 100
-# the workspace a user sets for the tasks (finetune_real's bounds are placeholders): pick-place-v3's and
-# peg-insert-side-v3's keyframe targets span x -0.24..0.24, y 0.40..0.90, z 0.00..0.29 m (`mov3d demos info
-# EXPR/demos`; `train finetune` refuses targets outside the bounds, naming their extent); the first pilot used the
-# policy experiment's table-wide [-0.55,0.25,-0.05,0.55,1.05,0.55]
+# the workspace a user sets for the tasks (finetune_real's bounds are placeholders): set for the second pilot's
+# pick-place-v3 and peg-insert-side-v3, whose keyframe targets span x -0.24..0.24, y 0.40..0.90, z 0.00..0.29 m;
+# pick-place-wall-v3's (x -0.05..0.05, y 0.60..0.89, z 0.01..0.25 m) lie inside (`mov3d demos info EXPR/demos`;
+# `train finetune` refuses targets outside the bounds, naming their extent); the first pilot used the policy
+# experiment's table-wide [-0.55,0.25,-0.05,0.55,1.05,0.55]
 EXPR_BOUNDS   ?= [-0.35,0.3,-0.05,0.35,1.0,0.45]
 EXPR_SETTINGS  = none,light_color,mo_texture,distractor,light_color+mo_texture+distractor
 EXPR_CONDS     = rvt geolink

@@ -116,6 +116,7 @@ def test_a_run_resumes_with_another_checkpoint_interval_but_not_with_another_lea
     (run / CHECKPOINT).write_bytes(b"x")
     assert prepare_run(run, "finetune", load_recipe("finetune_tiny", ["finetune.ckpt_every=10"]), inputs) is True
     assert json.loads((run / "params.json").read_text())["stages"]["finetune"]["finetune.ckpt_every"] == 10
-    with pytest.raises(ParamsChanged, match="finetune.lr"):
-        prepare_run(run, "finetune", load_recipe("finetune_tiny", ["finetune.ckpt_every=10", "finetune.lr=0.1"]), inputs)
+    with pytest.raises(ParamsChanged, match="finetune.lr") as refused:
+        prepare_run(run, "finetune", load_recipe("finetune_tiny", ["finetune.ckpt_every=20", "finetune.lr=0.1"]), inputs)
+    assert "ckpt_every" not in str(refused.value)  # the refusal names only what changes the result
     assert (run / CHECKPOINT).exists()

@@ -50,9 +50,9 @@ from mov3d.sim.visibility import ViewChange, invisible_reason, pct
 from mov3d.store.atomic import atomic_write_bytes
 
 
-
 def _seeds(n: int) -> str:
     return f"{n} seed" if n == 1 else f"{n} seeds"
+
 
 def rate_cell(rate: float, lo: float, hi: float) -> str:
     """A success-rate cell, ``"56% [53, 59]"``: a rate and its 95 % interval, all three in points (0-100),

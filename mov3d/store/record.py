@@ -117,7 +117,7 @@ def check_and_record(path: Path, stage: str, params: dict, *, has_outputs: bool,
         old = {**{k: v for k, v in params.items() if k not in old and _is_base_default(k, v)}, **old}
     changed = old is not None and _without(old, neutral) != _without(params, neutral)
     if changed and has_outputs and not rebuild:
-        diff = differences(old, params)
+        diff = differences(_without(old, neutral), _without(params, neutral))
         shown = "; ".join(diff[:6]) + (f"; and {len(diff) - 6} more" if len(diff) > 6 else "")
         raise ParamsChanged(
             f"{what}: made with other {stage} parameters ({shown}). Rerun without these options to keep them, "
