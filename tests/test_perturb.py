@@ -417,3 +417,26 @@ def test_the_peg_is_peg_insert_sides_manipulated_object():
     assert sim.perturbation.applies("mo_texture")
     assert {m.body(m.geom_bodyid[g]).name for g in sim.perturbation.mo_visible} == {"peg"}
     sim.close()
+
+
+def test_results_pair_conditions_under_one_setting_only(tmp_path):
+    """`mov3d results` on perturbation evaluations: RVT vs GeoLink is paired under each setting (clean with clean,
+    light colour with light colour), never one setting against another (that is a drop from clean, which eval-table
+    pairs by episode)."""
+    import csv
+
+    from mov3d.sim.tables import write_results
+
+    folders = []
+    for cond, base in (("rvt", 10), ("geolink", 14)):
+        for s in range(3):
+            folders.append(_eval_out(tmp_path / f"{cond}-s{s}", f"{cond}-s{s}", {
+                "none": {"t1": [1] * (base + s) + [0] * (25 - base - s)},
+                "light_color": {"t1": [1] * (base - 4) + [0] * (29 - base)}}))
+    md, conds = write_results(folders, tmp_path / "out")
+    assert conds["rvt [light_color]"].setting == "light_color" and conds["rvt"].setting == "none"
+    rows = [r for r in csv.DictReader(open(tmp_path / "out" / "paired.csv")) if r["task"] == "average"]
+    assert [(r["a"], r["b"]) for r in rows] == [("rvt", "geolink"), ("rvt [light_color]", "geolink [light_color]")]
+    assert math.isclose(float(rows[0]["mean"]), -4 / 25, abs_tol=1e-6)  # every seed: 10+s vs 14+s of 25
+    assert math.isclose(float(rows[1]["mean"]), -4 / 25, abs_tol=1e-6)
+    assert "| rvt | geolink [light_color] |" not in md.read_text()

@@ -112,6 +112,7 @@ def write_results_json(out: Path, identities: list[dict], results: list[list], s
 @dataclass
 class Condition:
     name: str
+    setting: str = CLEAN  # the perturbation setting it was evaluated under (``none``: clean)
     seeds: dict = field(default_factory=dict)  # train seed (or None) -> {task: (successes, episodes)}
     finetune_cpu_s: dict = field(default_factory=dict)  # train seed -> CPU seconds of its finetune (RUN/metrics.json)
     eval_s: list = field(default_factory=list)  # wall seconds per evaluated episode, one per eval output
@@ -147,7 +148,7 @@ def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
             raise Mov3dError(f"{path} evaluated other episodes ({key}) than {ref_path} ({ref}): compare policies on "
                              f"the same seeded episodes (same --seed, --first-episode, --episodes, --tasks)")
         for p in doc["policies"]:
-            c = conds.setdefault(p["condition"], Condition(p["condition"]))
+            c = conds.setdefault(p["condition"], Condition(p["condition"], p.get("perturbation", CLEAN)))
             s = p["train_seed"]
             if s in c.seeds:
                 raise Mov3dError(f"{p['condition']} training seed {s} appears twice ({src[(c.name, s)]} and {path})")

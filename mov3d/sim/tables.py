@@ -221,6 +221,8 @@ def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], lis
     for (na, a), (nb, b) in combinations(learned.items(), 2):
         if (na.endswith(BLANK) or nb.endswith(BLANK)) and na.removesuffix(BLANK) != nb.removesuffix(BLANK):
             continue  # a blank-image control is compared with its own condition only
+        if a.setting != b.setting:
+            continue  # conditions are compared under one setting; a drop from clean is eval-table's, by episode
         common = sorted(set(a.seeds) & set(b.seeds))
         if len(common) < 2 or task_set(a) != task_set(b):
             continue
