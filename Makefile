@@ -326,7 +326,7 @@ exp_robot_encoder_geolink = $(EXP)/runs/pt-geolink/encoder.safetensors
 EXPR_RUNS      = $(foreach s,$(EXPR_SEEDS),$(foreach c,$(EXPR_CONDS),$(c)-s$(s)))
 exp_robot_eval = $(BIN)/mov3d eval --sim metaworld --tasks $(EXPR_TASKS) --episodes $(EXPR_EPISODES) --seed 0 \
                  --no-baselines --perturb $(EXPR_SETTINGS)
-.PRECIOUS: $(EXPR)/runs/%/metrics.json $(EXPR)/eval/%/results.json
+.PRECIOUS: $(EXPR)/runs/%/metrics.json $(EXPR)/eval/%/results.json $(EXPR)/.stamps/%
 .PHONY: exp-robot exp-robot-pilot
 
 # per task (a stamp each under EXPR/.stamps), so a changed EXPR_TASKS generates and imports only the new task
@@ -336,7 +336,13 @@ $(EXPR)/.stamps/bags-%: | install  # native episodes (kept for the keyframe chec
 	$(BIN)/mov3d demos generate --sim metaworld --tasks $* --episodes $(EXPR_DEMOS) --seed 0 \
 	    --keyframes via --out $(EXPR)/native --as-bags $(EXPR)/bags --bag-camera $(EXPR_CAMERA)
 	mkdir -p $(@D) && touch $@
+# A task with an import-order list (EXPR/import-order/TASK.txt) has its listed recordings imported first, one call
+# each in that order (each call numbers its recording next), so the episodes are numbered as the committed runs'
+# were (their policy.json demos.sha256): peg-insert-side-v3's were imported before the importer sorted naturally.
+# The rest (all of a task without a list) in one call, in natural order; what is already imported is skipped.
 $(EXPR)/.stamps/demos-%: $(EXPR)/.stamps/bags-% | install  # the robot path: bags -> episodes, each task's own folder
+	if test -f $(EXPR)/import-order/$*.txt; then for r in $$(grep -v '^#' $(EXPR)/import-order/$*.txt); do \
+	    $(BIN)/mov3d demos import $(EXPR)/bags/$*/$$r --out $(EXPR)/demos --task $* --keyframes via > /dev/null || exit 1; done; fi
 	$(BIN)/mov3d demos import $(EXPR)/bags/$*/episode* --out $(EXPR)/demos --task $* --keyframes via
 	$(BIN)/mov3d demos info $(EXPR)/demos/$*
 	touch $@
