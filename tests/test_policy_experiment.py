@@ -184,6 +184,16 @@ def test_shared_policy_weights_start_equal_with_or_without_the_geolink_branch():
     assert any(k.startswith("encoder.") for k in other) and not any(k.startswith("encoder.") for k in shared)
 
 
+def test_a_run_records_the_commit_it_started_on_not_the_one_checked_out_when_it_ends(tmp_path, monkeypatch):
+    import mov3d.train.finetune as ft
+
+    commits = iter(["started-on", "moved-while-training"] + ["later"] * 8)
+    monkeypatch.setattr(ft, "git_commit", lambda: next(commits))
+    ft.run_finetune(_synthetic_demos(tmp_path / "demos"), tmp_path / "a", _tiny_recipe(), "none", max_steps=2)
+    prov = json.loads((tmp_path / "a" / "metrics.json").read_text())["provenance"]
+    assert prov["git_commit"] == "started-on"
+
+
 def test_policy_and_checkpoints_are_safetensors_json_resume_is_exact_and_old_format_is_refused(tmp_path):
     from mov3d.policy.io import load_policy
     from mov3d.train.finetune import run_finetune

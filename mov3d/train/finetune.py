@@ -273,6 +273,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     batch = int(fc["batch_size"])
     model.train()
     wall0, cpu0 = time.perf_counter(), time.process_time()
+    commit = git_commit()  # the code this sitting runs: HEAD can move while it trains
     while step < stop:
         rng = np.random.default_rng([int(fc["seed"]), step])
         idx = rng.choice(len(train), size=min(batch, len(train)), replace=len(train) < batch)
@@ -317,7 +318,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     atomic_write_bytes(out / "metrics.json", json.dumps({"steps": step, "offline": summary.offline,
                                                          "train_samples": len(train), "val_samples": len(val),
                                                          "tasks": tasks, "encoder": enc_info,
-                                                         "provenance": {"git_commit": git_commit(), "versions": versions(),
+                                                         "provenance": {"git_commit": commit, "versions": versions(),
                                                                         "machine": machine()},
                                                          "train_time_this_sitting": train_time}, indent=2,
                                                         default=str).encode())

@@ -306,10 +306,11 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
             find_unused_parameters=True)  # ablations (zero weights, MAE*) leave parts of the graph unused
     amp = cfg["amp"] == "bf16" and (device.type == "cuda" or cfg["amp_on_cpu"])
 
+    commit = git_commit()  # the code this sitting runs: HEAD can move while it trains
     writer = None
     if dist.main:
         run.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(run / "run.json", json.dumps({"recipe": recipe, "versions": versions(), "git_commit": git_commit(), "machine": machine(),
+        atomic_write_bytes(run / "run.json", json.dumps({"recipe": recipe, "versions": versions(), "git_commit": commit, "machine": machine(),
                                                          "world_size": dist.world, "device": str(device),
                                                          "steps": total, "steps_per_epoch": spe[:3]},
                                                         indent=2, sort_keys=True, default=str).encode())
@@ -397,7 +398,7 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
                 from mov3d.models.io import save_encoder
 
                 save_encoder(model, run / "encoders" / f"step-{step:07d}.safetensors",
-                             {"recipe": recipe, "git_commit": git_commit(), "trained_steps": step})
+                             {"recipe": recipe, "git_commit": commit, "trained_steps": step})
             if step % int(cfg["ckpt_every"]) == 0 or step == stop:
                 save_checkpoint(run, model, opt, step, dist,
                                 {"generator": gen.get_state(), "torch_rng": torch.get_rng_state(),
@@ -410,7 +411,7 @@ def run_pretrain(shards: str, out: str | Path, recipe: dict, resume: bool = Fals
         from mov3d.models.io import save_encoder
 
         summary.encoder = str(save_encoder(model, run / "encoder.safetensors",
-                                           {"recipe": recipe, "git_commit": git_commit(), "versions": versions(),
+                                           {"recipe": recipe, "git_commit": commit, "versions": versions(),
                                             "trained_steps": step}))
         writer.close()
     if dist.world > 1:
