@@ -336,14 +336,16 @@ $(EXPR)/.stamps/bags-%: | install  # native episodes (kept for the keyframe chec
 	$(BIN)/mov3d demos generate --sim metaworld --tasks $* --episodes $(EXPR_DEMOS) --seed 0 \
 	    --keyframes via --out $(EXPR)/native --as-bags $(EXPR)/bags --bag-camera $(EXPR_CAMERA)
 	mkdir -p $(@D) && touch $@
+# $(call expr_import,TASK,RECORDINGS): the one import command, so listed and unlisted recordings get the same options
+expr_import = $(BIN)/mov3d demos import $(2) --out $(EXPR)/demos --task $(1) --keyframes via
 # A task with an import-order list (EXPR/import-order/TASK.txt) has its listed recordings imported first, one call
 # each in that order (each call numbers its recording next), so the episodes are numbered as the committed runs'
 # were (their policy.json demos.sha256): peg-insert-side-v3's were imported before the importer sorted naturally.
 # The rest (all of a task without a list) in one call, in natural order; what is already imported is skipped.
 $(EXPR)/.stamps/demos-%: $(EXPR)/.stamps/bags-% | install  # the robot path: bags -> episodes, each task's own folder
 	if test -f $(EXPR)/import-order/$*.txt; then for r in $$(grep -v '^#' $(EXPR)/import-order/$*.txt); do \
-	    $(BIN)/mov3d demos import $(EXPR)/bags/$*/$$r --out $(EXPR)/demos --task $* --keyframes via > /dev/null || exit 1; done; fi
-	$(BIN)/mov3d demos import $(EXPR)/bags/$*/episode* --out $(EXPR)/demos --task $* --keyframes via
+	    $(call expr_import,$*,$(EXPR)/bags/$*/$$r) > /dev/null || exit 1; done; fi
+	$(call expr_import,$*,$(EXPR)/bags/$*/episode*)
 	$(BIN)/mov3d demos info $(EXPR)/demos/$*
 	touch $@
 $(EXPR)/runs/%/metrics.json: | install $(foreach t,$(expr_task_list),$(EXPR)/.stamps/demos-$(t)) \
