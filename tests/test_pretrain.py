@@ -155,6 +155,22 @@ def test_a_checkpoint_is_safetensors_and_json_and_the_old_pickle_is_refused(demo
         assert not any(w in text for w in ("torch.load(", "weights_only", "import pickle", "torch.save(")), f
 
 
+def test_a_pretraining_records_the_commit_it_started_on_in_run_json_and_every_encoder(demo_shards, tmp_path,
+                                                                                     monkeypatch):
+    """HEAD read once per sitting: run.json, the periodic encoders and encoder.json name the code that trained."""
+    import mov3d.train.pretrain as pt
+
+    commits = iter(["started-on"] + ["moved-while-training"] * 16)
+    monkeypatch.setattr(pt, "git_commit", lambda: next(commits))
+    recipe = _tiny(["pretrain.batch_size=4", "pretrain.val_every=1000", "pretrain.ckpt_every=1000",
+                    "pretrain.max_steps=2", "pretrain.warmup_steps=1", "pretrain.encoder_every=1"])
+    run = tmp_path / "run"
+    run_pretrain(str(demo_shards.shards), run, recipe)
+    docs = [run / "run.json", run / "encoder.json", *sorted((run / "encoders").glob("*.json"))]
+    assert len(docs) >= 3
+    assert [json.loads(d.read_text())["git_commit"] for d in docs] == ["started-on"] * len(docs)
+
+
 def test_one_schedule_gives_both_old_schedules_to_the_bit():
     """mov3d.train.schedule.lr_at equals, with ==, both formulas it replaces (finetune's ``0.5 * base * (1 + cos)``,
     pretraining's with a floor) at every step of several schedules, and a float64 numpy reference."""
