@@ -27,19 +27,19 @@ def main() -> None:
 
     import torch
 
-    from mov3d.sim.evaluate import run_expert, run_policy
-    from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim import make_task
     from mov3d.sim.perturb import Perturbation, parse_settings
+    from mov3d.sim.policies import parse_policy, run_expert
 
     torch.set_num_threads(1)
     tasks = [t for t in a.tasks.split(",") if t]
     conds = ["none"] + [c for c in parse_settings(a.conditions) if c != "none"]
     runners = {"expert": lambda sim, e, task: run_expert(sim, e)}
     if a.policy is not None:
-        from mov3d.policy.io import load_policy
+        from mov3d.policy import load
 
-        pol = load_policy(a.policy)
-        runners[a.policy.name] = lambda sim, e, task: run_policy(sim, e, pol, list(pol.cfg.tasks).index(task))
+        pol, spec = load(a.policy), parse_policy(str(a.policy))
+        runners[a.policy.name] = lambda sim, e, task: spec.runner(sim, task, pol)(e)
     print(f"{'runner':<12} {'condition':<10} {'build s':>8} {'wall s/ep':>10} {'cpu s/ep':>9} {'success':>8}")
     for name, run in runners.items():
         base = None
@@ -48,7 +48,7 @@ def main() -> None:
             wins = n = 0
             for task in tasks:
                 t0 = time.perf_counter()
-                sim = MetaWorldTask(task, 0, perturbation=None if cond == "none" else Perturbation(cond))
+                sim = make_task("metaworld", task, 0, perturbation=None if cond == "none" else Perturbation(cond))
                 build += time.perf_counter() - t0
                 w0, c0 = time.perf_counter(), time.process_time()
                 for e in range(a.episodes):

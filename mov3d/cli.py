@@ -235,20 +235,20 @@ def demos_generate(
     out: Annotated[Optional[Path], typer.Option("--out", help="Demonstrations folder to write [default: WORK/demos, where `train finetune` looks].", show_default=False)] = None,
     work: WorkOpt = None,
     sim: SimOpt = "metaworld",
-    tasks: Annotated[Optional[str], typer.Option("--tasks", help="Comma-separated Meta-World tasks [default: reach-v3,button-press-v3,drawer-open-v3,pick-place-v3].", show_default=False)] = None,
+    tasks: Annotated[Optional[str], typer.Option("--tasks", help="Comma-separated tasks of the simulator [default: metaworld reach-v3,button-press-v3,drawer-open-v3,pick-place-v3; another simulator's own list].", show_default=False)] = None,
     episodes: Annotated[Optional[int], typer.Option("--episodes", min=1, help="Successful episodes per task [default: 10].", show_default=False)] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Seed of the episode sequence [default: 0].", show_default=False)] = None,
     as_bags: Annotated[Optional[Path], typer.Option("--as-bags", help="Also write every episode as a ROS 2 MCAP bag, as a robot records it (30 Hz camera on realsense2_camera's topics, /tf_static, /tf, /joint_states), in AS_BAGS/<task>/episode<N>.", show_default=False)] = None,
     bag_camera: Annotated[Optional[str], typer.Option("--bag-camera", help="The Meta-World camera the bags record [default: corner].", show_default=False)] = None,
     keyframes: term.KeyframesOpt = None,
 ) -> None:
-    """Run Meta-World's scripted experts, keep successful episodes, store keyframes (RLBench-like layout)."""
+    """Run a simulator's scripted experts, keep successful episodes, store keyframes (RLBench-like layout)."""
     from mov3d.sim.generate import generate_demos
 
     out = out or WorkDir.at(work).root / "demos"
     with term.bar("demos", "episode") as bar:
         term.show(generate_demos(term.split(tasks), episodes, out, seed=seed, as_bags=as_bags, bag_camera=bag_camera,
-                                 keyframes=keyframes, progress=bar).lines(out))
+                                 keyframes=keyframes, sim=sim, progress=bar).lines(out))
 
 
 @demos_cli.command("scenes")
@@ -256,16 +256,16 @@ def demos_generate(
 def demos_scenes(
     out: Annotated[Path, typer.Option("--out", help="Folder of TO-Scene-style .npz scenes to write.")],
     sim: SimOpt = "metaworld",
-    tasks: Annotated[str, typer.Option("--tasks", help="Comma-separated Meta-World tasks, or all (MT50).")] = "all",
+    tasks: Annotated[str, typer.Option("--tasks", help="Comma-separated tasks of the simulator, or all (Meta-World: MT50).")] = "all",
     per_task: Annotated[int, typer.Option("--per-task", min=1, help="Scenes per task.")] = 8,
     seed: Annotated[int, typer.Option("--seed", help="Seed of the scene states.")] = 0,
 ) -> None:
-    """Randomised Meta-World tabletop scenes back-projected from RGB-D (a coloured pretraining corpus; ingest
+    """Randomised tabletop scenes of a simulator back-projected from RGB-D (a coloured pretraining corpus; ingest
     them with `mov3d ingest toscene --root OUT --variant vanilla`)."""
     from mov3d.sim.scenes import write_scenes
 
     with term.bar("scenes", "scene") as bar:
-        s = write_scenes(out, None if tasks.strip() == "all" else term.split(tasks), per_task, seed, progress=bar)
+        s = write_scenes(out, None if tasks.strip() == "all" else term.split(tasks), per_task, seed, progress=bar, sim=sim)
     term.show(s.lines(out))
     if s.failures:
         raise typer.Exit(1)
@@ -371,7 +371,7 @@ def eval_cmd(
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for results.csv / results.md (and videos) [default: WORK/eval].", show_default=False)] = None,
     work: WorkOpt = None,
     sim: SimOpt = "metaworld",
-    tasks: Annotated[Optional[str], typer.Option("--tasks", help="Comma-separated Meta-World tasks [default: the tasks the first policy was trained on, else reach-v3,button-press-v3,drawer-open-v3,pick-place-v3].", show_default=False)] = None,
+    tasks: Annotated[Optional[str], typer.Option("--tasks", help="Comma-separated tasks of the simulator [default: the tasks the first policy was trained on, else metaworld reach-v3,button-press-v3,drawer-open-v3,pick-place-v3; another simulator's own list].", show_default=False)] = None,
     episodes: Annotated[Optional[int], typer.Option("--episodes", min=1, help="Seeded episodes per task [default: 25].", show_default=False)] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Seed of the evaluation episodes (same seed, same episodes) [default: 0].", show_default=False)] = None,
     blank: Annotated[bool, typer.Option("--blank", help="Feed the policy blank images (control: must fall to no-op).")] = False,
@@ -380,15 +380,17 @@ def eval_cmd(
     perturb: Annotated[str, typer.Option("--perturb", help="COLOSSEUM factors, comma-separated, evaluated one at a time: none, mo_color, mo_texture, mo_size, ro_color, ro_texture, table_color, table_texture, light_color, distractor, background_texture, camera_pose, all (every factor at once).")] = "none",
     textures: Annotated[Optional[Path], typer.Option("--textures", help="A folder of images for the texture factors [default: procedural textures].", show_default=False)] = None,
     first_episode: Annotated[int, typer.Option("--first-episode", help="Index of the first episode (episode e resets with seed 1,000,000 + e; a policy's demonstration layouts are refused).")] = 0,
-    camera: Annotated[Optional[str], typer.Option("--camera", help="Act through mov3d.policy.load(RUN).act, the deployment path, on this one Meta-World camera (corner, corner2, topview, ...) [default: the policy's own path over corner, corner2, topview].", show_default=False)] = None,
+    camera: Annotated[Optional[str], typer.Option("--camera", help="Act through mov3d.policy.load(RUN).act, the deployment path, on this one camera of the simulator (Meta-World: corner, corner2, topview, ...) [default: the policy's own path over the simulator's default cameras].", show_default=False)] = None,
+    fixed_rotation: Annotated[bool, typer.Option("--fixed-rotation", help="Replace every keyframe's orientation (the expert replay's or the policy's) by the episode's start orientation: the control that says the orientation matters (recorded as fixed_rotation in results.json).")] = False,
 ) -> None:
     """Success rates with 95% Wilson intervals, per task and on average, beside the expert's and no-op's."""
-    from mov3d.sim.evaluate import run_evaluation
+    from mov3d.analysis.evaluation import run_evaluation
 
     with term.bar("eval", "episode") as bar:
         term.show(run_evaluation(term.split(policy), out, work, term.split(tasks), episodes, seed, blank=blank,
                              baselines=baselines, video=video, settings=perturb, textures=textures,
-                             first_episode=first_episode, camera=camera, progress=bar).lines())
+                             first_episode=first_episode, camera=camera, sim=sim, fixed_rotation=fixed_rotation,
+                             progress=bar).lines())
 
 
 @cli.command("eval-table")
@@ -403,7 +405,7 @@ def eval_table_cmd(
     """COLOSSEUM's Fig. 1b: success per condition and perturbation, training seeds (policies named <condition>-s<seed>) pooled,
     each drop paired with the clean outcomes of the same episodes (t-interval over training seeds, p); a setting that changes
     no outcome is marked; then each condition's drop against the first condition's (t-interval, p, minimal detectable difference)."""
-    from mov3d.sim.tables import eval_table
+    from mov3d.analysis.perturbation_tables import eval_table
 
     table = eval_table(results, out, pixels=pixels, relative=relative, grasp_tasks=term.split(grasp_stage) or ())
     term.show([table] + ([f"table: {out}"] if out is not None else []))
@@ -418,7 +420,7 @@ def results_cmd(
 ) -> None:
     """The experiment's tables from several eval outputs: per-task success with Wilson intervals, per-seed
     averages, paired differences over training seeds (t-interval, p, minimal detectable difference)."""
-    from mov3d.sim.tables import write_results
+    from mov3d.analysis.eval_tables import write_results
 
     md, conds = write_results(evals, out, reproduces)
     term.show([md.read_text(), f"{len(conds)} conditions; tables: {md}, {out / 'results.csv'}, {out / 'paired.csv'}"])
@@ -430,21 +432,22 @@ def results_cmd(
 def probe_cmd(
     encoder: Annotated[list[str], typer.Option("--encoder", metavar="NAME=SPEC", help="NAME=SPEC, repeatable: SPEC is RUN/encoder.safetensors (or a snapshot RUN/encoders/step-N.safetensors), a finetune run folder (the encoder inside the policy), or scratch:RUN/encoder.safetensors (random init of that architecture); names X@STEP also draw R² against STEP.", show_default=False)],
     out: Annotated[Path, typer.Option("--out", help="Folder for probe.csv, probe.md and probe.png.", show_default=False)],
-    tasks: Annotated[Optional[str], typer.Option("--tasks", help="Comma-separated Meta-World tasks [default: the recipe's probe.tasks, the policy experiment's four].", show_default=False)] = None,
+    tasks: Annotated[Optional[str], typer.Option("--tasks", help="Comma-separated tasks of the simulator [default: the recipe's probe.tasks, the policy experiment's four Meta-World tasks].", show_default=False)] = None,
     episodes: Annotated[Optional[int], typer.Option("--episodes", min=2, help="Seeded episodes per task, test episodes included [default: probe.episodes].", show_default=False)] = None,
     frames_per_episode: Annotated[Optional[int], typer.Option("--frames-per-episode", min=1, help="Expert states per episode, evenly spaced along its trajectory [default: probe.frames_per_episode].", show_default=False)] = None,
     test_episodes: Annotated[Optional[int], typer.Option("--test-episodes", min=1, help="Episodes per task held out (all their frames) to score R² [default: probe.test_episodes].", show_default=False)] = None,
     seed: Annotated[Optional[int], typer.Option("--seed", help="Seed of the layouts, the train/test split and the CV folds [default: probe.seed].", show_default=False)] = None,
+    sim: SimOpt = "metaworld",
 ) -> None:
-    """A linear probe of what encoders learned, for a policy: frozen features of Meta-World scenes rendered as the
+    """A linear probe of what encoders learned, for a policy: frozen features of a simulator's scenes rendered as the
     policy sees them -> ridge regression (penalty by cross-validation over training episodes) -> R² on held-out
     episodes for the object, goal and gripper positions, every encoder on the same frames."""
-    from mov3d.train.probe import parse_encoder_specs, run_probe
+    from mov3d.analysis.probe import parse_encoder_specs, run_probe
 
     with term.bar("probe", "frame") as bar:
         term.show(run_probe(parse_encoder_specs(encoder), out, tasks=term.split(tasks), episodes=episodes,
                         frames_per_episode=frames_per_episode, test_episodes=test_episodes, seed=seed,
-                        progress=bar).lines())
+                        progress=bar, sim=sim).lines())
 
 
 @cli.command("stats")

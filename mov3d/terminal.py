@@ -28,6 +28,7 @@ from rich.console import Console
 
 from mov3d import __version__
 from mov3d.errors import Mov3dError
+from mov3d.sim import SIMULATORS
 
 console = Console(highlight=False, soft_wrap=True, markup=False)  # text prints as is: "[build]", "[blank]"
 if not console.is_terminal:  # piped: tables as wide as their content, never truncated to 80 columns
@@ -173,7 +174,7 @@ RayAddrOpt = Annotated[Optional[str], typer.Option("--ray-address", help="Ray cl
 RebuildOpt = Annotated[bool, typer.Option("--rebuild", help="Redo the stage although its outputs were made with other parameters (recorded in WORK/build.json, or RUN/params.json for a training run); without it such a rerun is refused.")]
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue a run made before runs recorded their parameters (a recorded run continues by itself).")]
 RunRebuildOpt = Annotated[bool, typer.Option("--rebuild", help="Start the run in --out again from step 0 (needed when its recorded parameters, RUN/params.json, differ).")]
-SimOpt = Annotated[str, typer.Option("--sim", help="Simulator (metaworld).", callback=lambda v: require_sim_option(v))]
+SimOpt = Annotated[str, typer.Option("--sim", help=f"Simulator: {', '.join(SIMULATORS)} (docs/simulators.md).", callback=lambda v: require_sim_option(v))]
 RootOpt = Annotated[Optional[Path], typer.Option("--root", help="Dataset root [default: $MOV3D_<SOURCE>_ROOT, else the recipe's sources.<source>.root].", show_default=False)]
 
 # what `mov3d demos import` and `mov3d predict` read from a recording: None = mov3d.demos.rosbag.ImportOptions's default

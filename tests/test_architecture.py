@@ -1,5 +1,5 @@
 """The layering docs/architecture.md draws, checked on the source: imports point one way
-(cli -> train -> models/policy/sim/demos -> render -> ingest/store -> base), no import cycle, no private name
+(cli -> train/analysis -> models/policy/sim/demos -> render -> ingest/store -> base), no import cycle, no private name
 imported across modules."""
 
 import ast
@@ -12,7 +12,7 @@ ROOT = Path(mov3d.__file__).parent
 #: top to bottom; a module may import its own layer and the layers below it
 LAYERS = [
     ("cli", ("mov3d.cli", "mov3d.terminal", "mov3d.docs_cli", "mov3d.__main__")),
-    ("train", ("mov3d.build", "mov3d.train")),
+    ("train/analysis", ("mov3d.build", "mov3d.train", "mov3d.analysis")),
     ("models/policy/sim/demos", ("mov3d.models", "mov3d.policy", "mov3d.sim", "mov3d.demos")),
     ("render", ("mov3d.render", "mov3d.stats", "mov3d.shards")),
     ("ingest/store", ("mov3d.ingest", "mov3d.fetch", "mov3d.store")),

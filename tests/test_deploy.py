@@ -73,10 +73,11 @@ def expected_cloud(rgb, depth, K, T, bounds):
 
 def test_act_builds_the_simulators_cloud_and_takes_the_simulators_action(monkeypatch):
     """(1) The cloud ``act`` builds is frames_to_cloud's on the equivalent mov3d camera dict, and lies where the ROS
-    pinhole model puts every pixel (on the table and the box); and the action equals the one ``sim.evaluate
-    .run_policy`` computes from the same observation (its own code, with the simulator stubbed out)."""
-    import mov3d.sim.evaluate as ev
-    import mov3d.sim.metaworld as mw
+    pinhole model puts every pixel (on the table and the box); and the action equals the keyframe the evaluation's
+    own decision (``sim.policies.cloud_decision``) takes from the same observation (its own code, with the simulator
+    stubbed out)."""
+    import mov3d.sim.base as base
+    from mov3d.sim.policies import cloud_decision
 
     rgb, depth, truth = scene_frame(K, CAM)
     pol = small_policy()
@@ -95,26 +96,18 @@ def test_act_builds_the_simulators_cloud_and_takes_the_simulators_action(monkeyp
 
     for task, ti in (("a", 0), ("b", 1)):
         got = pol.act(rgb, depth, K, CAM, task=task)
-        seen = {}
 
         class Sim:
-            max_steps = 10
-
-            def reset(self, seed):
-                pass
+            near, far = 0.0, 10.0
 
             def observe(self):
                 return None
 
-        def execute(sim, target, new_grip, grip, budget, **control):
-            seen["target"], seen["grip"] = target, new_grip
-            return budget, False
-
-        monkeypatch.setattr(mw, "camera_dicts", lambda frames: mov3d_cams)
-        monkeypatch.setattr(ev, "execute_keyframe", execute)
-        ev.run_policy(Sim(), 0, pol.model, ti, max_decisions=1)
-        np.testing.assert_array_equal(got.position, seen["target"])
-        assert got.gripper_open == (seen["grip"] == -1.0)  # Meta-World: -1 opens
+        monkeypatch.setattr(base, "camera_dicts", lambda frames, near, far: mov3d_cams)
+        target = cloud_decision(Sim(), pol, ti)()
+        np.testing.assert_array_equal(got.position, target.position)
+        np.testing.assert_array_equal(got.quaternion, target.quaternion)
+        assert got.gripper_open == target.gripper_open
 
 
 def test_act_is_deterministic_and_a_saved_policy_acts_the_same(tmp_path):

@@ -56,7 +56,7 @@ def test_rules_are_named_and_the_default_is_unchanged():
 def test_the_via_rule_makes_peg_insert_side_replayable():
     """The expert's own keyframes replayed through the eval controller: 0 of 3 with the pause rule (it closes in
     the air and cuts the corner into the box), 3 of 3 with via (episodes 0-2, where the expert succeeds)."""
-    from mov3d.sim.evaluate import run_keyframe_expert
+    from mov3d.sim.policies import run_keyframe_expert
     from mov3d.sim.metaworld import MetaWorldTask
 
     sim = MetaWorldTask("peg-insert-side-v3", seed=0)

@@ -114,7 +114,8 @@ def test_perturbed_images_are_byte_identical_in_a_new_process():
 
 
 def test_camera_pose_moves_the_cameras_and_backprojection_stays_right():
-    from mov3d.sim.metaworld import MetaWorldTask, merge_cloud
+    from mov3d.sim.base import policy_cloud
+    from mov3d.sim.metaworld import MetaWorldTask
 
     clean = MetaWorldTask("reach-v3", seed=0)
     clean.reset(3)
@@ -124,7 +125,7 @@ def test_camera_pose_moves_the_cameras_and_backprojection_stays_right():
     for e in (3, 4):
         sim.reset(e)
         frames = sim.observe()
-        xyz, rgb = merge_cloud(frames)
+        xyz, rgb = policy_cloud(sim, frames=frames)
         magenta = (rgb[:, 0] > 200) & (rgb[:, 1] < 80) & (rgb[:, 2] > 200)
         assert magenta.sum() > 20
         assert np.linalg.norm(xyz[magenta].mean(0) - sim.goal_pos) < 0.02  # the goal's surface, within 2 cm
@@ -139,8 +140,9 @@ def test_expert_succeeds_under_the_physical_factors_and_visual_ones_leave_physic
     """mo_size and distractor change the physics: the scripted expert keeps >= 90 % on the experiment's tasks
     (5 episodes per task and factor, pooled per factor). The visual factors change nothing the simulator
     integrates: the expert's trajectory is bit-identical to the clean one."""
-    from mov3d.sim.evaluate import EVAL_SEED_OFFSET, run_expert
+    from mov3d.sim.episodes import EVAL_SEED_OFFSET
     from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim.policies import run_expert
 
     tasks = ("reach-v3", "button-press-v3", "drawer-open-v3", "pick-place-v3",  # the first pilot's tasks
              "button-press-wall-v3", "handle-press-side-v3", "reach-wall-v3")  # the experiment's (with button-press)
@@ -160,10 +162,10 @@ def test_expert_succeeds_under_the_physical_factors_and_visual_ones_leave_physic
         assert n >= 15 and k >= 0.9 * n, (f, k, n)
 
     def trajectory(sim, e):
-        obs = sim.reset(EVAL_SEED_OFFSET + e)
+        sim.reset(EVAL_SEED_OFFSET + e)
         pol = sim.expert()
         for _ in range(60):
-            obs, _ = sim.step(np.clip(pol.get_action(obs), -1, 1))
+            sim.step(pol.action())
         return sim.env.unwrapped.data.qpos.copy()
 
     for task in ("drawer-open-v3", "pick-place-v3"):
@@ -209,8 +211,9 @@ def test_eval_cli_perturbation_column_na_and_figure(tmp_path):
 def _eval_out(folder, label, outcomes: dict, first_episode=0, seed=0, sha=None, wall=None):
     """A synthetic `mov3d eval` output: results.json (and results.csv) of policy ``label`` with the per-episode
     ``outcomes`` {setting: {task: [1/0 per episode from first_episode]}}."""
-    from mov3d.sim.outcomes import TaskResult, condition_of, train_seed_of, write_results_json
-    from mov3d.sim.tables import write_tables
+    from mov3d.sim.evaluate import TaskResult
+    from mov3d.analysis.outcomes import condition_of, train_seed_of, write_results_json
+    from mov3d.analysis.eval_tables import write_tables
 
     res = [TaskResult(t, label, sum(o), len(o), list(o), perturbation=c) for c, per in outcomes.items()
            for t, o in per.items()]
@@ -245,8 +248,8 @@ def _two_seeds(tmp_path, pert_s0, pert_s1, factor="table_color", first_episode=0
 def test_eval_table_pairs_each_perturbation_episode_with_the_same_clean_episode(tmp_path):
     """The drop of a 10-episode factor is taken against the clean outcomes of those 10 episodes, never against
     the clean run's 25 (which would give -30 and +28 per seed here, not 0 and -20)."""
-    from mov3d.sim.stats import paired
-    from mov3d.sim.tables import eval_table
+    from mov3d.analysis.significance import paired
+    from mov3d.analysis.perturbation_tables import eval_table
 
     pert_s0 = CLEAN_S0[:10]  # the same outcomes as clean, episode by episode: drop 0 (against all 25: -30)
     pert_s1 = [1, 1, 1, 1, 1, 1, 0, 0, 0, 0]  # 60 % vs 80 % on the same episodes: -20 (against all 25: +28)
@@ -262,7 +265,7 @@ def test_eval_table_pairs_each_perturbation_episode_with_the_same_clean_episode(
 
 def test_eval_table_pairs_by_episode_index_not_by_position(tmp_path):
     """A factor evaluated on episodes 5..14 pairs with clean episodes 5..14 (not 0..9)."""
-    from mov3d.sim.tables import eval_table
+    from mov3d.analysis.perturbation_tables import eval_table
 
     pert_s0 = CLEAN_S0[5:15]  # identical to clean on 5..14: drop 0 (paired by position, with 0..9: 50 % vs 50 %)
     pert_s1 = CLEAN_S1[5:15]  # drop 0 (by position: 30 % vs 80 %, -50)
@@ -272,7 +275,7 @@ def test_eval_table_pairs_by_episode_index_not_by_position(tmp_path):
 
 
 def test_eval_table_refuses_episodes_without_a_clean_counterpart(tmp_path):
-    from mov3d.sim.tables import eval_table
+    from mov3d.analysis.perturbation_tables import eval_table
 
     cases = {  # what differs from the clean evaluation -> the error
         "outside": (dict(first_episode=20), "have no clean counterpart"),  # 20..29 against clean 0..24
@@ -295,9 +298,9 @@ def test_eval_table_refuses_episodes_without_a_clean_counterpart(tmp_path):
 
 
 def test_eval_table_marks_a_setting_without_visible_effect_from_its_pixels(tmp_path):
-    from mov3d.sim.outcomes import read_outcomes
-    from mov3d.sim.tables import pooled_perturbation_table, results_json_paths
-    from mov3d.sim.visibility import ViewChange
+    from mov3d.analysis.outcomes import read_outcomes
+    from mov3d.analysis.perturbation_tables import pooled_perturbation_table, results_json_paths
+    from mov3d.analysis.visibility import ViewChange
 
     dirs = [_eval_out(tmp_path / f"s{s}", f"ft-a-s{s}", {"none": {"reach-v3": c}}) for s, c in enumerate((CLEAN_S0, CLEAN_S1))]
     dirs += [_eval_out(tmp_path / f"p{s}", f"ft-a-s{s}", {"background_texture": {"reach-v3": c[:10]},
@@ -322,8 +325,8 @@ def test_eval_table_marks_a_setting_without_visible_effect_from_its_pixels(tmp_p
 
 
 def test_eval_table_second_table_pairs_same_episode_drops_over_seeds(tmp_path):
-    from mov3d.sim.stats import mdd, paired
-    from mov3d.sim.tables import eval_table
+    from mov3d.analysis.significance import mdd, paired
+    from mov3d.analysis.perturbation_tables import eval_table
 
     a = _two_seeds(tmp_path, CLEAN_S0[:10], [1, 1, 1, 1, 1, 1, 0, 0, 0, 0], cond="ft-a")  # drops 0, -20
     b = _two_seeds(tmp_path, [1, 1, 0, 0, 0, 0, 0, 0, 0, 0], [1, 1, 1, 1, 1, 1, 1, 1, 0, 0], cond="ft-b")  # -30, 0
@@ -345,7 +348,7 @@ def test_background_texture_changes_none_of_the_policys_pixels_and_table_color_d
     policy's views (the experiment's bounds, views and image size) do not."""
     from pathlib import Path
 
-    from mov3d.sim.visibility import changed_pixel_fraction, invisible_reason, view_change
+    from mov3d.analysis.visibility import changed_pixel_fraction, invisible_reason, view_change
 
     c = json.loads((Path(__file__).parents[1] / "experiments/policy/runs/rvt-s0/policy.json").read_text())["config"]
     cfg = (c["bounds"], c["views"], c["img_size"])
@@ -381,7 +384,7 @@ def test_factors_joined_by_plus_apply_together_with_each_ones_own_draws():
 def test_the_papers_form_gives_successes_and_the_relative_drop_on_the_same_episodes(tmp_path):
     """HyperMVP's real-robot table: k/n clean and per setting, the relative drop 100 (k_clean - k) / k_clean taken
     on the same episodes (here 11 of 20 perturbed vs 13 of the same 20 clean: 15.4 %, not vs 28 of 50)."""
-    from mov3d.sim.tables import eval_table
+    from mov3d.analysis.perturbation_tables import eval_table
 
     table = eval_table(_two_seeds(tmp_path, CLEAN_S0[:10], [1] * 6 + [0] * 4), relative=True)
     assert "| ft-a (2 seeds) | reach-v3 | 28/50 | 11/20 (15.4 %) |" in table, table
@@ -393,8 +396,9 @@ def test_the_papers_form_gives_successes_and_the_relative_drop_on_the_same_episo
 def test_an_insertion_tasks_grasp_stage_gets_its_own_table(tmp_path):
     """The paper reports its insertion task's stages: grasped (held and lifted), then inserted. The grasp stage's
     table pairs by episode like the outcomes' (clean 4 of 4 grasped, under the factor 2 of the same 4: 50 %)."""
-    from mov3d.sim.outcomes import TaskResult, write_results_json
-    from mov3d.sim.tables import eval_table
+    from mov3d.sim.evaluate import TaskResult
+    from mov3d.analysis.outcomes import write_results_json
+    from mov3d.analysis.perturbation_tables import eval_table
 
     ident = {"label": "ft-a-s0", "condition": "ft-a", "train_seed": 0, "spec": "runs/ft-a-s0", "blank": False}
     res = [TaskResult("peg-insert-side-v3", "ft-a-s0", 2, 4, [0, 0, 1, 1], grasped=[1, 1, 1, 1]),
@@ -425,7 +429,7 @@ def test_results_pair_conditions_under_one_setting_only(tmp_path):
     pairs by episode)."""
     import csv
 
-    from mov3d.sim.tables import write_results
+    from mov3d.analysis.eval_tables import write_results
 
     folders = []
     for cond, base in (("rvt", 10), ("geolink", 14)):

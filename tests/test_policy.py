@@ -259,11 +259,12 @@ def test_lamb_matches_a_reference_update():
 
 
 def test_metaworld_backprojection_lands_on_the_goal():
-    from mov3d.sim.metaworld import MetaWorldTask, merge_cloud
+    from mov3d.sim import make_task
+    from mov3d.sim.base import policy_cloud
 
-    sim = MetaWorldTask("reach-v3", seed=0)
+    sim = make_task("metaworld", "reach-v3", seed=0)
     sim.reset(3)
-    xyz, rgb = merge_cloud(sim.observe())
+    xyz, rgb = policy_cloud(sim)
     magenta = (rgb[:, 0] > 200) & (rgb[:, 1] < 80) & (rgb[:, 2] > 200)
     assert magenta.sum() > 20
     assert np.linalg.norm(xyz[magenta].mean(0) - sim.goal_pos) < 0.02  # the goal sphere's visible surface
@@ -273,16 +274,16 @@ def test_metaworld_backprojection_lands_on_the_goal():
 def test_expert_keyframes_replayed_by_the_eval_controller_succeed():
     """The controller of `mov3d eval` (move, then actuate; grasps from above) reaches what the demos label: the
     expert's keyframes of pick-place, replayed as targets, pick and place the puck."""
-    from mov3d.sim.evaluate import EVAL_SEED_OFFSET, run_open_loop
-    from mov3d.sim.generate import rollout_expert
-    from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim import make_task
+    from mov3d.sim.episodes import EVAL_SEED_OFFSET, Target, rollout_expert
+    from mov3d.sim.policies import run_open_loop
 
-    sim = MetaWorldTask("pick-place-v3", seed=0)
+    sim = make_task("metaworld", "pick-place-v3", seed=0)
     wins = 0
     for e in range(2):
-        actions, ee, grip, success = rollout_expert(sim, EVAL_SEED_OFFSET + e)
-        assert success is not None and len(ee) == success + 21  # settled 20 steps past the first success
-        plan = [(ee[k], 1.0 if grip[k] == 0 else -1.0) for k in keyframe_indices(ee, grip)]
+        r = rollout_expert(sim, EVAL_SEED_OFFSET + e)
+        assert r.success is not None and len(r.ee) == r.success + 21  # settled 20 steps past the first success
+        plan = [Target(r.ee[k], None, bool(r.grip[k] == 1)) for k in keyframe_indices(r.ee, r.grip)]
         wins += run_open_loop(sim, e, plan)  # the same reset, the eval controller, this episode's own keyframes
     sim.close()
     assert wins == 2
@@ -362,10 +363,10 @@ def test_generate_finetune_eval_end_to_end(tmp_path):
     assert res.exit_code == 0, res.output
     assert "| ft | 0 | " in (tmp_path / "tables" / "results.md").read_text()  # condition ft, training seed 0
 
-    from mov3d.sim.evaluate import mean_keyframe_plan
+    from mov3d.sim.policies import mean_keyframe_plan
 
     plan = mean_keyframe_plan(demos, "reach-v3")  # the blind baseline: the average demonstration's keyframes
     eps = [read_episode(f) for f in episode_folders(demos) if "reach-v3" in str(f)]
     assert len(plan) == len(eps[0].keyframes) == len(eps[1].keyframes)
     want = np.mean([ep.frames[ep.keyframes[-1]].gripper_pose[:3] for ep in eps], axis=0)
-    assert np.allclose(plan[-1][0], want) and plan[-1][1] == -1.0  # reach keeps the gripper open
+    assert np.allclose(plan[-1].position, want) and plan[-1].gripper_open  # reach keeps the gripper open

@@ -35,7 +35,7 @@ def _layouts(task: str, seeds, sim_seed: int = 0) -> np.ndarray:
 
 def _demo_seeds(n: int) -> list[int]:
     from mov3d.sim.generate import SEEDS_PER_EPISODE
-    from mov3d.sim.metaworld import DEMO_SEEDS
+    from mov3d.sim.base import DEMO_SEEDS
 
     return [DEMO_SEEDS[0] + SEEDS_PER_EPISODE * k for k in range(n)]  # each episode's first attempt
 
@@ -49,7 +49,7 @@ def _min_pairwise(a: np.ndarray, b: np.ndarray | None = None) -> float:
 
 @pytest.mark.parametrize("task", ["reach-v3", "pick-place-v3"])
 def test_demo_layouts_are_pairwise_distinct_and_no_eval_layout_is_a_demo_layout(task):
-    from mov3d.sim.evaluate import EVAL_SEED_OFFSET
+    from mov3d.sim.episodes import EVAL_SEED_OFFSET
 
     demos = _layouts(task, _demo_seeds(20))  # [20, goal xyz + object xyz...]
     evals = _layouts(task, [EVAL_SEED_OFFSET + e for e in range(25)])
@@ -119,7 +119,7 @@ def test_the_keyframe_expert_replays_the_experts_keyframes_through_the_policy_co
     """The keyframe replay control: reach and button-press are keyframe tasks (the replay succeeds); a replay that lost
     the keyframes (only the first one driven) fails on button-press, so the count is not a free pass."""
     from mov3d.sim import evaluate as ev
-    from mov3d.sim.outcomes import policy_identity
+    from mov3d.analysis.outcomes import policy_identity
 
     got = {t: r.successes for t in ("reach-v3", "button-press-v3") for r in ev.evaluate("keyframe-expert", [t], 3, 0)}
     assert got == {"reach-v3": 3, "button-press-v3": 3}
@@ -268,7 +268,8 @@ def test_targets_outside_the_policy_bounds_are_refused_and_finetune_rlbench_take
 def _eval_json(folder: Path, policies: list[tuple[str, int | None, dict]], episodes=25, tasks=("t1", "t2"), seed=0,
                runs: Path | None = None):
     """An eval output; with ``runs``, each learned policy's spec is RUNS/<cond>-s<seed> (whatever is there)."""
-    from mov3d.sim.outcomes import TaskResult, write_results_json
+    from mov3d.sim.evaluate import TaskResult
+    from mov3d.analysis.outcomes import write_results_json
 
     idents, results = [], []
     for cond, s, succ in policies:
@@ -288,8 +289,8 @@ def _eval_json(folder: Path, policies: list[tuple[str, int | None, dict]], episo
 def test_results_tables_pool_wilson_and_pair_over_seeds_against_a_float64_reference(tmp_path):
     from scipy import stats
 
-    from mov3d.sim.stats import mdd
-    from mov3d.sim.tables import write_results
+    from mov3d.analysis.significance import mdd
+    from mov3d.analysis.eval_tables import write_results
 
     rng = np.random.default_rng(0)
     a_k = rng.integers(5, 22, (8, 2))
@@ -332,7 +333,7 @@ def test_results_tables_pool_wilson_and_pair_over_seeds_against_a_float64_refere
     rows = list(__import__("csv").DictReader(open(tmp_path / "out" / "results.csv")))
     assert len(rows) == 8 * 2 * 2 + 2
     # every seed differing by the same amount (coarse 25-episode rates): no t-test, not p = 0
-    from mov3d.sim.stats import paired
+    from mov3d.analysis.significance import paired
 
     same = paired(np.array([0.48, 0.52]), np.array([0.52, 0.56]))
     assert same["sd"] == 0.0 and math.isnan(same["p"]) and math.isclose(same["mean"], -0.04)
@@ -344,7 +345,7 @@ def test_seeds_needed_is_the_fewest_seeds_with_the_power():
     against the power at n and n - 1 (and the closed-form normal approximation for a large n)."""
     from scipy import stats
 
-    from mov3d.sim.stats import seeds_needed, t_power
+    from mov3d.analysis.significance import seeds_needed, t_power
 
     for delta, sd in ((1.0, 1.0), (0.5, 1.0), (3.0, 1.0), (0.05, 1.0)):
         n = seeds_needed(delta, sd)
@@ -359,7 +360,7 @@ def test_seeds_needed_is_the_fewest_seeds_with_the_power():
 
 
 def test_results_refuses_outputs_that_ran_other_episodes_or_repeat_a_seed(tmp_path):
-    from mov3d.sim.tables import write_results
+    from mov3d.analysis.eval_tables import write_results
 
     _eval_json(tmp_path / "A", [("A", 0, {"t1": 3, "t2": 4})])
     _eval_json(tmp_path / "B", [("B", 0, {"t1": 3, "t2": 4})], seed=1)
@@ -463,7 +464,11 @@ def _sim_imports() -> dict[str, set[str]]:
     return graph
 
 
-def test_the_simulator_has_no_import_cycle_and_only_the_cli_imports_evaluate():
+def test_sim_holds_simulators_and_their_drivers_and_the_analysis_is_a_package_of_its_own():
+    """mov3d.sim: simulators, the interface and registry, the episode drivers; nothing of the analysis, which
+    lives in mov3d.analysis (tables, statistics, outcomes, visibility, figures, the probe) and reaches the
+    simulators only through the registry; no analysis module's name clashes with mov3d.stats'; the Meta-World
+    class is constructed in its own module only."""
     graph = _sim_imports()
 
     def reaches(a, b):  # breadth first over the import edges
@@ -478,15 +483,26 @@ def test_the_simulator_has_no_import_cycle_and_only_the_cli_imports_evaluate():
         return False
 
     sim = sorted(m for m in graph if m.startswith("mov3d.sim"))
-    assert {"mov3d.sim.stats", "mov3d.sim.outcomes", "mov3d.sim.tables", "mov3d.sim.figure"} <= set(sim)
+    assert set(sim) <= {"mov3d.sim", "mov3d.sim.base", "mov3d.sim.metaworld", "mov3d.sim.robosuite", "mov3d.sim.perturb",
+                        "mov3d.sim.episodes", "mov3d.sim.policies", "mov3d.sim.evaluate", "mov3d.sim.generate",
+                        "mov3d.sim.scenes"}
+    analysis = {m for m in graph if m.startswith("mov3d.analysis.")}
+    assert {"mov3d.analysis.significance", "mov3d.analysis.outcomes", "mov3d.analysis.eval_tables",
+            "mov3d.analysis.perturbation_tables", "mov3d.analysis.visibility", "mov3d.analysis.perturbation_figure",
+            "mov3d.analysis.probe", "mov3d.analysis.evaluation"} <= analysis
+    assert not [m for m in graph if m.startswith("mov3d.train.") and "probe" in m]
     assert not [m for m in sim if reaches(m, m)]  # no module imports itself through others
-    assert sorted(m for m, d in graph.items() if "mov3d.sim.evaluate" in d) == ["mov3d.cli"]
-    assert not {d for d in graph["mov3d.sim.stats"] if d.startswith("mov3d")}  # pure: numbers in, numbers out
+    assert not [(m, d) for m in sim for d in graph[m] if d.startswith("mov3d.analysis")]
+    assert not {d for d in graph["mov3d.analysis.significance"] if d.startswith("mov3d")}  # pure: numbers in, numbers out
+    stats = {m.rpartition(".")[2] for m in graph if m.startswith("mov3d.stats.")}
+    assert not stats & {m.rpartition(".")[2] for m in analysis}
+    builds = sorted(str(p.relative_to(ROOT)) for p in (ROOT / "mov3d").rglob("*.py") if "MetaWorldTask(" in p.read_text())
+    assert builds == ["mov3d/sim/metaworld.py"]
 
 
 def test_outcomes_pair_by_episode_and_one_rate_cell():
-    from mov3d.sim.outcomes import pair_by_episode
-    from mov3d.sim.tables import rate_cell
+    from mov3d.analysis.outcomes import pair_by_episode
+    from mov3d.analysis.eval_tables import rate_cell
 
     ep, a, b = pair_by_episode([1, 0, 1, 1], [0, 0, 1], first_a=3, first_b=5)  # episodes 3..6 and 5..7
     assert ep.tolist() == [5, 6] and a.tolist() == [1, 1] and b.tolist() == [0, 0]

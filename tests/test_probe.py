@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from mov3d.errors import Mov3dError
-from mov3d.train import probe as P
+from mov3d.analysis import probe as P
 
 
 def _episodes(n_eps: int, per: int, tasks: int = 2):

@@ -38,24 +38,23 @@ def test_act_decides_what_the_simulators_own_path_decides(tmp_path, monkeypatch)
     """One camera (corner), the same observation: the policy's native evaluation path (camera dicts ->
     frames_to_cloud) and the deployment path (ROS intrinsics, optical-frame pose, depth in metres -> act) send the
     controller the same target and gripper command."""
-    import mov3d.sim.evaluate as ev
     from mov3d.policy import load
-    from mov3d.policy.io import load_policy
-    from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim import make_task
+    from mov3d.sim.episodes import EVAL_SEED_OFFSET
+    from mov3d.sim.policies import cloud_decision, deployed_decision
 
     run = _tiny_policy(tmp_path)
+    policy = load(run)
+    sim = make_task("metaworld", "reach-v3", seed=0, cameras=("corner",))
     sent = []
-    monkeypatch.setattr(ev, "execute_keyframe", lambda sim, target, new_grip, grip, budget, **kw:
-                        (sent.append((np.array(target), new_grip)), (budget, False))[1])
-    sim = MetaWorldTask("reach-v3", seed=0, cameras=("corner",))
     for e in (0, 1):
-        ev.run_policy(sim, e, load_policy(run), 0, max_decisions=1)
-        ev.run_deployed(sim, e, load(run), "reach-v3", max_decisions=1)
+        sim.reset(EVAL_SEED_OFFSET + e)
+        sent.append((cloud_decision(sim, policy, 0)(), deployed_decision(sim, policy, "reach-v3")()))
     sim.close()
-    assert len(sent) == 4
-    for (native, g0), (deployed, g1) in (sent[:2], sent[2:]):
-        np.testing.assert_allclose(deployed, native, atol=1e-5)
-        assert g0 == g1
+    assert len(sent) == 2
+    for native, deployed in sent:
+        np.testing.assert_allclose(deployed.position, native.position, atol=1e-5)
+        assert deployed.gripper_open == native.gripper_open
 
 
 @pytest.mark.slow

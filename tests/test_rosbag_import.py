@@ -456,11 +456,12 @@ def test_metaworld_bags_import_to_the_native_keyframes(tmp_path, task):
         np.testing.assert_allclose(a.cameras["camera"]["extrinsics"], b.cameras["corner"]["extrinsics"], atol=1e-6)
         np.testing.assert_allclose(a.cameras["camera"]["intrinsics"], b.cameras["corner"]["intrinsics"], atol=1e-9)
     # the bag itself: one frame per step, tool0 at the expert's positions, the finger at its commanded state
-    from mov3d.sim.generate import rollout_expert
-    from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim import make_task
+    from mov3d.sim.episodes import rollout_expert
 
-    sim = MetaWorldTask(task, native.meta["seed"], ("corner",), 32)
-    _, ee, grip, _ = rollout_expert(sim, native.meta["episode_seed"])
+    sim = make_task("metaworld", task, native.meta["seed"], ("corner",), 32)
+    r = rollout_expert(sim, native.meta["episode_seed"])
+    ee, grip = r.ee, r.grip
     sim.close()
     finger, tool = bag_series(rec)
     np.testing.assert_array_equal(finger, np.r_[0.04, 0.04 * grip])

@@ -15,7 +15,7 @@ Inputs, as ROS camera drivers give them (docs/deploy.md; frames after ROS REP 10
   forward) in the robot's base frame: ``p_base = T @ p_optical``;
 - several cameras: a list (or tuple) of each, in the same order.
 
-``act`` is the simulator's path too (``mov3d.sim.evaluate.run_policy`` calls ``act_on_cloud``), after one
+``act`` is the simulator's path too (``mov3d.sim.policies.cloud_decision`` calls ``act_on_cloud``), after one
 conversion:
 
 1. ``transforms.camera_from_ros`` -> mov3d camera dicts; ``views.frames_to_cloud`` -> the coloured cloud in the

@@ -1,12 +1,13 @@
-"""``mov3d demos generate``: Meta-World experts -> successful episodes -> keyframes -> RLBench-like folders.
+"""``mov3d demos generate``: a simulator's scripted experts -> successful episodes -> keyframes -> RLBench-like folders.
 
-Per episode: run the task's scripted expert (``metaworld.policies``) from the seeded reset until success
-(unsuccessful episodes are discarded and another seed is tried); find keyframes on the recorded trajectory
-(gripper changes, end-effector pauses, the success step: ``mov3d.demos.keyframes``); replay the same actions
-from the same reset and render the cameras only at the initial state and at each keyframe. Stored per
-frame: every camera's RGB-D and parameters, the gripper pose (position; Meta-World's Sawyer keeps a fixed
-orientation, stored as the identity quaternion) and gripper state, and the task. An episode folder that
-already has its ``meta.json`` is complete and skipped, so the command is resumable.
+Per episode, on any simulator of ``mov3d.sim`` (``--sim``): run the task's scripted expert from the seeded reset
+until success (``mov3d.sim.episodes.rollout_expert``; unsuccessful episodes are discarded and another seed is
+tried); its keyframes are the waypoints the expert declares, else they are found on the recorded trajectory by the
+keyframe rule (gripper changes, end-effector pauses, the success step: ``mov3d.demos.keyframes``); replay the same
+actions from the same reset and render the cameras only at the initial state and at each keyframe. Stored per
+frame: every camera's RGB-D and parameters, the gripper pose (position and orientation, x y z w; Meta-World's Sawyer
+keeps a fixed orientation, stored as the identity quaternion) and gripper state, and the task. An episode folder
+that already has its ``meta.json`` is complete and skipped, so the command is resumable.
 
 ``--as-bags AS_BAGS`` also writes every episode as a robot would record it: ``AS_BAGS/<task>/episode<N>/``, a ROS 2
 MCAP bag (``mov3d.demos.bagfile``) of the episode replayed from its reset with one camera frame per simulator step at
@@ -14,9 +15,9 @@ MCAP bag (``mov3d.demos.bagfile``) of the episode replayed from its reset with o
 realsense2_camera's defaults: camera_info (``K`` from ``transforms.camera_to_ros``), colour rgb8, aligned depth 16UC1
 millimetres (depth outside the camera's near/far is 0, no reading); ``/tf_static`` ``base_link -> camera_link`` (the
 camera's pose; camera_link x forward, y left, z up) and ``camera_link -> camera_color_optical_frame`` (the driver's
-fixed rotation, ``transforms.T_LINK_OPTICAL``); ``/tf`` ``base_link -> tool0`` at every frame (``sim.ee_pos``, identity
-rotation, as the native episodes store it); ``/joint_states`` one joint ``gripper_finger_joint``, 0.04 m open / 0.0
-closed, from the commanded gripper state the native episodes store. Meta-World's world frame is ``base_link``. So
+fixed rotation, ``transforms.T_LINK_OPTICAL``); ``/tf`` ``base_link -> tool0`` at every frame (``sim.ee_pos`` and
+``sim.ee_quat``, as the native episodes store them: Meta-World's identity rotation); ``/joint_states`` one joint ``gripper_finger_joint``, 0.04 m open / 0.0
+closed, from the commanded gripper state the native episodes store. The simulator's world frame is ``base_link``. So
 ``mov3d demos import`` of the bag with default options finds the native episode's keyframes. A bag is written to a
 temporary folder and renamed when complete; a native episode without its bag is replayed from the episode seed in
 its ``meta.json`` (resumable).
@@ -31,21 +32,18 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.demos.format import Episode, Frame, write_episode
-from mov3d.demos.keyframes import keyframe_indices, rule_options
+from mov3d.demos.keyframes import rule_options
+from mov3d.sim.base import DEMO_SEEDS, camera_dicts
+from mov3d.sim.episodes import rollout_expert, rollout_keyframes
 
 log = logging.getLogger(__name__)
 
-SETTLE_STEPS = 20  # expert steps recorded past the first success (the last keyframe)
 MAX_ATTEMPTS = 20  # expert rollouts tried per episode before a task is given up
 SEEDS_PER_EPISODE = 1000  # episode k tries the seeds 1000 k + attempt
 BAG_RATE_HZ = 30  # --as-bags: one camera frame per simulator step, stamped at this rate
 BAG_T0_NS = 1_700_000_000 * 10**9  # --as-bags: frame 0's stamp (fixed: the same episode gives the same bag)
 GRIPPER_JOINT = "gripper_finger_joint"  # --as-bags: /joint_states' one joint
 GRIPPER_OPEN_M, GRIPPER_CLOSED_M = 0.04, 0.0  # its position, open / closed (a Franka-like finger: grows as it opens)
-DESCRIPTIONS = {
-    "reach-v3": "reach the magenta goal", "button-press-v3": "press the button",
-    "drawer-open-v3": "open the drawer", "pick-place-v3": "put the puck on the magenta goal",
-}
 
 
 def episode_dir(out: Path, task: str, n: int) -> Path:
@@ -65,8 +63,7 @@ def write_bag(sim, episode_seed: int, actions, grip, folder: Path, camera: int =
     import tempfile
 
     from mov3d.demos.bagfile import CAMERA_FRAME, CAMERA_LINK, RecordingWriter
-    from mov3d.demos.transforms import T_LINK_OPTICAL, camera_to_ros, invert
-    from mov3d.sim.metaworld import CAMERA_FAR, CAMERA_NEAR
+    from mov3d.demos.transforms import T_LINK_OPTICAL, camera_to_ros, invert, make_transform
 
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
@@ -86,11 +83,9 @@ def write_bag(sim, episode_seed: int, actions, grip, folder: Path, camera: int =
                 h, wd = f.depth.shape
                 w.camera_info(stamp, K_ros, wd, h)
                 w.color(stamp, f.rgb, "rgb8")
-                depth = np.where((f.depth > CAMERA_NEAR) & (f.depth < CAMERA_FAR), f.depth, 0.0)  # 0: no reading
+                depth = np.where((f.depth > sim.near) & (f.depth < sim.far), f.depth, 0.0)  # 0: no reading
                 w.depth(stamp, depth, "16UC1")
-                T_ee = np.eye(4)
-                T_ee[:3, 3] = sim.ee_pos
-                w.tf(stamp, "base_link", "tool0", T_ee)
+                w.tf(stamp, "base_link", "tool0", make_transform(sim.ee_pos, sim.ee_quat))
                 is_open = 1.0 if k == 0 else grip[k - 1]
                 w.joint_state(stamp, [GRIPPER_JOINT], [GRIPPER_OPEN_M if is_open > 0.5 else GRIPPER_CLOSED_M])
         os.replace(tmp / folder.name, folder)
@@ -99,33 +94,10 @@ def write_bag(sim, episode_seed: int, actions, grip, folder: Path, camera: int =
 
 
 def frame_from(sim, step: int, gripper_open: float) -> Frame:
-    from mov3d.sim.metaworld import camera_dicts
-
-    cams = camera_dicts(sim.observe())
-    pose = np.r_[sim.ee_pos, [0.0, 0.0, 0.0, 1.0]]
+    """The simulator's current state as a stored frame: every camera, the end effector's pose (x y z, qx qy qz qw)."""
+    cams = camera_dicts(sim.observe(), sim.near, sim.far)
+    pose = np.r_[sim.ee_pos, sim.ee_quat]
     return Frame(cams, pose, gripper_open, step)
-
-
-def rollout_expert(sim, episode: int, settle: int = SETTLE_STEPS) -> tuple[list, np.ndarray, np.ndarray, int | None]:
-    """(actions, ee positions after each step, gripper open after each step, first success step or None).
-
-    The expert runs ``settle`` steps past its first success (within the step budget): Meta-World declares
-    success at a threshold (reach: 5 cm from the goal), so the first success pose lies on the boundary of the
-    success region, and a keyframe there is a target a controller misses by a hair; the settled pose is inside."""
-    obs = sim.reset(episode)
-    policy = sim.expert()
-    actions, ee, grip, success = [], [], [], None
-    for t in range(sim.max_steps):
-        a = np.clip(policy.get_action(obs), -1, 1)
-        obs, ok = sim.step(a)
-        actions.append(a)
-        ee.append(sim.ee_pos)
-        grip.append(1.0 if a[3] <= 0 else 0.0)  # Meta-World: action[3] > 0 closes the gripper
-        if ok and success is None:
-            success = t
-        if success is not None and t >= success + settle:
-            break
-    return actions, np.array(ee), np.array(grip), success
 
 
 @dataclass
@@ -146,20 +118,22 @@ class GenerateSummary:
 
 def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, seed: int | None = None, cameras=None,
                    size: int = 224, progress=None, as_bags: Path | None = None,
-                   bag_camera: str | None = None, keyframes: str | None = None) -> GenerateSummary:
-    """``episodes`` successful expert episodes of every task in ``tasks`` under ``out`` (resumable: complete
-    episode folders are kept). None for ``tasks``, ``episodes``, ``seed``: the recipe's ``demonstrations.*``.
+                   bag_camera: str | None = None, keyframes: str | None = None,
+                   sim: str = "metaworld") -> GenerateSummary:
+    """``episodes`` successful expert episodes of every task in ``tasks`` of simulator ``sim`` under ``out``
+    (resumable: complete episode folders are kept). None for ``tasks``, ``episodes``, ``seed``: the recipe's
+    ``demonstrations.*`` (``tasks``: the simulator's default tasks, ``mov3d.sim.default_tasks``).
     ``as_bags``: also write each episode as a ROS 2 bag under ``as_bags`` (module docstring), seen by
     ``bag_camera`` (None: the first camera). ``keyframes``: the keyframe rule (``mov3d.demos.keyframes.KEYFRAME_RULES``;
     None: the recipe's ``demonstrations.keyframes``, ``pause``); an episode records the rule it was keyed by."""
     from mov3d.config import base_default
-    from mov3d.sim.metaworld import DEFAULT_CAMERAS, DEMO_SEEDS, MetaWorldTask
+    from mov3d.sim import default_cameras, default_tasks, make_task
 
-    tasks = base_default("demonstrations.tasks") if tasks is None else tasks
+    tasks = default_tasks(sim) if tasks is None else tasks
     episodes = base_default("demonstrations.episodes") if episodes is None else episodes
     seed = base_default("demonstrations.seed") if seed is None else seed
     keyframes = base_default("demonstrations.keyframes") if keyframes is None else keyframes
-    rule = rule_options(keyframes)
+    rule_options(keyframes)  # an unknown rule: one line before any work
 
     if episodes > (DEMO_SEEDS[1] - DEMO_SEEDS[0]) // SEEDS_PER_EPISODE:
         from mov3d.errors import Mov3dError
@@ -167,16 +141,16 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
         raise Mov3dError(f"--episodes {episodes}: at most {(DEMO_SEEDS[1] - DEMO_SEEDS[0]) // SEEDS_PER_EPISODE} per task "
                          f"(demonstration seeds stay in [{DEMO_SEEDS[0]:,}, {DEMO_SEEDS[1]:,}), disjoint from evaluation's)")
     s = GenerateSummary(bags_dir=None if as_bags is None else Path(as_bags))
-    cameras = tuple(cameras or DEFAULT_CAMERAS)
+    cameras = tuple(cameras or default_cameras(sim))
     bag_cam = bag_camera or cameras[0]
     if progress is not None:
         progress.set_total(len(tasks) * episodes)
     for task in tasks:
-        sim = MetaWorldTask(task, seed, cameras, size)
+        env = make_task(sim, task, seed, cameras, size)
         try:
-            bag_sim = None if as_bags is None else _bag_sim(sim, bag_cam)  # renders the bag camera only
+            bag_sim = None if as_bags is None else _bag_sim(env, bag_cam)  # renders the bag camera only
         except Exception:
-            sim.close()
+            env.close()
             raise
         kept, nkeys = 0, []
         while kept < episodes:
@@ -186,8 +160,8 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
                     import json
 
                     episode_seed = json.loads((folder / "meta.json").read_text())["episode_seed"]
-                    actions, _, grip, _ = rollout_expert(sim, episode_seed)  # deterministic: the stored episode
-                    write_bag(bag_sim, episode_seed, actions, grip, bag_dir(as_bags, task, kept))
+                    r = rollout_expert(env, episode_seed)  # deterministic: the stored episode
+                    write_bag(bag_sim, episode_seed, r.actions, r.grip, bag_dir(as_bags, task, kept))
                     s.bags += 1
                 kept += 1
                 s.skipped += 1
@@ -197,50 +171,56 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
             # deterministic and resumable: episode k tries seeds 1000 k, 1000 k + 1, ... and keeps the first success
             for attempt in range(MAX_ATTEMPTS):
                 episode_seed = DEMO_SEEDS[0] + SEEDS_PER_EPISODE * kept + attempt
-                actions, ee, grip, success = rollout_expert(sim, episode_seed)
-                if success is not None:
+                r = rollout_expert(env, episode_seed)
+                if r.success is not None:
                     break
                 s.discarded += 1
             else:
                 log.warning("%s: the expert failed %d times for episode %d; stopping at %d episodes", task,
                             MAX_ATTEMPTS, kept, kept)
                 break
-            keys = keyframe_indices(ee, grip, **rule)  # gripper changes, pauses (via-points), the settled last step
-            sim.reset(episode_seed)
-            frames = [frame_from(sim, -1, 1.0)]
-            for t, a in enumerate(actions):
-                sim.step(a)
+            keys = rollout_keyframes(r, keyframes)  # the expert's waypoints, or gripper changes, pauses, the last step
+            env.reset(episode_seed)
+            frames = [frame_from(env, -1, 1.0)]
+            for t, a in enumerate(r.actions):
+                env.step(a)
                 if t in keys:
-                    frames.append(frame_from(sim, t, grip[t]))
-            write_episode(folder, Episode(task, frames, list(range(1, len(frames))), DESCRIPTIONS.get(task, task),
-                                          {"seed": seed, "episode_seed": episode_seed, "success_step": success,
-                                           "keyframe_steps": keys, "sim": "metaworld",
-                                           **({} if keyframes == "pause" else {"keyframe_rule": keyframes})}))
+                    frames.append(frame_from(env, t, r.grip[t]))
+            rule_meta = ({"keyframe_rule": "expert-waypoints"} if r.keyframes is not None else
+                         {} if keyframes == "pause" else {"keyframe_rule": keyframes})
+            write_episode(folder, Episode(task, frames, list(range(1, len(frames))), describe(env, task),
+                                          {"seed": seed, "episode_seed": episode_seed, "success_step": r.success,
+                                           "keyframe_steps": keys, "sim": sim, **rule_meta}))
             if as_bags is not None and not bag_dir(as_bags, task, kept).exists():
-                write_bag(bag_sim, episode_seed, actions, grip, bag_dir(as_bags, task, kept))
+                write_bag(bag_sim, episode_seed, r.actions, r.grip, bag_dir(as_bags, task, kept))
                 s.bags += 1
             nkeys.append(len(keys))
             kept += 1
             if progress is not None:
                 progress.update(1)
-        if bag_sim is not None and bag_sim is not sim:
+        if bag_sim is not None and bag_sim is not env:
             bag_sim.close()
-        sim.close()
+        env.close()
         s.episodes[task] = kept
         s.keyframes[task] = float(np.mean(nkeys)) if nkeys else 0.0
     return s
 
 
+def describe(sim, task: str) -> str:
+    """The task's description stored with its episodes: the simulator's ``descriptions``, else the task name."""
+    return getattr(sim, "descriptions", {}).get(task, task)
+
+
 def _bag_sim(sim, camera: str):
     """``sim`` when ``camera`` is its only camera, else a simulator of the same task rendering only ``camera`` (the
     same seeded episodes as every instance of the task)."""
-    from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim import make_task
 
     if sim.cameras == (camera,):
         return sim
     from mov3d.errors import Mov3dError
 
     try:
-        return MetaWorldTask(sim.name, sim.seed, (camera,), sim.size)
+        return make_task(sim.sim_name, sim.name, sim.seed, (camera,), sim.size)
     except (ValueError, Mov3dError) as e:  # an unknown camera
         raise Mov3dError(f"--bag-camera {camera}: {e}") from None

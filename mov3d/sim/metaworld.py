@@ -1,5 +1,8 @@
 """Meta-World (MuJoCo) as mov3d's runnable manipulation benchmark: seeded episodes, calibrated RGB-D cameras.
 
+``MetaWorldTask`` implements the simulator interface (``mov3d.sim.base.Simulator``); ``mov3d.sim.make_task("metaworld",
+...)`` builds it.
+
 - Episodes: ``MetaWorldTask(name, seed).reset(episode_seed)``: every episode draws its own layout — object,
   goal and every other position Meta-World randomises (its ``_random_reset_space``, with its own rejection
   rules such as "goal at least 15 cm from the object") — from ``numpy.random.default_rng([seed, episode_seed, crc32(task)])``
@@ -8,8 +11,14 @@
   Distinct episode seeds give distinct scenes; the same (seed, episode seed) gives the same scene in any
   process, so two policies evaluated with the same seeds face the same episodes. Meta-World's own
   ``MT1(...).train_tasks`` (50 pre-drawn layouts, frozen by ``set_task``; ``reset(seed=...)`` ignored) only
-  supply the task's fixed arguments. Seed ranges (``DEMO_SEEDS``, ``EVAL_SEEDS``, ``SCENE_SEEDS``; docs/policy.md):
-  demonstrations ``[0, 1e6)``, evaluation ``[1e6, 2e6)``, pretraining scenes ``[2e6, 3e6)``.
+  supply the task's fixed arguments. Seed ranges (``mov3d.sim.base``: ``DEMO_SEEDS``, ``EVAL_SEEDS``,
+  ``SCENE_SEEDS``; docs/policy.md): demonstrations ``[0, 1e6)``, evaluation ``[1e6, 2e6)``, pretraining scenes
+  ``[2e6, 3e6)``.
+- Control: Meta-World's action is (dx, dy, dz, gripper) in [-1, 1], the gripper +1 closing; a keyframe is driven
+  by ``move_action`` = clip(10 (target - ee), -1, 1) with the gripper held. The Sawyer's orientation is fixed
+  (``rotates = False``, ``ee_quat`` the identity): a target's orientation is ignored.
+- Expert: ``metaworld.policies``' scripted policy for the task, on Meta-World's state vector (``MetaWorldExpert``);
+  its keyframes are found on its trajectory by the project's rule (``keyframes = None``).
 - Cameras: fixed scene cameras (default ``corner``, ``corner2``, ``topview``) rendered headless with
   ``MUJOCO_GL=egl`` (or ``osmesa``), shadows and reflections off and ``model.vis.quality.offsamples = 0``.
   Per camera: RGB uint8, metric z-depth (float32), intrinsics from ``cam_fovy`` and extrinsics from
@@ -23,11 +32,14 @@
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
 
 import numpy as np
 
+from mov3d.sim.base import CameraFrame, Control, layout_rng
+
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+SIM_NAME = "metaworld"
 
 DEFAULT_CAMERAS = ("corner", "corner2", "topview")
 GOAL_RGBA = (1.0, 0.0, 1.0, 1.0)
@@ -51,51 +63,53 @@ def require_metaworld():
         raise Mov3dError(f"Meta-World is not installed ({e}): pip install 'metaworld>=3' packaging") from None
 
 
-@dataclass
-class CameraFrame:
-    name: str
-    rgb: np.ndarray  # [H, W, 3] uint8
-    depth: np.ndarray  # [H, W] float32, metres along the camera axis
-    intrinsics: np.ndarray  # [3, 3]
-    extrinsics: np.ndarray  # [4, 4] camera -> world (OpenGL convention: looks along -z, y up)
+class MetaWorldExpert:
+    """Meta-World's scripted policy for the task (``metaworld.policies``), acting on the state vector of the
+    simulator's last reset or step; its actions clipped to [-1, 1]."""
 
+    keyframes = None  # found on the trajectory by the keyframe rule
 
-def camera_dicts(frames: list[CameraFrame]) -> dict:
-    """Frames as the per-camera dicts the demos format and ``policy.views.frames_to_cloud`` use (depth range
-    ``CAMERA_NEAR``, ``CAMERA_FAR``)."""
-    return {f.name: {"rgb": f.rgb, "depth": f.depth, "intrinsics": f.intrinsics, "extrinsics": f.extrinsics,
-                     "near": CAMERA_NEAR, "far": CAMERA_FAR} for f in frames}
+    def __init__(self, sim: "MetaWorldTask"):
+        from metaworld.policies import ENV_POLICY_MAP
 
+        self.sim, self.policy = sim, ENV_POLICY_MAP[sim.name]()
 
-def merge_cloud(frames: list[CameraFrame], bounds=None) -> tuple[np.ndarray, np.ndarray]:
-    """All cameras back-projected into one world cloud ([N, 3] float32 metres, [N, 3] uint8), cropped to
-    ``bounds`` (x, y, z min, then max; None: the recipe's ``policy.bounds``, the table-top workspace)."""
-    from mov3d.policy.views import frames_to_cloud
-
-    if bounds is None:
-        from mov3d.config import base_default
-
-        bounds = base_default("policy.bounds")
-    return frames_to_cloud(camera_dicts(frames), bounds)
-
-
-#: Episode seeds (``reset(episode_seed)``) by purpose, disjoint: [start, stop). docs/policy.md states them.
-DEMO_SEEDS = (0, 1_000_000)  # demonstration episode k tries 1000 k, 1000 k + 1, ... (k < 1000)
-EVAL_SEEDS = (1_000_000, 2_000_000)  # evaluation episode e is 1,000,000 + e
-SCENE_SEEDS = (2_000_000, 3_000_000)  # pretraining scenes (mov3d demos scenes)
-PROBE_SEEDS = (3_000_000, 4_000_000)  # linear-probe scenes (mov3d probe): episode e is 3,000,000 + e
-
-
-def layout_rng(task: str, seed: int, episode_seed: int) -> np.random.Generator:
-    """The generator an episode's layout is drawn from: one per (task, seed, episode seed), the same in every
-    process (numpy's SeedSequence of the three integers; the task name enters as its CRC-32)."""
-    import zlib
-
-    return np.random.default_rng([int(seed), int(episode_seed), zlib.crc32(task.encode())])
+    def action(self) -> np.ndarray:
+        return np.clip(self.policy.get_action(self.sim.state), -1, 1)
 
 
 class MetaWorldTask:
-    """One Meta-World task with seeded episodes and RGB-D cameras."""
+    """One Meta-World task with seeded episodes and RGB-D cameras (``mov3d.sim.base.Simulator``)."""
+
+    sim_name = SIM_NAME
+    near, far = CAMERA_NEAR, CAMERA_FAR
+    rotates = False  # the Sawyer keeps one orientation
+    control = Control(reach_tol=0.005, max_moves=60, grip_steps=25, approach_height=0.06)
+    gain = 10.0  # move_action: clip(gain * (target - ee), -1, 1) per axis
+    perturbable = True  # COLOSSEUM's factors (mov3d.sim.perturb) apply
+    descriptions = {"reach-v3": "reach the magenta goal", "button-press-v3": "press the button",
+                    "drawer-open-v3": "open the drawer", "pick-place-v3": "put the puck on the magenta goal"}
+    default_cameras = DEFAULT_CAMERAS
+
+    @staticmethod
+    def default_tasks(purpose: str = "demonstrations") -> list[str]:
+        """The recipe's task list for ``purpose`` (``demonstrations.tasks``, ``eval.tasks``: base.toml)."""
+        from mov3d.config import base_default
+
+        return list(base_default(f"{purpose}.tasks"))
+
+    @staticmethod
+    def all_tasks() -> list[str]:
+        """Every Meta-World v3 task name, sorted (MT50)."""
+        require_metaworld()
+        try:
+            from metaworld.env_dict import ALL_V3_ENVIRONMENTS
+
+            return sorted(ALL_V3_ENVIRONMENTS)
+        except ImportError:  # pragma: no cover - older layouts
+            import metaworld
+
+            return sorted(metaworld.MT50().train_classes)
 
     def __init__(self, name: str, seed: int = 0, cameras=DEFAULT_CAMERAS, size: int = 224, perturbation=None):
         """``perturbation``: a ``mov3d.sim.perturb.Perturbation`` applied after every reset (None: the clean
@@ -138,6 +152,7 @@ class MetaWorldTask:
             raise Mov3dError(f"unknown Meta-World camera {bad} (the scene's cameras: {known})")
         self.perturbation = perturbation.bind(self) if perturbation is not None else None
         self.grasped, self._obj0 = False, None
+        self.state = None  # Meta-World's state vector after the last reset or step (what its expert reads)
 
     @property
     def goal_sites(self) -> tuple[int, ...]:
@@ -155,9 +170,9 @@ class MetaWorldTask:
         meshes)."""
         return self._renderer
 
-    def reset(self, episode: int) -> np.ndarray:
-        """Start the episode of seed ``episode``: its own seeded layout draw (see the module docstring);
-        returns Meta-World's state vector (for experts only)."""
+    def reset(self, episode: int) -> None:
+        """Start the episode of seed ``episode``: its own seeded layout draw (see the module docstring); Meta-World's
+        state vector is kept in ``state`` (for the expert only)."""
         u = self.env.unwrapped
         if not getattr(u, "_set_task_called", False):
             self.env.set_task(self._ml1.train_tasks[0])  # the task's fixed arguments; its layout is replaced below
@@ -171,31 +186,60 @@ class MetaWorldTask:
         #    (object, goal site, hand) sees the same vector — as Meta-World's own frozen tasks do
         u._last_rand_vec = np.array(u._last_rand_vec, copy=True)
         u._freeze_rand_vec = True
-        obs, _ = self.env.reset()
+        self.state, _ = self.env.reset()
         self.grasped, self._obj0 = False, self.obj_pos  # the grasp stage (``step``), from the object's start
         if self.perturbation is not None:
             self.perturbation.apply(episode)  # after the layout: colours, sizes, distractors, light, cameras
-        return obs
 
     def layout(self) -> np.ndarray:
         """The current episode's layout fingerprint: goal position, then every object's position (metres)."""
         u = self.env.unwrapped
         return np.r_[np.asarray(u._target_pos, np.float64), np.asarray(u._get_pos_objects(), np.float64).ravel()]
 
-    def step(self, action: np.ndarray) -> tuple[np.ndarray, bool]:
-        """One simulator step -> (state vector, success). Also keeps the episode's grasp stage (the paper's
+    def step(self, action: np.ndarray) -> bool:
+        """One simulator step -> success (Meta-World's ``info["success"]``). Also keeps the episode's grasp stage (the paper's
         "grasping" stage of its insertion task): ``grasped`` turns true at the first step where the object is
         ``GRASP_LIFT`` above where it started and within ``GRASP_REACH`` of the gripper — held and lifted.
         (Meta-World's own ``info["grasp_success"]`` is not that: in peg-insert-side it requires an open gripper.)"""
-        obs, _, _, _, info = self.env.step(np.asarray(action, np.float32))
+        self.state, _, _, _, info = self.env.step(np.asarray(action, np.float32))
         if not self.grasped and self._obj0 is not None:
             obj = self.obj_pos
             self.grasped = bool(obj[2] > self._obj0[2] + GRASP_LIFT and np.linalg.norm(self.ee_pos - obj) < GRASP_REACH)
-        return obs, bool(info.get("success", False))
+        return bool(info.get("success", False))
+
+    def move_action(self, target_pos, target_quat=None, gripper_open: bool = True) -> np.ndarray:
+        """One step of the proportional controller towards ``target_pos``: clip(gain (target - ee), -1, 1), the
+        gripper held (the orientation is ignored: the Sawyer's is fixed)."""
+        return np.r_[np.clip(self.gain * (np.asarray(target_pos) - self.ee_pos), -1, 1), self.gripper_value(gripper_open)]
+
+    def hold_action(self, gripper_open: bool) -> np.ndarray:
+        """Hold the end effector still while the gripper opens or closes."""
+        return np.r_[0.0, 0.0, 0.0, self.gripper_value(gripper_open)]
+
+    @staticmethod
+    def gripper_value(gripper_open: bool) -> float:
+        """Meta-World's gripper command: +1 closes, -1 opens."""
+        return -1.0 if gripper_open else 1.0
+
+    @staticmethod
+    def gripper_open_of(action) -> bool:
+        """A recorded action's gripper command: open unless action[3] > 0 (Meta-World: > 0 closes)."""
+        return bool(action[3] <= 0)
+
+    def default_bounds(self) -> tuple:
+        """The table-top workspace a policy crops to: the recipe's ``policy.bounds`` (base.toml)."""
+        from mov3d.config import base_default
+
+        return tuple(base_default("policy.bounds"))
 
     @property
     def ee_pos(self) -> np.ndarray:
         return np.asarray(self.env.unwrapped.tcp_center, np.float64).copy()
+
+    @property
+    def ee_quat(self) -> np.ndarray:
+        """The identity (x y z w): the Sawyer's gripper keeps one orientation, as the demonstrations store it."""
+        return np.array([0.0, 0.0, 0.0, 1.0])
 
     @property
     def goal_pos(self) -> np.ndarray:
@@ -229,10 +273,8 @@ class MetaWorldTask:
             frames.append(CameraFrame(name, rgb, depth, K, E))
         return frames
 
-    def expert(self):
-        from metaworld.policies import ENV_POLICY_MAP
-
-        return ENV_POLICY_MAP[self.name]()
+    def expert(self) -> MetaWorldExpert:
+        return MetaWorldExpert(self)
 
     def close(self) -> None:
         try:

@@ -246,7 +246,7 @@ def _quat_from_euler(e: np.ndarray) -> np.ndarray:
 
 class Perturbation:
     """The factors of one perturbation setting (``"mo_color"``, ..., or ``"all"``), applied to a ``MetaWorldTask``
-    after each reset. ``MetaWorldTask(name, seed, perturbation=Perturbation("all"))`` builds the extended model,
+    after each reset. ``make_task("metaworld", name, seed, perturbation=Perturbation("all"))`` builds the extended model,
     calls ``bind`` once and ``apply(episode)`` after every reset."""
 
     def __init__(self, setting: str, textures: list[np.ndarray] | None = None):

@@ -11,7 +11,10 @@ TO-Scene release. A scene is:
    so the arm, gripper and objects are caught mid-task: approaching, grasping, carrying, done;
 3. the fixed RGB-D cameras (``corner``, ``corner2``, ``topview``) back-projected into one world cloud and
    cropped to the table workspace — the same path the policy's observations take
-   (``sim.metaworld.merge_cloud``), with the MuJoCo materials' colours and the magenta goal marker.
+   (``sim.base.policy_cloud``), with the MuJoCo materials' colours and the magenta goal marker.
+
+Any simulator of ``mov3d.sim`` works the same way (``--sim``; its default cameras and workspace); ``--tasks all`` is
+every task of the simulator (Meta-World's MT50).
 
 Deterministic (same arguments, same bytes: fixed npz timestamps) and resumable (existing files are kept).
 """
@@ -25,28 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
-from mov3d.sim.metaworld import SCENE_SEEDS
+from mov3d.sim.base import SCENE_SEEDS, policy_cloud
 from mov3d.store.atomic import atomic_write_bytes, npz_bytes
 
 log = logging.getLogger(__name__)
 
 SCENE_SEED_OFFSET = SCENE_SEEDS[0]  # 2,000,000: demos use seeds < 1e6 (1000 k + attempt), evaluation 1e6 + e
 MAX_EXPERT_STEPS = 150  # the random stopping step is drawn from [0, MAX_EXPERT_STEPS]
-
-
-def all_tasks() -> list[str]:
-    """Every Meta-World v3 task name, sorted (MT50)."""
-    from mov3d.sim.metaworld import require_metaworld
-
-    require_metaworld()
-    try:
-        from metaworld.env_dict import ALL_V3_ENVIRONMENTS
-
-        return sorted(ALL_V3_ENVIRONMENTS)
-    except ImportError:  # pragma: no cover - older layouts
-        import metaworld
-
-        return sorted(metaworld.MT50().train_classes)
 
 
 @dataclass
@@ -69,23 +57,22 @@ def scene_path(out: Path, task: str, k: int) -> Path:
 
 def capture_scene(sim, k: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
     """Scene ``k`` of an open task: (xyz [N, 3] float32, color [N, 3] uint8)."""
-    from mov3d.sim.metaworld import merge_cloud
-
     rng = np.random.default_rng([seed, zlib.crc32(sim.name.encode()), k])  # per task, whatever the task list
-    obs = sim.reset(SCENE_SEED_OFFSET + k)
+    sim.reset(SCENE_SEED_OFFSET + k)
     expert = sim.expert()
     for _ in range(int(rng.integers(0, MAX_EXPERT_STEPS + 1))):
-        obs, _ = sim.step(np.clip(expert.get_action(obs), -1, 1))
-    xyz, rgb = merge_cloud(sim.observe())
+        sim.step(expert.action())
+    xyz, rgb = policy_cloud(sim)
     return xyz.astype(np.float32), rgb.astype(np.uint8)
 
 
 def write_scenes(out: Path, tasks: list[str] | None = None, per_task: int = 8, seed: int = 0,
-                 progress=None) -> ScenesSummary:
-    """``per_task`` scenes of every task in ``tasks`` (default: all) as ``out/<task>/scene_KKK.npz``."""
-    from mov3d.sim.metaworld import MetaWorldTask
+                 progress=None, sim: str = "metaworld") -> ScenesSummary:
+    """``per_task`` scenes of every task in ``tasks`` of simulator ``sim`` (default: all of Meta-World's MT50, the
+    simulator's default tasks otherwise) as ``out/<task>/scene_KKK.npz``."""
+    from mov3d.sim import make_task, simulator_class
 
-    names = list(tasks) if tasks else all_tasks()
+    names = list(tasks) if tasks else simulator_class(sim).all_tasks()
     s = ScenesSummary()
     if progress is not None:
         progress.set_total(len(names) * per_task)
@@ -97,7 +84,7 @@ def write_scenes(out: Path, tasks: list[str] | None = None, per_task: int = 8, s
         if not todo:
             continue
         try:
-            sim = MetaWorldTask(task, seed)
+            env = make_task(sim, task, seed)
         except Exception as e:  # one broken task must not stop the corpus
             s.failures[task] = f"{type(e).__name__}: {e}"
             log.warning("%s: skipped (%s)", task, s.failures[task])
@@ -106,12 +93,12 @@ def write_scenes(out: Path, tasks: list[str] | None = None, per_task: int = 8, s
             continue
         try:
             for k in todo:
-                xyz, rgb = capture_scene(sim, k, seed)
+                xyz, rgb = capture_scene(env, k, seed)
                 atomic_write_bytes(scene_path(out, task, k), npz_bytes(xyz=xyz, color=rgb))
                 s.written += 1
                 s.points.append(len(xyz))
                 if progress is not None:
                     progress.update(1)
         finally:
-            sim.close()
+            env.close()
     return s

@@ -1,6 +1,6 @@
 """perturbations.png: what a policy sees of one episode per task, clean and under each perturbation setting.
 
-Each cell is the policy's input views: the cameras' merged cloud (``mov3d.policy.views.frames_to_cloud``)
+Each cell is the policy's input views: the cameras' merged cloud (``mov3d.sim.base.policy_cloud``)
 re-rendered into the views of the policy's config (``render_policy_views``), exactly as an evaluated episode's
 first observation. Rows = settings (clean first), columns = tasks x views; a factor with nothing to change in a
 task is a grey ``n/a`` block.
@@ -15,15 +15,18 @@ from mov3d.store.atomic import atomic_write_bytes
 
 
 def write_perturbation_figure(path: Path, tasks: list[str], settings: list[str], seed: int, policy=None,
-                              textures: list | None = None, episode: int = 0, view_px: int = 112) -> Path:
+                              textures: list | None = None, episode: int = 0, view_px: int = 112,
+                              sim: str = "metaworld") -> Path:
     """perturbations.png: for episode ``episode`` of each task (columns), the policy's input views (the merged
     cloud re-rendered into the views of ``policy``'s config — a run folder; None: the default
-    ``PolicyConfig``) in the clean scene (first row) and under each perturbation setting (rows)."""
+    ``PolicyConfig``) in the clean scene (first row) and under each perturbation setting (rows), on simulator
+    ``sim``."""
     from PIL import Image, ImageDraw
 
     from mov3d.policy.rvt import PolicyConfig
-    from mov3d.policy.views import frames_to_cloud, render_policy_views
-    from mov3d.sim.metaworld import EVAL_SEEDS, MetaWorldTask, camera_dicts
+    from mov3d.policy.views import render_policy_views
+    from mov3d.sim import make_task
+    from mov3d.sim.base import EVAL_SEEDS, policy_cloud
     from mov3d.sim.perturb import CLEAN, Perturbation
 
     if policy is not None:
@@ -43,16 +46,17 @@ def write_perturbation_figure(path: Path, tasks: list[str], settings: list[str],
             if j == 0:
                 draw.text((4, y + view_px // 2), setting, fill="black")
             pert = None if setting == CLEAN else Perturbation(setting, textures)
-            sim = MetaWorldTask(task, seed, perturbation=pert)
-            if pert is not None and not pert.applicable:
-                draw.rectangle([x, y, x + nv * view_px - 1, y + view_px - 1], fill=(200, 200, 200))
-                draw.text((x + nv * view_px // 2 - 8, y + view_px // 2), "n/a", fill="black")
-                sim.close()
-                continue
-            sim.reset(EVAL_SEEDS[0] + episode)  # evaluation episode e: the reset seed 1,000,000 + e
-            xyz, rgb = frames_to_cloud(camera_dicts(sim.observe()), cfg.bounds)
-            views, _, _ = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size)  # [V, S, S, 3]
-            sim.close()
+            env = make_task(sim, task, seed, perturbation=pert)
+            try:
+                if pert is not None and not pert.applicable:
+                    draw.rectangle([x, y, x + nv * view_px - 1, y + view_px - 1], fill=(200, 200, 200))
+                    draw.text((x + nv * view_px // 2 - 8, y + view_px // 2), "n/a", fill="black")
+                    continue
+                env.reset(EVAL_SEEDS[0] + episode)  # evaluation episode e: the reset seed 1,000,000 + e
+                xyz, rgb = policy_cloud(env, cfg.bounds)
+                views, _, _ = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size)  # [V, S, S, 3]
+            finally:
+                env.close()
             for v in range(nv):
                 im = Image.fromarray(views[v]).resize((view_px, view_px), Image.BILINEAR)
                 canvas.paste(im, (x + v * view_px, y))

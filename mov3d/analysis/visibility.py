@@ -1,10 +1,10 @@
 """How much of the policy's own input a perturbation changes: the clean and the perturbed scene of the same
 episode, observed as the policy observes them, compared pixel by pixel.
 
-Episode e of task T (sim seed s): ``MetaWorldTask(T, s)`` and ``MetaWorldTask(T, s, perturbation=Perturbation(f))``,
+Episode e of task T (sim seed s): ``make_task(sim, T, s)`` and ``make_task(sim, T, s, perturbation=Perturbation(f))``,
 both reset with ``EVAL_SEEDS[0] + e`` (``mov3d eval``'s reset of evaluation episode e), then each observed as a
-learned policy observes its first keyframe (``mov3d.sim.evaluate.run_policy``, ``mov3d.sim.figure``):
-``camera_dicts(sim.observe())`` -> ``frames_to_cloud(..., bounds)`` (the cameras' merged cloud, cropped to the
+learned policy observes its first keyframe (``mov3d.sim.policies.cloud_decision``,
+``mov3d.analysis.perturbation_figure``): ``sim.base.policy_cloud`` (the cameras' merged cloud, cropped to the
 policy's workspace) -> ``render_policy_views(..., bounds, views, img_size)``. For a set of (task, episode) renders
 
     policy fraction = #{(render, view, u, v): RGB or depth differs} / #(render, view, u, v)
@@ -68,12 +68,13 @@ class ViewChange:
 
 def policy_input(sim, episode: int, bounds, views, img_size: int) -> PolicyInput:
     """Reset ``sim`` to evaluation episode ``episode`` and observe it as a learned policy does."""
-    from mov3d.policy.views import frames_to_cloud, render_policy_views
-    from mov3d.sim.metaworld import EVAL_SEEDS, camera_dicts
+    from mov3d.policy.views import render_policy_views
+    from mov3d.sim.base import EVAL_SEEDS, camera_dicts, policy_cloud
 
     sim.reset(EVAL_SEEDS[0] + episode)  # evaluation episode e: the reset seed 1,000,000 + e (mov3d eval)
-    cams = camera_dicts(sim.observe())
-    xyz, rgb = frames_to_cloud(cams, bounds)
+    frames = sim.observe()
+    cams = camera_dicts(frames, sim.near, sim.far)
+    xyz, rgb = policy_cloud(sim, bounds, frames)
     views_rgb, views_depth, _ = render_policy_views(xyz, rgb, bounds, tuple(views), int(img_size))
     return PolicyInput(cams, xyz, rgb, views_rgb, views_depth)
 
@@ -93,11 +94,12 @@ def compare_inputs(setting: str, task: str, episode: int, clean: PolicyInput, pe
                       int(not same_cloud), 1)
 
 
-def clean_inputs(task: str, episodes: list[int], seed: int, bounds, views, img_size: int) -> dict[int, PolicyInput]:
-    """The clean scene's policy input per episode (Meta-World's own model: no perturbation)."""
-    from mov3d.sim.metaworld import MetaWorldTask
+def clean_inputs(task: str, episodes: list[int], seed: int, bounds, views, img_size: int,
+                 sim_name: str = "metaworld") -> dict[int, PolicyInput]:
+    """The clean scene's policy input per episode (the simulator's own model: no perturbation)."""
+    from mov3d.sim import make_task
 
-    sim = MetaWorldTask(task, seed)
+    sim = make_task(sim_name, task, seed)
     try:
         return {e: policy_input(sim, e, bounds, views, img_size) for e in episodes}
     finally:
@@ -105,18 +107,18 @@ def clean_inputs(task: str, episodes: list[int], seed: int, bounds, views, img_s
 
 
 def view_change(task: str, setting: str, episodes: list[int], seed: int, bounds, views, img_size: int,
-                clean: dict[int, PolicyInput] | None = None) -> ViewChange:
+                clean: dict[int, PolicyInput] | None = None, sim_name: str = "metaworld") -> ViewChange:
     """Clean vs ``setting`` (a factor or ``all``) on ``episodes`` of ``task``; ``clean``: the clean inputs when
     already rendered (``clean_inputs``). A setting with nothing to change in the task: no renders (n/a)."""
-    from mov3d.sim.metaworld import MetaWorldTask
+    from mov3d.sim import make_task
     from mov3d.sim.perturb import Perturbation
 
     pert = Perturbation(setting)
-    sim = MetaWorldTask(task, seed, perturbation=pert)
+    sim = make_task(sim_name, task, seed, perturbation=pert)
     try:
         if not pert.applicable:
             return ViewChange(setting)
-        clean = clean if clean is not None else clean_inputs(task, episodes, seed, bounds, views, img_size)
+        clean = clean if clean is not None else clean_inputs(task, episodes, seed, bounds, views, img_size, sim_name)
         out = ViewChange(setting)
         for e in episodes:
             out.add(compare_inputs(setting, task, e, clean[e], policy_input(sim, e, bounds, views, img_size)))

@@ -8,7 +8,7 @@ pretraining snapshot), the method's steps, in order:
    range disjoint from demonstrations, evaluation and pretraining scenes); the scripted expert acts and
    ``frames_per_episode`` states evenly spaced along its trajectory (``frame_steps``) are rendered *as the policy
    sees them* (``policy_views``: cameras -> merged cloud cropped to ``policy.bounds`` -> the policy's five
-   orthographic views, the sequence of ``mov3d.sim.evaluate.run_policy``). Targets per frame, in metres:
+   orthographic views, the sequence of ``mov3d.sim.policies.cloud_decision``). Targets per frame, in metres:
    ``object`` (the first object's position), ``goal`` (the goal site) and ``gripper`` (the end effector).
 2. ``encoder_features``: the frozen encoder on those views (as ``MultiviewPolicy.encoder_features`` feeds it:
    normalised RGB, resized to the encoder's size if needed); per view the patch tokens mean-pooled and the CLS
@@ -172,17 +172,19 @@ def frame_steps(n_steps: int, k: int) -> list[int]:
 
 
 def policy_views(sim, bounds, views, size: int) -> np.ndarray:
-    """The policy's input images of the current state: uint8 [V, S, S, 3] (as ``run_policy`` renders them)."""
-    from mov3d.policy.views import frames_to_cloud, render_policy_views
-    from mov3d.sim.metaworld import camera_dicts
+    """The policy's input images of the current state: uint8 [V, S, S, 3] (as an evaluated policy's
+    ``act_on_cloud`` renders them from ``sim.base.policy_cloud``)."""
+    from mov3d.policy.views import render_policy_views
+    from mov3d.sim.base import policy_cloud
 
-    xyz, rgb = frames_to_cloud(camera_dicts(sim.observe()), bounds)
+    xyz, rgb = policy_cloud(sim, bounds)
     views_rgb, _, _ = render_policy_views(xyz, rgb, bounds, views, size)
     return views_rgb
 
 
 def scene_targets(sim) -> dict[str, np.ndarray]:
-    """The quantities a policy needs, at the current state (metres)."""
+    """The quantities a policy needs, at the current state (metres): the simulator's ``obj_pos`` and ``goal_pos``
+    (its first object and its goal) and the end effector."""
     return {"object": sim.obj_pos, "goal": sim.goal_pos, "gripper": sim.ee_pos}
 
 
@@ -200,11 +202,13 @@ class ProbeData:
 
 
 def collect_scenes(tasks: list[str], episodes: int, frames_per_episode: int, seed: int, encoders: dict,
-                   bounds, views, size: int, progress=None) -> ProbeData:
+                   bounds, views, size: int, progress=None, sim_name: str = "metaworld") -> ProbeData:
     """Step 1 + 2: every task's ``episodes`` seeded episodes (reset seed ``PROBE_SEEDS[0] + e``, layout seed
-    ``seed``), ``frames_per_episode`` expert states each, rendered once and encoded by every encoder."""
-    from mov3d.sim.generate import rollout_expert
-    from mov3d.sim.metaworld import PROBE_SEEDS, MetaWorldTask
+    ``seed``) of simulator ``sim_name``, ``frames_per_episode`` expert states each, rendered once and encoded by
+    every encoder."""
+    from mov3d.sim import make_task
+    from mov3d.sim.base import PROBE_SEEDS
+    from mov3d.sim.episodes import rollout_expert
 
     if episodes > PROBE_SEEDS[1] - PROBE_SEEDS[0]:
         raise Mov3dError(f"at most {PROBE_SEEDS[1] - PROBE_SEEDS[0]:,} probe episodes per task")
@@ -213,18 +217,19 @@ def collect_scenes(tasks: list[str], episodes: int, frames_per_episode: int, see
     ep_ids, task_ids = [], []
     t_render, t_enc = 0.0, {n: 0.0 for n in encoders}
     for ti, task in enumerate(tasks):
-        sim = MetaWorldTask(task, seed)  # Mov3dError for an unknown task
+        sim = make_task(sim_name, task, seed)  # Mov3dError for an unknown task
         try:
             for e in range(episodes):
                 t0 = time.perf_counter()
                 reset_seed = PROBE_SEEDS[0] + e
-                actions, _, _, success = rollout_expert(sim, reset_seed)
+                roll = rollout_expert(sim, reset_seed)
+                actions, success = roll.actions, roll.success
                 keep = set(frame_steps(len(actions), frames_per_episode))
                 sim.reset(reset_seed)  # replay the same actions from the same reset, observing at the kept steps
                 imgs = []
                 for t in range(len(actions) + 1):
                     if t in keep:
-                        imgs.append(policy_views(sim, bounds, views, size))
+                        imgs.append(policy_views(sim, sim.default_bounds() if bounds is None else bounds, views, size))
                         for q, v in scene_targets(sim).items():
                             targets[q].append(v)
                         ep_ids.append(ti * episodes + e)
@@ -470,10 +475,10 @@ class ProbeResult:
 
 def run_probe(encoders: dict[str, str], out: Path, tasks: list[str] | None = None, episodes: int | None = None,
               frames_per_episode: int | None = None, test_episodes: int | None = None, seed: int | None = None,
-              lambdas=None, cv_folds: int | None = None, progress=None) -> ProbeResult:
+              lambdas=None, cv_folds: int | None = None, progress=None, sim: str = "metaworld") -> ProbeResult:
     """The probe of every encoder in ``encoders`` (``{name: spec}``, see ``load_probe_encoder``) on the same
-    frames; writes ``out/probe.csv``, ``out/probe.md`` and ``out/probe.png``. ``None`` settings take base.toml's
-    ``[probe]`` values; ``episodes`` and ``test_episodes`` are per task."""
+    frames of simulator ``sim``; writes ``out/probe.csv``, ``out/probe.md`` and ``out/probe.png``. ``None``
+    settings take base.toml's ``[probe]`` values; ``episodes`` and ``test_episodes`` are per task."""
     from mov3d.config import base_default
 
     def setting(value, key):
@@ -484,13 +489,13 @@ def run_probe(encoders: dict[str, str], out: Path, tasks: list[str] | None = Non
     n_test, seed = int(setting(test_episodes, "test_episodes")), int(setting(seed, "seed"))
     lambdas, cv_folds = [float(v) for v in setting(lambdas, "lambdas")], int(setting(cv_folds, "cv_folds"))
     if not tasks:
-        raise Mov3dError("--tasks: give at least one Meta-World task")
+        raise Mov3dError(f"--tasks: give at least one {sim} task")
     if episodes < 2 or not 1 <= n_test < episodes or k < 1:
         raise Mov3dError(f"--episodes {episodes} / --test-episodes {n_test} / --frames-per-episode {k}: need "
                          f"1 <= test episodes < episodes and at least one frame per episode")
     if not lambdas or min(lambdas) <= 0:
         raise Mov3dError("probe.lambdas: a non-empty list of positive penalties")
-    bounds = base_default("policy.bounds")
+    bounds = None  # each simulator's workspace (Meta-World: the recipe's policy.bounds)
     views, size = tuple(base_default("policy.views")), int(base_default("policy.img_size"))
     loaded = {name: load_probe_encoder(spec) for name, spec in encoders.items()}  # fail before any rendering
     for name, enc in loaded.items():
@@ -498,7 +503,7 @@ def run_probe(encoders: dict[str, str], out: Path, tasks: list[str] | None = Non
                  enc.cfg.depth, "hyperbolic (tangent-space features)" if enc.cfg.hyperbolic else "Euclidean")
     if progress is not None:
         progress.set_total(len(tasks) * episodes * k)
-    data = collect_scenes(tasks, episodes, k, seed, loaded, bounds, views, size, progress)
+    data = collect_scenes(tasks, episodes, k, seed, loaded, bounds, views, size, progress, sim_name=sim)
     test = split_episodes(data.episode, data.task, n_test, seed)
     rows, preds = [], {}
     for name in encoders:

@@ -5,7 +5,7 @@
 - ``t_power``, ``mdd``, ``seeds_needed``: the power of that paired t-test, the smallest true difference it
   detects with 80 % power (minimal detectable difference), and the seeds a given difference would need.
 
-Every table of ``mov3d.sim.tables`` computes its intervals and tests here.
+Every table of ``mov3d.analysis.eval_tables`` and ``perturbation_tables`` computes its intervals and tests here.
 """
 
 from __future__ import annotations

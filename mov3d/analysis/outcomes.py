@@ -1,7 +1,9 @@
 """Per-episode outcomes: what an evaluation ran, what each policy achieved, on disk (results.json) and back.
 
-- ``TaskResult``: one policy's episodes of one task under one perturbation setting (1 / 0 per episode);
-- the policies: a fixed control (``FIXED_POLICIES``, ``open-loop:DEMOS``; ``is_control``) or a finetune run,
+- ``TaskResult`` (``mov3d.sim.evaluate``'s): one policy's episodes of one task under one perturbation setting
+  (1 / 0 per episode);
+- the policies: a fixed control (``mov3d.sim.policies``: expert, keyframe-expert, noop, ``open-loop:DEMOS``) or a
+  finetune run,
   identified by ``policy_identity``: its label (the run folder's name), its condition (the encoder variant:
   the name without its ``-s<seed>`` suffix, ``ft-geolink-s3`` -> ``ft-geolink``; a policy fed ``--blank``
   images is a condition of its own), its training seed (the recipe's ``finetune.seed``) and the sha256 of the
@@ -27,36 +29,12 @@ import numpy as np
 
 from mov3d.errors import Mov3dError
 from mov3d.sim.perturb import CLEAN
+from mov3d.sim.policies import PolicySpec, parse_policy
 from mov3d.store.atomic import atomic_write_bytes
 
 RESULTS_KIND = "mov3d-eval"
 SEED_SUFFIX = re.compile(r"-s(\d+)$")  # a run folder <condition>-s<training seed>
 BLANK = " [blank]"  # the tag of a policy fed blank images, on its label and condition
-FIXED_POLICIES = ("expert", "keyframe-expert", "noop")  # controls that learn nothing (and `open-loop:DEMOS`)
-
-
-def is_control(spec: str) -> bool:
-    """A fixed control (no policy folder): the expert, the keyframe expert (``keyframe-expert[:RULE]``), the no-op
-    or ``open-loop:DEMOS``."""
-    return spec in FIXED_POLICIES or spec.startswith(("open-loop:", "keyframe-expert:"))
-
-
-@dataclass
-class TaskResult:
-    task: str
-    policy: str
-    successes: int = 0
-    episodes: int = 0
-    outcomes: list = field(default_factory=list)  # 1 / 0 per episode, in episode order
-    perturbation: str = CLEAN  # the setting: none, a factor of mov3d.sim.perturb, or all
-    applicable: bool = True  # False: the factor has nothing to change in this task (reported as n/a)
-    grasped: list = field(default_factory=list)  # 1 / 0 per episode: the grasp stage reached (tasks that report it)
-
-    @property
-    def rate(self) -> float:
-        return self.successes / self.episodes if self.episodes else 0.0
-
-
 def condition_of(label: str) -> str:
     """The condition of a policy labelled ``<condition>-s<seed>`` (the whole label where there is no suffix)."""
     return SEED_SUFFIX.sub("", label)
@@ -68,31 +46,31 @@ def train_seed_of(label: str) -> str:
     return m.group(1) if m else label
 
 
-def policy_identity(spec: str, blank: bool) -> dict:
+def policy_identity(spec: PolicySpec | str, blank: bool) -> dict:
     """label, condition, training seed and the weights' sha256 of an eval ``--policy`` entry (policy.json and a
     hash of policy.safetensors: the weights themselves are loaded by the evaluation)."""
-    if is_control(spec):
-        name = spec if spec.startswith("keyframe-expert:") else spec.split(":")[0]  # the rule names the control
-        return {"label": name, "condition": name, "train_seed": None, "spec": spec, "blank": False}
+    spec = spec if isinstance(spec, PolicySpec) else parse_policy(spec)
+    if spec.control:
+        return {"label": spec.name, "condition": spec.name, "train_seed": None, "spec": spec.text, "blank": False}
     from mov3d.policy.io import policy_paths
     from mov3d.store.hashing import sha256_file
 
-    weights, meta_path = policy_paths(Path(spec))
+    weights, meta_path = policy_paths(spec.run)
     meta = json.loads(meta_path.read_text())
     name = meta_path.parent.name
     seed = meta.get("recipe", {}).get("finetune", {}).get("seed")
     tag = BLANK if blank else ""
     return {"label": name + tag, "condition": condition_of(name) + tag,
-            "train_seed": None if seed is None else int(seed), "spec": spec, "blank": bool(blank),
+            "train_seed": None if seed is None else int(seed), "spec": spec.text, "blank": bool(blank),
             "encoder": meta.get("encoder", {}),
             "weights_sha256": sha256_file(weights)}  # which weights were evaluated, checkable against any copy
 
 
 def write_results_json(out: Path, identities: list[dict], results: list[list], seed: int, first_episode: int,
-                       episodes: int, tasks: list[str]) -> Path:
+                       episodes: int, tasks: list[str], sim: str = "metaworld") -> Path:
     """``out/results.json``: the episodes run and every policy's per-episode outcomes (``mov3d results`` reads
     it). A perturbation setting is a condition of its own: ``rvt [mo_color]``."""
-    doc = {"kind": RESULTS_KIND, "sim": "metaworld", "seed": int(seed), "first_episode": int(first_episode),
+    doc = {"kind": RESULTS_KIND, "sim": sim, "seed": int(seed), "first_episode": int(first_episode),
            "episodes": int(episodes), "tasks": list(tasks), "policies": []}
     for ident, res in zip(identities, results):
         for setting in dict.fromkeys(getattr(r, "perturbation", CLEAN) for r in res):

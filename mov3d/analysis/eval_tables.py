@@ -1,0 +1,293 @@
+"""The tables of evaluations' success rates, as markdown and CSV text; the numbers come from
+``mov3d.analysis.significance``.
+
+One evaluation (``mov3d eval --out EVAL``):
+
+- ``write_tables``: ``EVAL/results.csv`` and ``EVAL/results.md``, success per policy, perturbation setting and
+  task with 95 % Wilson intervals; with several settings, ``perturbation_summary`` (COLOSSEUM's Fig. 1b:
+  policies x settings) below it.
+
+Several evaluations (``write_results``, ``mov3d results EVAL...``): ``results.md``, ``results.csv``, ``paired.csv``
+from the outputs' results.json (``mov3d.analysis.outcomes.read_evals``), grouped by condition (the encoder variant):
+
+1. per condition and task: successes pooled over training seeds, k / n, with a 95 % Wilson interval (it covers
+   episode noise only), and the mean and SD over seeds of the per-seed rates;
+2. per condition and training seed: the success rate averaged over tasks;
+3. for each pair of conditions with >= 2 training seeds in common: the paired difference d_s = A_s - B_s of the
+   per-seed averages (points), its mean, SD, 95 % t-interval mean ± t(0.975, n-1) SD / sqrt(n), the two-sided
+   paired t-test's p, and the minimal detectable difference at 80 % power given n pairs and the observed SD,
+   with the seeds that the observed mean difference would need for 80 % power (``significance.paired``).
+
+``reproduction_table`` (``mov3d results --reproduces``): does each evaluation give the reference's outcomes
+episode by episode. The perturbation tables of ``mov3d eval-table`` are ``mov3d.analysis.perturbation_tables``'.
+
+A success-rate cell is written by ``rate_cell`` alone: ``56% [53, 59]``.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from itertools import combinations
+from pathlib import Path
+
+import numpy as np
+
+from mov3d.errors import Mov3dError
+from mov3d.analysis.outcomes import BLANK, Condition, pair_by_episode, read_evals, read_outcomes, seed_average, task_set
+from mov3d.analysis.significance import paired, wilson
+from mov3d.sim.evaluate import TaskResult
+from mov3d.sim.perturb import CLEAN
+from mov3d.store.atomic import atomic_write_bytes
+
+
+def seed_count(n: int) -> str:
+    """``1 seed``, ``3 seeds``."""
+    return f"{n} seed" if n == 1 else f"{n} seeds"
+
+
+def rate_cell(rate: float, lo: float, hi: float) -> str:
+    """A success-rate cell, ``"56% [53, 59]"``: a rate and its 95 % interval, all three in points (0-100),
+    each rounded to a whole point (Python's round half to even).
+
+    The callers compute the points as they always have, and must keep doing so for the cells to stay as
+    published: results.md of one evaluation formats the CSV's rounded rates (``100 * round(k / n, 4)``), the
+    ``mov3d results`` table the float rate (``100 * (k / n)``), the perturbation tables the counts
+    (``100 * k / n``). The three differ at an exact half point (23 / 40 = 57.5 %: 57, 57, 58)."""
+    return f"{rate:.0f}% [{lo:.0f}, {hi:.0f}]"
+
+
+def _pct(x: float) -> str:
+    return f"{100 * x:.0f}%"
+
+
+def p_text(p: float, digits: int) -> str:
+    """A p-value, or "n/a" where the paired t-test is undefined (every seed's difference the same, not zero)."""
+    return f"{p:.{digits}f}" if math.isfinite(p) else "n/a"
+
+
+def _csv(rows: list[dict]) -> bytes:
+    buf = io.StringIO()
+    if rows:
+        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    return buf.getvalue().encode()
+
+
+# ------------------------------------------------------------------------------------------ one evaluation
+
+
+def write_tables(results_by_policy: dict[str, list[TaskResult]], out: Path) -> tuple[Path, Path]:
+    """results.csv and results.md: per policy and perturbation setting, success per task and on average with
+    95 % Wilson intervals (a factor that does not apply to a task: ``n/a``, left out of the average). With
+    more than one setting, results.md also gets the summary of COLOSSEUM's Fig. 1b: rows = policies,
+    columns = settings, cells = average success [interval] and its change from the clean setting over the
+    same tasks."""
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for pol, results in results_by_policy.items():
+        for setting in dict.fromkeys(r.perturbation for r in results):
+            rs = [r for r in results if r.perturbation == setting]
+            for r in rs:
+                if not r.applicable:
+                    rows.append({"policy": pol, "perturbation": setting, "task": r.task, "successes": "",
+                                 "episodes": 0, "rate": "n/a", "ci95_low": "", "ci95_high": ""})
+                    continue
+                lo, hi = wilson(r.successes, r.episodes)
+                rows.append({"policy": pol, "perturbation": setting, "task": r.task, "successes": r.successes,
+                             "episodes": r.episodes, "rate": round(r.rate, 4), "ci95_low": round(lo, 4),
+                             "ci95_high": round(hi, 4)})
+            k, n = sum(r.successes for r in rs if r.applicable), sum(r.episodes for r in rs if r.applicable)
+            lo, hi = wilson(k, n)
+            rows.append({"policy": pol, "perturbation": setting, "task": "average", "successes": k, "episodes": n,
+                         "rate": round(k / n if n else 0, 4) if n else "n/a", "ci95_low": round(lo, 4) if n else "",
+                         "ci95_high": round(hi, 4) if n else ""})
+    atomic_write_bytes(out / "results.csv", _csv(rows))
+
+    def cell(row):  # the CSV's rounded values: results.md reads as results.csv does
+        if row["rate"] == "n/a":
+            return "n/a"
+        return rate_cell(100 * row["rate"], 100 * row["ci95_low"], 100 * row["ci95_high"])
+
+    tasks = list(dict.fromkeys(r.task for rs in results_by_policy.values() for r in rs)) + ["average"]
+    settings = list(dict.fromkeys(r["perturbation"] for r in rows))
+    lines = ["| policy | perturbation | " + " | ".join(tasks) + " |", "|---|---|" + "---|" * len(tasks)]
+    for pol in results_by_policy:
+        for setting in settings:
+            got = {x["task"]: x for x in rows if x["policy"] == pol and x["perturbation"] == setting}
+            if got:
+                lines.append(f"| {pol} | {setting} | " + " | ".join(cell(got[t]) if t in got else "–" for t in tasks)
+                             + " |")
+    n_ep = max(r.episodes for rs in results_by_policy.values() for r in rs)
+    lines.append("")
+    lines.append(f"Success rate per task over {n_ep} seeded episodes, [95% Wilson interval]; n/a: the factor has "
+                 f"nothing to change in that task (left out of the average). With {n_ep} episodes an interval spans "
+                 f"roughly ±{100 * 1.96 * math.sqrt(0.25 / max(n_ep, 1)):.0f} points.")
+    if len(settings) > 1:
+        lines += ["", perturbation_summary(results_by_policy, settings)]
+    atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
+    return out / "results.csv", out / "results.md"
+
+
+def perturbation_summary(results_by_policy: dict[str, list[TaskResult]], settings: list[str]) -> str:
+    """COLOSSEUM's Fig. 1b as a table: per policy and perturbation setting, the success pooled over the tasks
+    the setting applies to, [95% Wilson interval], and its change (points) from the clean setting on the
+    same tasks."""
+    head = "| policy | " + " | ".join(settings) + " |"
+    lines = ["Success under each perturbation (pooled over the tasks it applies to; in parentheses: change from "
+             "`none` on the same tasks, in points):", "", head, "|---|" + "---|" * len(settings)]
+    for pol, results in results_by_policy.items():
+        clean = {r.task: r for r in results if r.perturbation == CLEAN}
+        cells = []
+        for setting in settings:
+            rs = [r for r in results if r.perturbation == setting and r.applicable]
+            k, n = sum(r.successes for r in rs), sum(r.episodes for r in rs)
+            if not n:
+                cells.append("n/a" if any(r.perturbation == setting for r in results) else "–")
+                continue
+            lo, hi = wilson(k, n)
+            c = rate_cell(100 * k / n, 100 * lo, 100 * hi)
+            base = [clean[r.task] for r in rs if r.task in clean]
+            if setting != CLEAN and len(base) == len(rs):
+                kb, nb = sum(b.successes for b in base), sum(b.episodes for b in base)
+                c += f" ({100 * (k / n - kb / nb):+.0f})"
+            cells.append(c)
+        lines.append(f"| {pol} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------------------------ mov3d results
+
+
+def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], list[dict]]:
+    """(results.md text, per condition x seed x task rows, paired rows)."""
+    tasks = list(ref["tasks"])
+    rows, lines = [], []
+    lines += [f"Evaluation: {ref['episodes']} seeded episodes per task (--seed {ref['seed']}, episodes "
+              f"{ref['first_episode']}..{ref['first_episode'] + ref['episodes'] - 1}), the same for every policy.", "",
+              "### Success per task, pooled over training seeds [95 % Wilson interval]; mean ± SD over seeds", "",
+              "| condition | seeds | " + " | ".join(tasks) + " | average |", "|---|---|" + "---|" * (len(tasks) + 1)]
+    for name, c in conds.items():
+        cells, have = [], task_set(c)
+        for t in tasks + ["average"]:
+            ts = [x for x in tasks if x in have] if t == "average" else [t]
+            if not set(ts) <= have or not ts:
+                cells.append("n/a")  # a perturbation factor with nothing to change in this task
+                continue
+            k = sum(c.seeds[s][x][0] for s in c.seeds for x in ts)
+            n = sum(c.seeds[s][x][1] for s in c.seeds for x in ts)
+            lo, hi = wilson(k, n)
+            per_seed = [seed_average(c.seeds[s], ts) for s in c.seeds]
+            spread = f" ({_pct(np.mean(per_seed))} ± {100 * np.std(per_seed, ddof=1):.0f})" if len(per_seed) > 1 else ""
+            cells.append(rate_cell(100 * (k / n), 100 * lo, 100 * hi) + spread)  # 100 * (k / n): see rate_cell
+        seeds = ", ".join("–" if s is None else str(s) for s in c.seeds)
+        lines.append(f"| {name} | {seeds} | " + " | ".join(cells) + " |")
+        for s in c.seeds:
+            for t in sorted(have, key=tasks.index):
+                k, n = c.seeds[s][t]
+                lo, hi = wilson(k, n)
+                rows.append({"condition": name, "train_seed": "" if s is None else s, "task": t, "successes": k,
+                             "episodes": n, "rate": round(k / n, 4), "ci95_low": round(lo, 4), "ci95_high": round(hi, 4)})
+    learned = {n: c for n, c in conds.items() if None not in c.seeds}
+    if learned:
+        all_seeds = sorted({s for c in learned.values() for s in c.seeds})
+        lines += ["", "### Per training seed: success averaged over tasks", "",
+                  "| condition | " + " | ".join(f"seed {s}" for s in all_seeds) + " | mean | SD |",
+                  "|---|" + "---|" * (len(all_seeds) + 2)]
+        for name, c in learned.items():
+            avg = {s: seed_average(c.seeds[s], tasks) for s in c.seeds}
+            sd = f"{100 * np.std(list(avg.values()), ddof=1):.1f}" if len(avg) > 1 else "–"
+            lines.append(f"| {name} | " + " | ".join(_pct(avg[s]) if s in avg else "–" for s in all_seeds)
+                         + f" | {100 * np.mean(list(avg.values())):.1f}% | {sd} |")
+    costs = [(n, c) for n, c in conds.items() if c.finetune_cpu_s or c.eval_s]
+    if costs:
+        lines += ["", "### Cost", "", "| condition | CPU-s per finetune, mean (min–max) | wall s per evaluated episode |",
+                  "|---|---|---|"]
+        for name, c in costs:
+            ft = list(c.finetune_cpu_s.values())
+            ft_text = f"{np.mean(ft):.0f} ({min(ft):.0f}–{max(ft):.0f})" if ft else "–"
+            ev = f"{np.mean(c.eval_s):.2f}" if c.eval_s else "–"
+            lines.append(f"| {name} | {ft_text} | {ev} |")
+    prs = []
+    for (na, a), (nb, b) in combinations(learned.items(), 2):
+        if (na.endswith(BLANK) or nb.endswith(BLANK)) and na.removesuffix(BLANK) != nb.removesuffix(BLANK):
+            continue  # a blank-image control is compared with its own condition only
+        if a.setting != b.setting:
+            continue  # conditions are compared under one setting; a drop from clean is eval-table's, by episode
+        common = sorted(set(a.seeds) & set(b.seeds))
+        if len(common) < 2 or task_set(a) != task_set(b):
+            continue
+        shared = [x for x in tasks if x in task_set(a)]
+        for t in shared + ["average"]:
+            ts = shared if t == "average" else [t]
+            r = paired(np.array([seed_average(a.seeds[s], ts) for s in common]),
+                       np.array([seed_average(b.seeds[s], ts) for s in common]))
+            prs.append({"a": na, "b": nb, "task": t, **{k: (round(v, 6) if isinstance(v, float) else v)
+                                                        for k, v in r.items()}})
+    if prs:
+        lines += ["", "### Paired differences over training seeds (A − B, success averaged over tasks, points)", "",
+                  "| A | B | seeds | mean difference [95 % t-interval] | SD | p (paired t) | "
+                  "detectable at 80 % power | seeds for the observed difference |", "|---|---|---|---|---|---|---|---|"]
+        for r in (x for x in prs if x["task"] == "average"):
+            need = "–" if r["seeds_needed"] is None else str(r["seeds_needed"])
+            lines.append(f"| {r['a']} | {r['b']} | {r['n']} | {100 * r['mean']:+.1f} [{100 * r['ci_low']:+.1f}, "
+                         f"{100 * r['ci_high']:+.1f}] | {100 * r['sd']:.1f} | {p_text(r['p'], 3)} | ±{100 * r['mdd']:.1f} | {need} |")
+        lines += ["", "Per task (mean difference, p):", "", "| A | B | " + " | ".join(tasks) + " |",
+                  "|---|---|" + "---|" * len(tasks)]
+        for (na, nb) in dict.fromkeys((x["a"], x["b"]) for x in prs):
+            cells = [next((f"{round(100 * x['mean'], 1) + 0.0:+.1f} (p {p_text(x['p'], 2)})" for x in prs
+                           if x["a"] == na and x["b"] == nb and x["task"] == t), "n/a") for t in tasks]
+            lines.append(f"| {na} | {nb} | " + " | ".join(cells) + " |")
+    lines += ["", f"With {ref['episodes']} episodes a single task's interval spans roughly "
+              f"±{100 * 1.96 * math.sqrt(0.25 / max(ref['episodes'], 1)):.0f} points; the pooled interval covers "
+              "episode noise only — the spread between training seeds is in the per-seed table and the paired test."]
+    return "\n".join(lines) + "\n", rows, prs
+
+
+def write_results(folders: list[Path], out: Path, reproduces: Path | None = None) -> tuple[Path, dict[str, Condition]]:
+    """Read the eval outputs, write ``out/results.md``, ``results.csv`` and ``paired.csv`` (and, with
+    ``reproduces``, ``reproduce.md``: ``reproduction_table`` against that folder); returns the md path and the
+    conditions."""
+    ref, conds = read_evals(folders)
+    md, rows, prs = tables(ref, conds)
+    out = Path(out)
+    atomic_write_bytes(out / "results.csv", _csv(rows))
+    atomic_write_bytes(out / "paired.csv", _csv(prs))
+    atomic_write_bytes(out / "results.md", md.encode())
+    if reproduces is not None:
+        atomic_write_bytes(out / "reproduce.md", reproduction_table(folders, reproduces).encode())
+    return out / "results.md", conds
+
+
+def reproduction_table(folders: list[Path], reference: Path) -> str:
+    """Does each evaluation of ``folders`` reproduce the one of the same folder name under ``reference``?
+    Per policy: the episodes both ran (same sim seed and episode index, ``outcomes.pair_by_episode``) and whether
+    every outcome is identical, else how many differ and the first (task, episode). A policy counts as the same
+    policy only if all are identical."""
+    rows = ["| policy | weights sha256 | episodes compared | outcomes | successes (this, reference) |",
+            "|---|---|---|---|---|"]
+    same = 0
+    for f in folders:
+        f = Path(f)
+        mine = read_outcomes([f / "results.json" if f.is_dir() else f])
+        ref = {(r.policy, r.perturbation, r.task): r for r in read_outcomes([Path(reference) / f.name / "results.json"])}
+        n = differ = k_a = k_b = 0
+        first = None
+        for r in mine:
+            o = ref.get((r.policy, r.perturbation, r.task))
+            if o is None or o.seed != r.seed:
+                raise Mov3dError(f"{f}: {r.policy} {r.task} has no evaluation of the same episodes under {reference}")
+            ep, a, b = pair_by_episode(r.outcomes, o.outcomes, r.first_episode, o.first_episode)
+            n, k_a, k_b = n + len(ep), k_a + int(a.sum()), k_b + int(b.sum())
+            bad = ep[a != b]
+            differ += len(bad)
+            if len(bad) and first is None:
+                first = f"{r.task} episode {int(bad[0])}"
+        sha = (mine[0].weights_sha256 or "–")[:12] if mine else "–"
+        verdict = "identical" if not differ else f"{differ} differ (first: {first})"
+        same += not differ
+        rows.append(f"| {mine[0].policy if mine else f.name} | {sha} | {n} | {verdict} | {k_a}, {k_b} |")
+    return "\n".join([f"{same} of {len(folders)} evaluations reproduce the reference outcomes under {reference} "
+                      "episode by episode.", ""] + rows) + "\n"

@@ -1,0 +1,126 @@
+"""The simulator interface (mov3d.sim.base.Simulator) and its registry: every simulator conforms; Meta-World behind it
+drives episodes exactly as it did before the interface (outcomes and end poses frozen from 3adb563's code)."""
+
+import numpy as np
+import pytest
+import torch
+
+from mov3d.errors import Mov3dError
+from mov3d.sim import SIMULATORS, default_cameras, make_task, require_sim
+from mov3d.sim.base import CameraFrame, Simulator, policy_cloud
+from mov3d.sim.episodes import EVAL_SEED_OFFSET, rollout_expert
+from mov3d.sim.policies import parse_policy
+
+#: A tiny policy (finetune_tiny, torch seed 0, tasks reach-v3 + button-press-v3) and the controls, episodes 0-1 of
+#: sim seed 0, as run by mov3d at 3adb563 (before the interface: sim.evaluate.run_policy, run_keyframe_expert,
+#: run_noop): the outcome and the end effector's position (mm) after each episode.
+BEFORE = {
+    "reach-v3": [{"policy": 1, "ee": [0.040295, 0.863531, 0.102843], "keyframe": 1, "kee": [0.017452, 0.849962, 0.104295],
+                  "noop": 0, "nee": [-3.8e-05, 0.600301, 0.151188]},
+                 {"policy": 0, "ee": [0.541034, 0.45061, 0.476549], "keyframe": 1, "kee": [-0.062626, 0.857462, 0.049313],
+                  "noop": 0, "nee": [-3.8e-05, 0.600301, 0.151188]}],
+    "button-press-v3": [{"policy": 0, "ee": [0.162343, 0.915695, 0.150715], "keyframe": 1,
+                         "kee": [0.028189, 0.689784, 0.006521], "noop": 0, "nee": [-8e-06, 0.40015, 0.15125]},
+                        {"policy": 0, "ee": [0.139392, 0.764517, 0.14518], "keyframe": 1,
+                         "kee": [0.057871, 0.706162, 0.00726], "noop": 0, "nee": [-8e-06, 0.40015, 0.15125]}],
+}
+
+
+def _tiny_policy(tmp_path, tasks):
+    from mov3d.config import load_recipe
+    from mov3d.policy import load
+    from mov3d.policy.io import save_policy
+    from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig
+
+    recipe = load_recipe("finetune_tiny")
+    torch.manual_seed(0)
+    model = MultiviewPolicy(PolicyConfig.from_recipe(recipe, tasks))
+    save_policy(tmp_path / "run", model, {"kind": "none"}, recipe)
+    return load(tmp_path / "run")
+
+
+def test_metaworld_behind_the_interface_drives_episodes_as_before(tmp_path):
+    torch.set_num_threads(1)
+    pol = _tiny_policy(tmp_path, ("reach-v3", "button-press-v3"))
+    got = {}
+    for task in BEFORE:
+        sim = make_task("metaworld", task, 0)
+        rows = []
+        for e in range(2):
+            row = {"policy": int(parse_policy(str(tmp_path / "run")).runner(sim, task, pol, max_decisions=4)(e)),
+                   "ee": sim.ee_pos.round(6).tolist()}
+            row["keyframe"], row["kee"] = int(parse_policy("keyframe-expert").runner(sim, task)(e)), sim.ee_pos.round(6).tolist()
+            row["noop"], row["nee"] = int(parse_policy("noop").runner(sim, task)(e)), sim.ee_pos.round(6).tolist()
+            rows.append(row)
+        sim.close()
+        got[task] = rows
+    for task, rows in BEFORE.items():
+        for want, have in zip(rows, got[task]):
+            assert {k: want[k] for k in ("policy", "keyframe", "noop")} == {k: have[k] for k in ("policy", "keyframe", "noop")}
+            for k in ("ee", "kee", "nee"):
+                np.testing.assert_allclose(have[k], want[k], atol=2e-6)  # the frozen values' rounding
+
+
+@pytest.mark.parametrize("name", sorted(SIMULATORS))
+def test_every_simulator_conforms_to_the_interface(name):
+    """Seeded episodes (the same seed, the same scene; another seed, another), calibrated frames in mov3d's camera
+    convention, the pose, a controller step that moves the end effector towards a target, the expert, the grasp
+    stage."""
+    from mov3d.sim import default_tasks
+
+    task = default_tasks(name)[0]
+    sim = make_task(name, task, 0, size=64)
+    try:
+        assert isinstance(sim, Simulator) and sim.sim_name == name and sim.cameras == default_cameras(name)
+        sim.reset(EVAL_SEED_OFFSET)
+        frames = sim.observe()
+        assert [f.name for f in frames] == list(sim.cameras)
+        for f in frames:
+            assert isinstance(f, CameraFrame) and f.rgb.shape == (64, 64, 3) and f.rgb.dtype == np.uint8
+            assert f.depth.shape == (64, 64) and f.depth.dtype == np.float32
+            assert np.allclose(f.intrinsics[:2, 2], 32) and np.allclose(f.extrinsics[3], [0, 0, 0, 1])
+            R = f.extrinsics[:3, :3]
+            assert np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+        q = sim.ee_quat
+        assert q.shape == (4,) and abs(np.linalg.norm(q) - 1) < 1e-6 and sim.ee_pos.shape == (3,)
+        xyz, rgb = policy_cloud(sim)
+        b = np.asarray(sim.default_bounds(), np.float32).reshape(2, 3)
+        assert len(xyz) > 100 and ((xyz >= b[0]) & (xyz <= b[1])).all() and rgb.dtype == np.uint8
+        first = sim.observe()[0].rgb
+        sim.reset(EVAL_SEED_OFFSET)
+        assert np.array_equal(sim.observe()[0].rgb, first)  # the same seed: the same scene
+        sim.reset(EVAL_SEED_OFFSET + 1)
+        assert not np.array_equal(sim.observe()[0].rgb, first)  # another seed: another layout
+        start = sim.ee_pos
+        goal = start + np.array([0.05, 0.0, 0.0])
+        for _ in range(10):
+            sim.step(sim.move_action(goal, q, True))
+        assert np.linalg.norm(sim.ee_pos - goal) < np.linalg.norm(start - goal) - 0.02  # the controller moves there
+        assert sim.gripper_open_of(sim.hold_action(True)) and not sim.gripper_open_of(sim.hold_action(False))
+        assert not sim.grasped
+        r = rollout_expert(sim, EVAL_SEED_OFFSET)
+        assert r.success is not None and len(r.actions) == len(r.ee) == len(r.quat) == len(r.grip) <= sim.max_steps
+    finally:
+        sim.close()
+
+
+def test_the_registry_refuses_what_it_does_not_have():
+    with pytest.raises(Mov3dError, match="--sim gazebo: choose one of metaworld"):
+        require_sim("gazebo")
+    with pytest.raises(Mov3dError, match="unknown Meta-World task"):
+        make_task("metaworld", "fly-v3")
+
+
+def test_a_policy_spec_is_parsed_once():
+    assert parse_policy("expert").control and parse_policy("noop").kind == "noop"
+    kf = parse_policy("keyframe-expert:via")
+    assert kf.kind == "keyframe-expert" and kf.rule == "via" and kf.name == "keyframe-expert:via"
+    assert parse_policy("keyframe-expert").name == "keyframe-expert"
+    ol = parse_policy("open-loop:/d")
+    assert ol.kind == "open-loop" and str(ol.demos) == "/d" and ol.control
+    run = parse_policy("runs/ft-s0")
+    assert run.kind == "run" and not run.control and str(run.run) == "runs/ft-s0"
+    with pytest.raises(Mov3dError, match="one of pause, via"):
+        parse_policy("keyframe-expert:bends")
+    with pytest.raises(Mov3dError, match="name the demonstrations folder"):
+        parse_policy("open-loop:")
