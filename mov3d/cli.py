@@ -364,6 +364,25 @@ def predict_cmd(
     term.print_json(predict_recording(policy, recording, at, task, opts))
 
 
+@cli.command("serve")
+@guarded
+def serve_cmd(
+    policy: Annotated[Path, typer.Option("--policy", help="A finetune run folder (or its policy.safetensors).")],
+    host: Annotated[str, typer.Option("--host", help="Address to listen on. Any but loopback (127.0.0.1, ::1, localhost) needs a token.")] = "127.0.0.1",
+    port: Annotated[int, typer.Option("--port", min=0, max=65535, help="TCP port (0: a free one, printed).")] = 8000,
+    device: Annotated[str, typer.Option("--device", help="Where the network runs: cpu or cuda (cuda:N).")] = "cpu",
+    token: Annotated[Optional[str], typer.Option("--token", envvar="MOV3D_SERVE_TOKEN", help="A shared secret every client must send (PolicyClient(url, token=...)); set MOV3D_SERVE_TOKEN rather than --token, which other users see in ps.", show_default=False)] = None,
+) -> None:
+    """Answer act requests for mov3d.client.PolicyClient over a websocket: the policy loaded once, msgpack messages
+    with numpy arrays as typed bytes (never pickle), at most 16 MiB each; one log line per request; SIGINT or
+    SIGTERM closes the connections and stops it (docs/deploy.md)."""
+    from mov3d.policy.serve import run_server
+
+    term.show_info_logs()
+    summary = run_server(policy, host, port, device, token, ready=lambda server: term.show(server.ready_lines()))
+    term.show(summary.lines())
+
+
 @cli.command("eval")
 @guarded
 def eval_cmd(
@@ -381,6 +400,7 @@ def eval_cmd(
     textures: Annotated[Optional[Path], typer.Option("--textures", help="A folder of images for the texture factors [default: procedural textures].", show_default=False)] = None,
     first_episode: Annotated[int, typer.Option("--first-episode", help="Index of the first episode (episode e resets with seed 1,000,000 + e; a policy's demonstration layouts are refused).")] = 0,
     camera: Annotated[Optional[str], typer.Option("--camera", help="Act through mov3d.policy.load(RUN).act, the deployment path, on this one Meta-World camera (corner, corner2, topview, ...) [default: the policy's own path over corner, corner2, topview].", show_default=False)] = None,
+    server: Annotated[Optional[str], typer.Option("--server", help="With --camera: act through the `mov3d serve` at this URL (ws://HOST:PORT; token: $MOV3D_SERVE_TOKEN), which must serve the weights of --policy.", show_default=False)] = None,
 ) -> None:
     """Success rates with 95% Wilson intervals, per task and on average, beside the expert's and no-op's."""
     from mov3d.sim.evaluate import run_evaluation
@@ -388,7 +408,7 @@ def eval_cmd(
     with term.bar("eval", "episode") as bar:
         term.show(run_evaluation(term.split(policy), out, work, term.split(tasks), episodes, seed, blank=blank,
                              baselines=baselines, video=video, settings=perturb, textures=textures,
-                             first_episode=first_episode, camera=camera, progress=bar).lines())
+                             first_episode=first_episode, camera=camera, server=server, progress=bar).lines())
 
 
 @cli.command("eval-table")

@@ -81,6 +81,12 @@ def setup_logging(level: int) -> None:
     root.addHandler(h)
 
 
+def show_info_logs() -> None:
+    """Log records from INFO up show whatever ``-v`` says (``-vv`` still adds debug): ``mov3d serve``'s line per
+    request is its progress."""
+    setup_logging(min(STATE.get("level", logging.WARNING), logging.INFO))
+
+
 def bar(desc: str, unit: str = "file", batch: int | None = None, main_rank_only: bool = False):
     """The progress reporter of one long step: a tqdm bar on a terminal, log lines otherwise (under torchrun,
     with ``main_rank_only``, rank 0 alone reports)."""
@@ -228,6 +234,7 @@ def main(
     """mov3d: ingest -> render -> shards -> pretrain -> finetune -> eval -> stats."""
     STATE["debug"] = debug
     level = logging.DEBUG if verbose >= 2 else logging.INFO if verbose == 1 else logging.WARNING
+    STATE["level"] = level
     setup_logging(level)
     from mov3d.progress import show_warnings_once
 

@@ -224,8 +224,8 @@ def test_acting_imports_no_training_simulator_or_recipe_code(tmp_path):
         f"f = np.load({str(tmp_path / 'frame.npz')!r})",
         f"p = mov3d.policy.load({str(tmp_path / 'run')!r})",
         "a = p.act(f['rgb'], f['depth'], f['K'], f['T'], task='plug')",
-        "bad = sorted(m for m in sys.modules",
-        "             if m.startswith(('mov3d.train', 'mov3d.sim', 'mov3d.pipelines', 'mov3d.cli')))",
+        "bad = sorted(m for m in sys.modules  # by package: mov3d.client (Action's home) is not mov3d.cli",
+        "             if '.'.join(m.split('.')[:2]) in ('mov3d.train', 'mov3d.sim', 'mov3d.pipelines', 'mov3d.cli'))",
         "assert not bad and not calls, (bad, calls)",
         "print(json.dumps(a.as_dict()))",
     ])

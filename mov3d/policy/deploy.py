@@ -34,12 +34,12 @@ threads and device). Nothing here imports the trainer, the simulator or a recipe
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from mov3d.client.action import Action  # the value act returns, shared with the client of `mov3d serve`
 from mov3d.demos.transforms import camera_from_ros
 from mov3d.errors import Mov3dError
 from mov3d.policy.rotation import bins_to_quat
@@ -49,33 +49,6 @@ from mov3d.policy.views import RENDER_KEYS, frames_to_cloud, render_policy_views
 log = logging.getLogger(__name__)
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)  # x y z w
-
-
-@dataclass(frozen=True, eq=False)
-class Action:
-    """The next keyframe: the end effector's target pose in the base frame and the gripper command."""
-
-    position: np.ndarray  # (3,) metres, base frame
-    quaternion: np.ndarray  # (4,) unit, x y z w, base frame (identity when the policy predicts no rotation)
-    gripper_open: bool
-
-    def __post_init__(self):
-        for name, n in (("position", 3), ("quaternion", 4)):
-            a = np.array(getattr(self, name), np.float64).reshape(n)
-            a.setflags(write=False)
-            object.__setattr__(self, name, a)
-        object.__setattr__(self, "gripper_open", bool(self.gripper_open))
-
-    def __eq__(self, other) -> bool:
-        return (isinstance(other, Action) and np.array_equal(self.position, other.position)
-                and np.array_equal(self.quaternion, other.quaternion) and self.gripper_open == other.gripper_open)
-
-    __hash__ = None
-
-    def as_dict(self) -> dict:
-        """Plain floats and a bool: ``{"position": [x, y, z], "quaternion": [x, y, z, w], "gripper_open": b}``."""
-        return {"position": [float(v) for v in self.position], "quaternion": [float(v) for v in self.quaternion],
-                "gripper_open": bool(self.gripper_open)}
 
 
 def _listed(x) -> list:

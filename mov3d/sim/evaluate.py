@@ -236,7 +236,8 @@ def check_disjoint(demo_seeds: dict, tasks: list[str], seed: int, first_episode:
 
 def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank: bool = False, progress=None,
              video: int = 0, video_dir: Path | None = None, perturbation: str = "none",
-             textures: list | None = None, first_episode: int = 0, camera: str | None = None) -> list[TaskResult]:
+             textures: list | None = None, first_episode: int = 0, camera: str | None = None,
+             served=None) -> list[TaskResult]:
     """Success per task for ``policy_spec``: a policy run folder, ``expert``, ``keyframe-expert[:RULE]`` (the
     expert's keyframes, by the named keyframe rule, replayed once through the policy's controller), ``noop`` or ``open-loop:DEMOS`` (the average
     demonstration of each task in DEMOS, executed blind). ``perturbation``:
@@ -244,7 +245,8 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
     not apply to gets a result with ``applicable=False`` and no episodes. Episodes ``first_episode`` ..
     ``first_episode + episodes - 1`` (reset seeds 1,000,000 + e); a policy (or DEMOS) whose demonstrations
     include one of those layouts is refused. ``camera``: a learned policy acts through ``mov3d.policy.load(RUN).act``
-    on that one Meta-World camera (``run_deployed``: the deployment path, evaluated where success is counted)."""
+    on that one Meta-World camera (``run_deployed``: the deployment path, evaluated where success is counted);
+    ``served``: a ``mov3d.client.PolicyClient`` whose ``act`` replaces the policy's there (``eval --server``)."""
     from mov3d.demos.format import demo_seeds
     from mov3d.sim.metaworld import DEFAULT_CAMERAS, MetaWorldTask
     from mov3d.sim.perturb import Perturbation
@@ -297,7 +299,7 @@ def evaluate(policy_spec: str, tasks: list[str], episodes: int, seed: int, blank
 
                     raise Mov3dError(f"the policy was not trained on {task} (tasks: {', '.join(policy.cfg.tasks)})")
                 frames = [] if e - first_episode < video and not deployed else None
-                ok = (run_deployed(sim, e, policy, task) if deployed else
+                ok = (run_deployed(sim, e, policy if served is None else served, task) if deployed else
                       run_policy(sim, e, policy, list(policy.cfg.tasks).index(task), blank=blank, frames_out=frames))
                 if frames and video_dir is not None:
                     tag = "" if perturbation == CLEAN else f"-{perturbation}"
@@ -367,7 +369,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
                    tasks: list[str] | None = None, episodes: int | None = None, seed: int | None = None,
                    blank: bool = False, baselines: bool | None = None, video: int = 0,
                    settings: list[str] | str | None = None, textures: Path | None = None, first_episode: int = 0,
-                   camera: str | None = None, progress=None) -> EvaluationSummary:
+                   camera: str | None = None, progress=None, server: str | None = None) -> EvaluationSummary:
     """``mov3d eval``: every policy of ``policies`` (run folders or controls; None: the newest finetune run in
     ``WORK/runs``), then the baselines (expert, no-op) unless ``baselines`` is false, each on ``tasks`` under
     every perturbation setting of ``settings`` (default: ``none``), with the user's ``textures`` folder for the
@@ -375,7 +377,9 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     results.json (``write_results_json``, with each policy's wall seconds per episode), videos of the first
     ``video`` episodes per task, and perturbations.png (the first learned policy's views) when a setting
     other than ``none`` ran. ``camera``: every learned policy acts through ``mov3d.policy.load(RUN).act`` on that
-    one camera (``evaluate``); results.json records ``camera`` and ``via: act`` with the policy.
+    one camera (``evaluate``); results.json records ``camera`` and ``via: act`` with the policy. ``server`` (with
+    ``camera``): through the ``mov3d serve`` at that URL instead, checked to serve the policy's weights
+    (``mov3d.policy.serve.served_policy``); results.json records ``via: server`` and the server.
 
     None for ``tasks``, ``episodes``, ``seed``, ``baselines``: the recipe's ``eval.*`` (base.toml); ``tasks``
     without one are the tasks the first learned policy was trained on, else ``eval.tasks``."""
@@ -390,6 +394,8 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
 
         settings = parse_settings(settings)
     settings = list(settings or [CLEAN])
+    if server is not None and camera is None:
+        raise Mov3dError("--server needs --camera NAME: the server acts on one camera's frames, as a driver gives them")
     episodes = base_default("eval.episodes") if episodes is None else episodes
     seed = base_default("eval.seed") if seed is None else seed
     baselines = base_default("eval.baselines") if baselines is None else baselines
@@ -417,13 +423,21 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
         ident = policy_identity(spec, blank and not control)
         if camera is not None and not control:
             ident = {**ident, "camera": camera, "via": "act"}  # the label stays the run's: seeds pool by it
+        served = None
+        if server is not None and not control:  # eval --server: the decisions go through a running server
+            from mov3d.policy.serve import server_identity, served_policy
+
+            served = served_policy(server, spec)
+            ident = {**ident, "via": "server", "server": server_identity(served)}
         label = ident["label"]
         t0, results[label] = time.perf_counter(), []
         for setting in settings:
             results[label] += evaluate(spec, tasks, episodes, seed, blank=blank and not control, progress=progress,
                                        video=video, video_dir=out / "videos", perturbation=setting,
                                        textures=images, first_episode=first_episode,
-                                       camera=None if control else camera)
+                                       camera=None if control else camera, served=served)
+        if served is not None:
+            served.close()
         n = sum(r.episodes for r in results[label])
         timing[label] = (time.perf_counter() - t0) / max(n, 1)
         idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})
