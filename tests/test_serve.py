@@ -404,13 +404,13 @@ def test_the_client_alone_acts_without_torch_or_the_toolkit(server, policy, tmp_
 
 
 def test_the_client_distribution_runs_on_python_3_8():
-    """client/pyproject.toml: Python >= 3.8 (ROS Noetic's), websockets from 11.0 (its sync client; 13.1 is the last
-    for 3.8); the client's sources parse as Python 3.8 and import only the standard library, numpy, websockets,
+    """client/pyproject.toml: Python >= 3.8 (ROS Noetic's), websockets from 13.0 (whose sync client's threads are
+    daemons: 11 and 12 hang at exit; 13.1 is the last for 3.8); the client's sources parse as Python 3.8 and import only the standard library, numpy, websockets,
     msgpack and each other."""
     project = _client_distribution()["project"]
     assert project["requires-python"] == ">=3.8"
     assert sorted(re.match(r"[a-z]+", d).group() for d in project["dependencies"]) == ["msgpack", "numpy", "websockets"]
-    assert "websockets>=11.0" in project["dependencies"]
+    assert "websockets>=13.0" in project["dependencies"]
     allowed = set(sys.stdlib_module_names) | {"numpy", "websockets", "msgpack"}
     files = sorted((ROOT / "mov3d" / "client").glob("*.py"))
     assert [f.name for f in files] == ["__init__.py", "action.py", "wire.py"]
