@@ -485,10 +485,13 @@ def test_eval_through_the_server_decides_what_in_process_act_decides(reach_run, 
         assert ga == gb
 
 
+EVAL = ["eval", "--camera", "corner", "--tasks", "reach-v3", "--episodes", "2", "--no-baselines"]
+
+
+@pytest.mark.slow  # 12 s alone, 20-30 s beside the rest of the suite on two busy cores
 def test_mov3d_eval_through_the_server_gives_the_in_process_outcomes(reach_run, tmp_path):
     """`mov3d eval --camera corner --server URL` on 2 episodes: the outcomes, episode by episode, of `--camera
-    corner` in-process; results.json records via: server and the server's weights (the run's). A server of other
-    weights, an unreachable one, and --server without --camera are refused in one line."""
+    corner` in-process; results.json records via: server and the server's weights (the run's)."""
     from typer.testing import CliRunner
 
     from mov3d.cli import app
@@ -496,8 +499,7 @@ def test_mov3d_eval_through_the_server_gives_the_in_process_outcomes(reach_run, 
     runner = CliRunner()
     policy = load(reach_run)
     s = PolicyServer(policy, policy_metadata(reach_run, policy), port=0).start()
-    common = ["eval", "--policy", str(reach_run), "--camera", "corner", "--tasks", "reach-v3", "--episodes", "2",
-              "--no-baselines"]
+    common = EVAL + ["--policy", str(reach_run)]
     try:
         docs = {}
         for via, extra in (("act", []), ("server", ["--server", s.url])):
@@ -512,10 +514,19 @@ def test_mov3d_eval_through_the_server_gives_the_in_process_outcomes(reach_run, 
     assert b["server"]["weights_sha256"] == a["weights_sha256"] == sha256_file(reach_run / "policy.safetensors")
     assert b["tasks"] == a["tasks"] and len(a["tasks"]["reach-v3"]["outcomes"]) == 2
 
-    other = tmp_path / "other"
+
+def test_mov3d_eval_refuses_a_server_of_other_weights_an_unreachable_one_and_no_camera(reach_run, tmp_path):
+    """Before any episode, in one line (exit 2): a server that serves other weights than --policy's, a server that
+    does not answer, and --server without --camera."""
+    from typer.testing import CliRunner
+
+    from mov3d.cli import app
     from mov3d.config import load_recipe
     from mov3d.policy.io import save_policy
 
+    runner = CliRunner()
+    common = EVAL + ["--policy", str(reach_run)]
+    other = tmp_path / "other"
     save_policy(other, small_policy(tasks=("reach-v3",)).model, {"kind": "none"}, load_recipe("finetune_tiny"))
     o = PolicyServer(load(other), policy_metadata(other, load(other)), port=0).start()
     try:
