@@ -65,7 +65,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
                    blank: bool = False, baselines: bool | None = None, video: int = 0,
                    settings: list[str] | str | None = None, textures: Path | None = None, first_episode: int = 0,
                    camera: str | None = None, sim: str = "metaworld", fixed_rotation: bool = False,
-                   progress=None) -> EvaluationSummary:
+                   progress=None, server: str | None = None) -> EvaluationSummary:
     """``mov3d eval``: every policy of ``policies`` (run folders or controls; None: the newest finetune run in
     ``WORK/runs``), then the baselines (expert, no-op) unless ``baselines`` is false, each on ``tasks`` under
     every perturbation setting of ``settings`` (default: ``none``), with the user's ``textures`` folder for the
@@ -73,7 +73,9 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     results.json (``write_results_json``, with each policy's wall seconds per episode), videos of the first
     ``video`` episodes per task, and perturbations.png (the first learned policy's views) when a setting
     other than ``none`` ran. ``camera``: every learned policy acts through ``mov3d.policy.load(RUN).act`` on that
-    one camera (``evaluate``); results.json records ``camera`` and ``via: act`` with the policy. ``sim``: the
+    one camera (``evaluate``); results.json records ``camera`` and ``via: act`` with the policy. ``server`` (with
+    ``camera``): through the ``mov3d serve`` at that URL instead, checked to serve the policy's weights
+    (``mov3d.policy.serve.served_policy``); results.json records ``via: server`` and the server. ``sim``: the
     simulator (``mov3d.sim.SIMULATORS``). ``fixed_rotation``: every keyframe's orientation replaced by the
     episode's start orientation, recorded as ``"fixed_rotation": true`` on each policy entry of results.json.
 
@@ -93,6 +95,8 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
 
         settings = parse_settings(settings)
     settings = list(settings or [CLEAN])
+    if server is not None and camera is None:
+        raise Mov3dError("--server needs --camera NAME: the server acts on one camera's frames, as a driver gives them")
     episodes = base_default("eval.episodes") if episodes is None else episodes
     seed = base_default("eval.seed") if seed is None else seed
     baselines = base_default("eval.baselines") if baselines is None else baselines
@@ -119,6 +123,12 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
         ident = policy_identity(spec, blank and not spec.control)
         if camera is not None and not spec.control:
             ident = {**ident, "camera": camera, "via": "act"}  # the label stays the run's: seeds pool by it
+        served = None
+        if server is not None and not spec.control:  # eval --server: the decisions go through a running server
+            from mov3d.policy.serve import server_identity, served_policy
+
+            served = served_policy(server, spec.run)
+            ident = {**ident, "via": "server", "server": server_identity(served)}
         if fixed_rotation:
             ident = {**ident, "fixed_rotation": True}
         label = ident["label"]
@@ -133,7 +143,9 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
                                        progress=progress, video=video, video_dir=out / "videos", perturbation=setting,
                                        textures=images, first_episode=first_episode,
                                        camera=None if spec.control else camera, sim=sim,
-                                       fixed_rotation=fixed_rotation, policy=policy)
+                                       fixed_rotation=fixed_rotation, policy=policy, served=served)
+        if served is not None:
+            served.close()
         n = sum(r.episodes for r in results[label])
         timing[label] = (time.perf_counter() - t0) / max(n, 1)
         idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})

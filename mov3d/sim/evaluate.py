@@ -57,7 +57,7 @@ def check_disjoint(demo_seeds: dict, tasks: list[str], seed: int, first_episode:
 def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, seed: int, blank: bool = False,
              progress=None, video: int = 0, video_dir: Path | None = None, perturbation: str = "none",
              textures: list | None = None, first_episode: int = 0, camera: str | None = None,
-             sim: str = "metaworld", fixed_rotation: bool = False, policy=None) -> list[TaskResult]:
+             sim: str = "metaworld", fixed_rotation: bool = False, policy=None, served=None) -> list[TaskResult]:
     """Success per task for ``policy_spec`` (``mov3d.sim.policies.parse_policy``) on simulator ``sim``.
     ``perturbation``: ``none`` or one setting of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode;
     a task it does not apply to gets a result with ``applicable=False`` and no episodes. Episodes
@@ -65,7 +65,8 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
     demonstrations include one of those layouts is refused. ``camera``: a learned policy acts through
     ``mov3d.policy.load(RUN).act`` on that one camera (the deployment path, evaluated where success is counted).
     ``fixed_rotation``: every keyframe's orientation replaced by the episode's start orientation. ``policy``: the
-    learned policy already loaded (None: ``mov3d.policy.load`` of the run folder)."""
+    learned policy already loaded (None: ``mov3d.policy.load`` of the run folder). ``served``: a
+    ``mov3d.client.PolicyClient`` whose ``act`` replaces the policy's on the camera (``eval --server``)."""
     from mov3d.demos.format import demo_seeds
     from mov3d.sim import default_cameras, make_task
     from mov3d.sim.perturb import Perturbation
@@ -105,7 +106,8 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
             plan = mean_keyframe_plan(spec.demos, task) if spec.kind == "open-loop" else None
             for e in range(first_episode, first_episode + episodes):
                 frames = [] if e - first_episode < video and not deployed and not spec.control else None
-                run = spec.runner(env, task, policy, plan, camera=camera if deployed else None, blank=blank,
+                actor = served if deployed and served is not None else policy
+                run = spec.runner(env, task, actor, plan, camera=camera if deployed else None, blank=blank,
                                   fixed_rotation=fixed_rotation, frames_out=frames)
                 ok = run(e)
                 if frames and video_dir is not None:
