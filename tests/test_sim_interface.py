@@ -124,3 +124,18 @@ def test_a_policy_spec_is_parsed_once():
         parse_policy("keyframe-expert:bends")
     with pytest.raises(Mov3dError, match="name the demonstrations folder"):
         parse_policy("open-loop:")
+
+
+def test_a_simulator_left_open_exits_without_a_traceback():
+    """A script that never closes its simulator (an error mid-evaluation does the same) ends without MuJoCo's EGL
+    context printing "Exception ignored in: ... GLContext.__del__" at interpreter exit."""
+    import subprocess
+    import sys
+
+    code = ("from mov3d.sim import make_task\n"
+            "s = make_task('metaworld', 'reach-v3', 0, size=32); s.reset(1_000_000); s.observe()\n"
+            "t = make_task('metaworld', 'reach-v3', 0, size=32); t.observe(); t.close()\n"
+            "print('done')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and out.stdout.strip() == "done", out.stderr[-2000:]
+    assert "Exception ignored" not in out.stderr and "Traceback" not in out.stderr, out.stderr[-2000:]

@@ -54,7 +54,7 @@ class EvaluationSummary:
     def lines(self) -> list[str]:
         """What ``mov3d eval`` prints: the policy it chose, the tables, seconds per episode, the files."""
         out = [f"policy: {self.newest} (the newest finetune run)"] if self.newest is not None else []
-        out += [self.markdown, "wall seconds per evaluated episode (task setup included): "
+        out += [self.markdown, "wall seconds per evaluated episode (each task built once, in the first policy's): "
                 + ", ".join(f"{k} {v:.2f} s" for k, v in self.seconds_per_episode.items())]
         out += [f"figure: {self.figure}"] if self.figure is not None else []
         return out + [f"tables: {self.csv}, {self.md}"]
@@ -119,38 +119,44 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     results, timing, figure_policy, idents = {}, {}, None, []
     if progress is not None:
         progress.set_total(len(specs) * len(settings) * len(tasks) * episodes)
-    for spec in specs:
-        ident = policy_identity(spec, blank and not spec.control)
-        if camera is not None and not spec.control:
-            ident = {**ident, "camera": camera, "via": "act"}  # the label stays the run's: seeds pool by it
-        served = None
-        if server is not None and not spec.control:  # eval --server: the decisions go through a running server
-            from mov3d.policy.serve import server_identity, served_policy
+    envs: dict = {}  # every (task, setting, cameras) built once, for every policy (evaluate's envs)
+    try:
+        for spec in specs:
+            ident = policy_identity(spec, blank and not spec.control)
+            if camera is not None and not spec.control:
+                ident = {**ident, "camera": camera, "via": "act"}  # the label stays the run's: seeds pool by it
+            served = None
+            if server is not None and not spec.control:  # eval --server: the decisions go through a running server
+                from mov3d.policy.serve import server_identity, served_policy
 
-            served = served_policy(server, spec.run)
-            ident = {**ident, "via": "server", "server": server_identity(served)}
-        if fixed_rotation:
-            ident = {**ident, "fixed_rotation": True}
-        label = ident["label"]
-        t0, results[label] = time.perf_counter(), []
-        policy = None
-        if not spec.control:
-            from mov3d.policy import load
+                served = served_policy(server, spec.run)
+                ident = {**ident, "via": "server", "server": server_identity(served)}
+            if fixed_rotation:
+                ident = {**ident, "fixed_rotation": True}
+            label = ident["label"]
+            t0, results[label] = time.perf_counter(), []
+            policy = None
+            if not spec.control:
+                from mov3d.policy import load
 
-            policy = load(spec.run)  # once for every setting
-        for setting in settings:
-            results[label] += evaluate(spec, tasks, episodes, seed, blank=blank and not spec.control,
-                                       progress=progress, video=video, video_dir=out / "videos", perturbation=setting,
-                                       textures=images, first_episode=first_episode,
-                                       camera=None if spec.control else camera, sim=sim,
-                                       fixed_rotation=fixed_rotation, policy=policy, served=served)
-        if served is not None:
-            served.close()
-        n = sum(r.episodes for r in results[label])
-        timing[label] = (time.perf_counter() - t0) / max(n, 1)
-        idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})
-        if not spec.control and figure_policy is None:
-            figure_policy = spec.run  # the figure shows the first learned policy's views
+                policy = load(spec.run)  # once for every setting
+            for setting in settings:
+                results[label] += evaluate(spec, tasks, episodes, seed, blank=blank and not spec.control,
+                                           progress=progress, video=video, video_dir=out / "videos", perturbation=setting,
+                                           textures=images, first_episode=first_episode,
+                                           camera=None if spec.control else camera, sim=sim,
+                                           fixed_rotation=fixed_rotation, policy=policy, served=served,
+                                           envs=envs)
+            if served is not None:
+                served.close()
+            n = sum(r.episodes for r in results[label])
+            timing[label] = (time.perf_counter() - t0) / max(n, 1)
+            idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})
+            if not spec.control and figure_policy is None:
+                figure_policy = spec.run  # the figure shows the first learned policy's views
+    finally:
+        for env in envs.values():
+            env.close()
     csv_path, md_path = write_tables(results, out)
     json_path = write_results_json(out, idents, list(results.values()), seed, first_episode, episodes, tasks, sim)
     figure = None

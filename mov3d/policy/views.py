@@ -19,21 +19,48 @@ RENDER_KEYS = ("margin", "background", "hole_target")
 
 
 def frames_to_cloud(cameras: dict, bounds) -> tuple[np.ndarray, np.ndarray]:
-    """Per-camera dicts (rgb, depth m, intrinsics, extrinsics cam->world) -> world cloud cropped to ``bounds``."""
+    """Per-camera dicts (rgb, depth m, intrinsics, extrinsics cam->world) -> world cloud cropped to ``bounds``:
+    (xyz [N, 3] float32 m, rgb [N, 3] uint8), cameras in order, pixels in row-major order.
+
+    A pixel (u = column, v = row) with depth z inside (near + 1e-6, far - 1e-3) is the camera-frame point
+
+        x_cam = ( (u + 0.5 - cx) / fx z,  -(v + 0.5 - cy) / fy z,  -z )      (OpenGL axes: looks along -z, y up)
+
+    and p = R x_cam + t in the world (float64), kept if its float32 coordinates lie within ``bounds`` (x, y, z
+    min, then max; inclusive). The per-column and per-row factors are computed once per image and gathered for
+    the pixels with a reading only; the crop compares each coordinate column (the same numbers as computing every
+    pixel's ray and testing all three at once, at a fraction of the cost: docs/reproducing.md's act profile)."""
+    b = np.asarray(bounds, np.float32).reshape(2, 3)
     xyz, rgb = [], []
     for c in cameras.values():
-        h, w = c["depth"].shape
+        z = np.asarray(c["depth"], np.float64)
+        h, w = z.shape
         K, E = np.asarray(c["intrinsics"]), np.asarray(c["extrinsics"])
-        v, u = np.mgrid[0:h, 0:w]
-        z = c["depth"].astype(np.float64)
-        ok = (z > c.get("near", 0.0) + 1e-6) & (z < c.get("far", 10.0) - 1e-3)
-        cam = np.stack([(u[ok] + 0.5 - K[0, 2]) / K[0, 0] * z[ok], -(v[ok] + 0.5 - K[1, 2]) / K[1, 1] * z[ok], -z[ok]], 1)
-        xyz.append(cam @ E[:3, :3].T + E[:3, 3])
-        rgb.append(c["rgb"][ok])
-    xyz, rgb = np.concatenate(xyz).astype(np.float32), np.concatenate(rgb)
-    b = np.asarray(bounds, np.float32).reshape(2, 3)
-    keep = ((xyz >= b[0]) & (xyz <= b[1])).all(axis=1)
-    return xyz[keep], rgb[keep]
+        z = z.reshape(-1)
+        pix = np.flatnonzero((z > c.get("near", 0.0) + 1e-6) & (z < c.get("far", 10.0) - 1e-3))  # [n] row-major
+        zk = z[pix]
+        ax = (np.arange(w) + 0.5 - K[0, 2]) / K[0, 0]  # [W] per column
+        ay = -(np.arange(h) + 0.5 - K[1, 2]) / K[1, 1]  # [H] per row
+        cam = np.empty((len(pix), 3))  # [n, 3] float64, C order (the layout np.stack of the columns gives)
+        row, col = np.divmod(pix, w)
+        cam[:, 0] = ax[col] * zk
+        cam[:, 1] = ay[row] * zk
+        cam[:, 2] = -zk
+        p = (cam @ E[:3, :3].T + E[:3, 3]).astype(np.float32)  # [n, 3] world
+        keep = np.flatnonzero(_inside(p, b))
+        xyz.append(np.take(p, keep, axis=0))  # take: several times faster than p[keep] on rows
+        rgb.append(np.take(np.asarray(c["rgb"]).reshape(-1, 3), pix[keep], axis=0))
+    if not xyz:
+        return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8)
+    return np.concatenate(xyz), np.concatenate(rgb)
+
+
+def _inside(p: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """[n] bool: rows of ``p`` [n, 3] within the box ``b`` [2, 3] (inclusive), column by column."""
+    keep = (p[:, 0] >= b[0, 0]) & (p[:, 0] <= b[1, 0])
+    for k in (1, 2):
+        keep &= (p[:, k] >= b[0, k]) & (p[:, k] <= b[1, k])
+    return keep
 
 
 @dataclass(frozen=True)

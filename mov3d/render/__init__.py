@@ -76,8 +76,11 @@ def render_views(
     rgb = np.asarray(rgb, np.uint8).reshape(-1, 3)
     if bounds is not None:
         b = np.asarray(bounds, np.float32).reshape(2, 3)
-        keep = ((xyz >= b[0]) & (xyz <= b[1])).all(axis=1)
-        xyz, rgb = xyz[keep], rgb[keep]
+        keep = (xyz[:, 0] >= b[0, 0]) & (xyz[:, 0] <= b[1, 0])  # inside on every axis, column by column
+        for k in (1, 2):
+            keep &= (xyz[:, k] >= b[0, k]) & (xyz[:, k] <= b[1, k])
+        if not keep.all():  # a policy's cloud arrives already cropped: nothing to copy
+            xyz, rgb = xyz[keep], rgb[keep]
         cube = Cube.from_bounds(bounds)
         xt = np.ascontiguousarray(xyz.T)
     else:

@@ -8,7 +8,10 @@ builds its tasks with ``make_task(sim, task, ...)``; nothing else names a simula
 
 from __future__ import annotations
 
+import os
 from importlib import import_module
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # every simulator here renders through MuJoCo, headless; before mujoco loads
 
 #: name -> (module, class) of each simulator's task class
 SIMULATORS = {"metaworld": ("mov3d.sim.metaworld", "MetaWorldTask")}

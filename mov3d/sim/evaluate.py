@@ -57,7 +57,8 @@ def check_disjoint(demo_seeds: dict, tasks: list[str], seed: int, first_episode:
 def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, seed: int, blank: bool = False,
              progress=None, video: int = 0, video_dir: Path | None = None, perturbation: str = "none",
              textures: list | None = None, first_episode: int = 0, camera: str | None = None,
-             sim: str = "metaworld", fixed_rotation: bool = False, policy=None, served=None) -> list[TaskResult]:
+             sim: str = "metaworld", fixed_rotation: bool = False, policy=None, served=None,
+             envs: dict | None = None) -> list[TaskResult]:
     """Success per task for ``policy_spec`` (``mov3d.sim.policies.parse_policy``) on simulator ``sim``.
     ``perturbation``: ``none`` or one setting of ``mov3d.sim.perturb`` (a factor or ``all``), drawn per episode;
     a task it does not apply to gets a result with ``applicable=False`` and no episodes. Episodes
@@ -66,7 +67,9 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
     ``mov3d.policy.load(RUN).act`` on that one camera (the deployment path, evaluated where success is counted).
     ``fixed_rotation``: every keyframe's orientation replaced by the episode's start orientation. ``policy``: the
     learned policy already loaded (None: ``mov3d.policy.load`` of the run folder). ``served``: a
-    ``mov3d.client.PolicyClient`` whose ``act`` replaces the policy's on the camera (``eval --server``)."""
+    ``mov3d.client.PolicyClient`` whose ``act`` replaces the policy's on the camera (``eval --server``). ``envs``: a
+    dict the built tasks are kept in, keyed by (task, setting, cameras), and reused from (the caller closes them: a
+    task is built once per evaluation, whatever the number of policies; every episode resets it completely)."""
     from mov3d.demos.format import demo_seeds
     from mov3d.sim import default_cameras, make_task
     from mov3d.sim.perturb import Perturbation
@@ -93,8 +96,16 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
     for task in tasks:
         if not spec.control and task not in policy.tasks:
             raise Mov3dError(f"the policy was not trained on {task} (tasks: {', '.join(policy.tasks)})")
-        pert = None if perturbation == CLEAN else Perturbation(perturbation, textures)
-        env = make_task(sim, task, seed, cameras=(camera,) if deployed else default_cameras(sim), perturbation=pert)
+        cameras = (camera,) if deployed else default_cameras(sim)
+        key = (task, perturbation, cameras)
+        if envs is not None and key in envs:
+            env = envs[key]
+        else:
+            pert = None if perturbation == CLEAN else Perturbation(perturbation, textures)
+            env = make_task(sim, task, seed, cameras=cameras, perturbation=pert)
+            if envs is not None:
+                envs[key] = env
+        pert = getattr(env, "perturbation", None)
         try:
             r = TaskResult(task, name, perturbation=perturbation)
             if pert is not None and not pert.applicable:
@@ -121,7 +132,8 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
                     progress.update(1)
             results.append(r)
         finally:
-            env.close()
+            if envs is None:
+                env.close()
     return results
 
 

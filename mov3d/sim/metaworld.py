@@ -36,6 +36,7 @@ import os
 import numpy as np
 
 from mov3d.sim.base import CameraFrame, Control, layout_rng
+from mov3d.sim.mujoco_cameras import MujocoCameras
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
@@ -116,7 +117,6 @@ class MetaWorldTask:
         scene, Meta-World's own model)."""
         require_metaworld()
         import metaworld
-        import mujoco
 
         self.name, self.seed, self.cameras, self.size = name, seed, tuple(cameras), size
         try:
@@ -133,23 +133,17 @@ class MetaWorldTask:
         self.env = env_cls()
         self.max_steps = int(self.env.unwrapped.max_path_length)
         m = self.env.unwrapped.model
-        m.vis.quality.offsamples = 0
-        self._renderer = mujoco.Renderer(m, size, size)
-        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-        self._renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
-        self._opt = mujoco.MjvOption()
-        self._opt.sitegroup[:] = 1
         self._goal_sites = [i for i in range(m.nsite) if m.site(i).name == "goal"]
         for i in self._goal_sites:
             m.site_rgba[i] = GOAL_RGBA
             m.site_size[i] = [GOAL_RADIUS] * 3
-        self._cam_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in self.cameras]
-        if min(self._cam_ids) < 0:
+        try:
+            self._cameras = MujocoCameras(m, self.cameras, size)  # every site group shown: the goal sphere
+        except ValueError as e:
             from mov3d.errors import Mov3dError
 
-            known = ", ".join(m.camera(i).name for i in range(m.ncam))
-            bad = ", ".join(c for c, i in zip(self.cameras, self._cam_ids) if i < 0)
-            raise Mov3dError(f"unknown Meta-World camera {bad} (the scene's cameras: {known})")
+            raise Mov3dError(f"unknown Meta-World {e}") from None
+        self._cam_ids = self._cameras.ids
         self.perturbation = perturbation.bind(self) if perturbation is not None else None
         self.grasped, self._obj0 = False, None
         self.state = None  # Meta-World's state vector after the last reset or step (what its expert reads)
@@ -168,7 +162,7 @@ class MetaWorldTask:
     def renderer(self):
         """The ``mujoco.Renderer`` every camera is drawn with (its GL context holds the uploaded textures and
         meshes)."""
-        return self._renderer
+        return self._cameras.renderer
 
     def reset(self, episode: int) -> None:
         """Start the episode of seed ``episode``: its own seeded layout draw (see the module docstring); Meta-World's
@@ -251,34 +245,16 @@ class MetaWorldTask:
         return np.asarray(self.env.unwrapped._get_pos_objects(), np.float64).ravel()[:3].copy()
 
     def observe(self) -> list[CameraFrame]:
-        """RGB-D frames of every camera at the current state."""
-        u = self.env.unwrapped
-        m, d = u.model, u.data
-        frames = []
-        f = (self.size / 2.0)
-        for name, cid in zip(self.cameras, self._cam_ids):
-            r = self._renderer
-            r.disable_depth_rendering()
-            r.update_scene(d, camera=cid, scene_option=self._opt)
-            rgb = r.render().copy()
-            r.enable_depth_rendering()
-            r.update_scene(d, camera=cid, scene_option=self._opt)
-            depth = r.render().astype(np.float32)
-            r.disable_depth_rendering()
-            focal = f / np.tan(np.deg2rad(m.cam_fovy[cid]) / 2.0)
-            K = np.array([[focal, 0, f], [0, focal, f], [0, 0, 1]], np.float64)
-            E = np.eye(4)
-            E[:3, :3] = d.cam_xmat[cid].reshape(3, 3)
-            E[:3, 3] = d.cam_xpos[cid]
-            frames.append(CameraFrame(name, rgb, depth, K, E))
-        return frames
+        """RGB-D frames of every camera at the current state (one render pass each: ``MujocoCameras``)."""
+        return self._cameras.frames(self.env.unwrapped.data)
 
     def expert(self) -> MetaWorldExpert:
         return MetaWorldExpert(self)
 
     def close(self) -> None:
+        """Free the renderer's GL context and the environment now, not at interpreter exit."""
         try:
-            self._renderer.close()
-        except Exception:
+            self._cameras.close()
+        except Exception:  # noqa: BLE001 - a context already gone must not mask the caller's error
             pass
         self.env.close()
