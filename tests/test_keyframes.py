@@ -4,7 +4,7 @@ where the arm comes to rest (peg-insert-side and pick-place-wall are not replaya
 import numpy as np
 import pytest
 
-from mov3d.demos.keyframes import KEYFRAME_RULES, keyframe_indices, rule_options, via_points
+from mov3d.demos.keyframes import KEYFRAME_RULES, keyframe_indices, rests, rule_options, via_points
 from mov3d.errors import Mov3dError
 
 
@@ -71,3 +71,123 @@ def test_the_via_rule_makes_peg_insert_side_replayable():
     assert not sim.grasped  # nothing held: no grasp stage
     sim.close()
     assert via == [True, True, True] and pause == [False, False, False] and grasped == [True, True, True]
+
+
+# -- rests: one keyframe each, under jitter ----------------------------------------------------------------------------
+
+HZ = 30
+WAYPOINTS = np.array([[0.55, 0.10, 0.25], [0.50, 0.25, 0.12], [0.62, 0.05, 0.08], [0.45, -0.12, 0.20],
+                      [0.40, 0.08, 0.30], [0.58, -0.05, 0.15]])
+START = np.array([0.40, 0.0, 0.40])
+
+
+def _min_jerk(a, b, n):
+    """n steps from a (excluded) to b (included) along a minimum-jerk profile: s = 10 u^3 - 15 u^4 + 6 u^5."""
+    u = np.linspace(0.0, 1.0, n + 1)[1:, None]
+    return a + (b - a) * (10 * u**3 - 15 * u**4 + 6 * u**5)
+
+
+def recorded_rests(rest_s, jitter, seed=0, waypoints=WAYPOINTS, start_s=0.5, close=None):
+    """A demonstration as an arm records it at 30 Hz: at rest at START for ``start_s`` s, then to each waypoint at
+    about 15 cm/s (minimum jerk) and resting there ``rest_s`` s ((lo, hi): uniform per rest), every position with
+    jitter ``jitter``: (kind, m) per axis, Gaussian ("normal", sigma) or uniform ("uniform", amplitude).
+    ``close``: (i, j) closes the gripper in the middle of rest i and opens it in the middle of rest j.
+    -> (positions [T, 3], gripper open [T], [(first, last) step of each rest])."""
+    rng = np.random.default_rng(seed)
+    parts, spans, at = [np.repeat(START[None], int(start_s * HZ), 0)], [], START
+    for w in waypoints:
+        parts.append(_min_jerk(at, w, max(8, int(HZ * np.linalg.norm(w - at) / 0.15 * 1.2))))
+        n = int(round(rng.uniform(*rest_s) * HZ))
+        first = sum(len(x) for x in parts)
+        parts.append(np.repeat(w[None], n, 0))
+        spans.append((first, first + n - 1))
+        at = w
+    pos = np.concatenate(parts)
+    grip = np.ones(len(pos))
+    if close is not None:
+        i, j = close
+        grip[sum(spans[i]) // 2:sum(spans[j]) // 2] = 0.0
+    kind, size = jitter
+    noise = rng.normal(0.0, size, pos.shape) if kind == "normal" else rng.uniform(-size, size, pos.shape)
+    return pos + noise, grip, spans
+
+
+REST_LENGTHS = {"0.3-0.6 s": (0.3, 0.6), "1 s": (1.0, 1.0), "3 s": (3.0, 3.0)}
+
+
+@pytest.mark.parametrize("jitter", [("normal", 1e-7), ("normal", 2e-4), ("uniform", 5e-4)])
+@pytest.mark.parametrize("rest", list(REST_LENGTHS))
+def test_one_keyframe_per_jittered_rest_and_none_at_the_start(rest, jitter):
+    """N rests -> N keyframes + the last step (the recording ends at rest), none at the start pose, each waypoint
+    within 5 mm of its keyframe; the candidates alone (rest_radius=None, the rule before rests were handled) give
+    more, and one near the start pose."""
+    n = len(WAYPOINTS)
+    for seed in range(3):
+        pos, grip, _ = recorded_rests(REST_LENGTHS[rest], jitter, seed)
+        steps, g = pos[1:], grip[1:]  # as the importer: frame 0 is the initial observation
+        keys = keyframe_indices(steps, g)
+        assert len(keys) in (n, n + 1), (seed, keys)
+        assert all(np.linalg.norm(steps[k] - START) > 0.005 for k in keys)
+        nearest = [np.linalg.norm(steps[keys] - w, axis=1).min() for w in WAYPOINTS]
+        assert max(nearest) < 0.005, nearest
+        assert sorted(int(np.argmin(np.linalg.norm(WAYPOINTS - steps[k], axis=1))) for k in keys[:n]) == list(range(n))
+        before = keyframe_indices(steps, g, rest_radius=None)
+        assert len(before) > n + 1
+
+
+@pytest.mark.parametrize("rule", ["pause", "via"])
+def test_a_gripper_change_in_a_rest_is_its_keyframe(rule):
+    """The gripper closes in the middle of rest 1 and opens in the middle of rest 4: still one keyframe per rest,
+    the two at those rests carrying the change (closed, then open)."""
+    pos, grip, spans = recorded_rests((0.5, 1.0), ("normal", 2e-4), seed=4, close=(1, 4))
+    steps, g = pos[1:], grip[1:]
+    keys = keyframe_indices(steps, g, **rule_options(rule))
+    assert len(keys) in (6, 7)
+    states = [g[0]] + [g[k] for k in keys]
+    assert [i for i in range(1, len(states)) if states[i] != states[i - 1]] == [2, 5]  # keyframes 2 and 5 change it
+    for k, rest in ((keys[1], 1), (keys[4], 4)):
+        s, e = spans[rest]
+        assert s - 1 <= k <= e - 1  # inside that rest (steps are frames - 1)
+
+
+def test_rests_are_runs_within_the_radius():
+    p = np.zeros((40, 3))
+    p[10:20, 0] = np.linspace(0.01, 0.1, 10)  # moving 1 cm per step
+    p[20:, 0] = 0.1
+    p[20:, 1] = 0.001 * np.sin(np.arange(20))  # 1 mm of jitter
+    assert rests(p) == [(0, 9), (19, 39)]  # step 19 already lies at the second rest's position
+    assert rests(p, radius=0.0005) == [(0, 9)]  # the jittered rest does not fit within 0.5 mm
+    assert rests(p[:24]) == [(0, 9)]  # steps 19-23: five steps, fewer than REST_STEPS
+    assert rests(np.zeros((5, 3))) == []  # shorter than REST_STEPS
+
+
+# -- Meta-World's experts keep their keyframes -------------------------------------------------------------------------
+
+#: (task, episode seed, keyframes by the pause rule, by the via rule): computed with the rule before rests were
+#: handled (commit 3adb563), on expert trajectories whose final settle (a rest) holds two keyframes (the arrival and
+#: the last step) or none; pick-place closes and opens its gripper.
+FROZEN = [
+    ("button-press-v3", 12000, [20, 60, 71, 80], [20, 60, 71, 80]),
+    ("drawer-close-v3", 1000001, [86, 98], [21, 51, 86, 98]),
+    ("peg-insert-side-v3", 29000, [24, 38, 84, 107, 151, 160], [13, 38, 61, 84, 107, 123, 151, 160]),
+    ("window-open-v3", 10000, [23, 79, 88, 96], [22, 53, 79, 88, 96]),
+    ("pick-place-v3", 0, [30, 81], [30, 81]),
+]
+
+
+def test_metaworld_expert_keyframes_are_unchanged():
+    """The rest rule leaves the scripted experts' keyframes as they were (benchmarks/keyframe_rests.py --metaworld
+    checks every trajectory of the committed experiments: 1,114, both rules)."""
+    from mov3d.sim.generate import rollout_expert
+    from mov3d.sim.metaworld import MetaWorldTask
+
+    exercised = 0
+    for task, seed, pause, via in FROZEN:
+        sim = MetaWorldTask(task, 0, ("corner",), 32)
+        _, ee, grip, success = rollout_expert(sim, seed)
+        sim.close()
+        assert success is not None
+        assert keyframe_indices(ee, grip) == pause, task
+        assert keyframe_indices(ee, grip, **rule_options("via")) == via, task
+        exercised += any(sum(s - 3 <= k <= e for k in pause) > 1 for s, e in rests(ee))
+    assert exercised == 4  # four of them end in a rest holding two keyframes: its arrival and the last step
