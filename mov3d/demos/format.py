@@ -1,4 +1,17 @@
-"""Write and read episodes in the RLBench-like layout (see the package docstring)."""
+"""Write and read episodes in a layout modelled on RLBench's: the one home of the episode layout.
+
+    DEMOS/<task>/all_variations/episodes/episode<N>/      episode_dir(DEMOS, task, N)
+        low_dim_obs.pkl            per frame: gripper_pose [x y z qx qy qz qw], gripper_open, misc (cameras)
+        variation_descriptions.pkl ["<task description>"]
+        variation_number.pkl       0
+        <camera>_rgb/<i>.png       RGB
+        <camera>_depth/<i>.png     depth packed in 24-bit RGB, normalised between the camera's near and far
+        meta.json                  mov3d's extras: task, seed, episode, cameras, keyframe steps, success
+
+mov3d's own pickles hold plain Python values only; any pickle is read with a restricted unpickler that refuses every
+global it does not know (``rlbench.load_pickle``). Real RLBench episodes may also lie under
+``<task>/variation<N>/episodes/episode<N>`` (``episode_folders`` finds both).
+"""
 
 from __future__ import annotations
 
@@ -15,6 +28,18 @@ import numpy as np
 from mov3d.store.atomic import atomic_write_bytes
 
 DEPTH_SCALE = 2**24 - 1  # RLBench's 24-bit depth packing
+EPISODE_LAYOUT = "<task>/all_variations/episodes/episode<N>"  # for messages; the paths: episode_dir
+
+
+def episodes_dir(out: Path, task: str) -> Path:
+    """The folder holding a task's episodes: ``OUT/<task>/all_variations/episodes``."""
+    return Path(out) / task / "all_variations" / "episodes"
+
+
+def episode_dir(out: Path, task: str, n: int) -> Path:
+    """Episode ``n`` of ``task`` under the demonstrations folder ``out``: ``OUT/<task>/all_variations/episodes/
+    episode<n>`` (what ``demos generate`` and ``demos import`` write, ``episode_folders`` finds)."""
+    return episodes_dir(out, task) / f"episode{int(n)}"
 
 
 def pack_depth(depth_m: np.ndarray, near: float, far: float) -> np.ndarray:

@@ -49,7 +49,9 @@ DESCRIPTIONS = {
 
 
 def episode_dir(out: Path, task: str, n: int) -> Path:
-    return Path(out) / task / "all_variations" / "episodes" / f"episode{n}"
+    from mov3d.demos.format import episode_dir as layout  # the episode layout's one home
+
+    return layout(out, task, n)
 
 
 def bag_dir(as_bags: Path, task: str, n: int) -> Path:

@@ -82,13 +82,13 @@ def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int
     """(task names, training samples, held-out samples); refuses keyframe targets outside ``bounds``. An episode
     that does not read is skipped, with one row appended to ``failures`` (when given). ``rotation``: samples
     carry the next keyframe's quaternion too."""
-    from mov3d.demos.format import iter_episodes
+    from mov3d.demos.format import EPISODE_LAYOUT, iter_episodes
 
     by_task: dict[str, list] = {}
     for ep in iter_episodes(demos, tasks, cameras=cameras or None, failures=failures):  # other tasks' folders unread
         by_task.setdefault(ep.task, []).append(ep)
     if not by_task:
-        raise Mov3dError(f"no episodes under {demos} (expected <task>/all_variations/episodes/episodeN)")
+        raise Mov3dError(f"no episodes under {demos} (expected {EPISODE_LAYOUT})")
     check_targets_in_bounds(by_task, bounds)
     names = sorted(by_task)
     train, val = [], []
