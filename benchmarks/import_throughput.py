@@ -1,4 +1,4 @@
-"""Recording import throughput: ``mov3d demos import`` (mov3d.demos.rosbag.import_recordings) in frames per second
+"""Recording import throughput: ``mov3d demos import`` (mov3d.demos.ros.import_recordings) in frames per second
 on a synthetic D435-like recording, per storage kind.
 
 The recording: ``--seconds`` of colour (640 x 480 rgb8) and aligned depth (16UC1 mm) at 30 Hz on
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.demos.bagfile import RecordingWriter
-from mov3d.demos.rosbag import import_recordings
+from mov3d.demos.ros import import_recordings
 from mov3d.demos.transforms import T_LINK_OPTICAL, make_transform
 
 K = np.array([[615.0, 0, 319.5], [0, 615.0, 239.5], [0, 0, 1]])

@@ -320,7 +320,7 @@ def demos_import(
     calibration: term.CalibrationOpt = None,
     gripper_joint: Annotated[Optional[str], typer.Option("--gripper-joint", help="The sensor_msgs/JointState joint that opens the gripper [default: the one joint named *finger* or *gripper*].", show_default=False)] = None,
     gripper_topic: Annotated[Optional[str], typer.Option("--gripper-topic", help="A std_msgs Bool or Float topic with the gripper's state, instead of a joint.", show_default=False)] = None,
-    gripper_threshold: Annotated[Optional[float], typer.Option("--gripper-threshold", help="Open above this joint value [default: the midpoint of its range in the recording].", show_default=False)] = None,
+    gripper_threshold: Annotated[Optional[float], typer.Option("--gripper-threshold", help="Open above this joint value, with a hysteresis band of a fifth of its range around it [default: the midpoint of its range in the recording; a gripper that does not move is open].", show_default=False)] = None,
     gripper_closes_increasing: Annotated[bool, typer.Option("--gripper-closes-increasing", help="The joint grows as the gripper closes (Robotiq 2F-85), not as it opens (Franka).")] = False,
     joint_states_topic: Annotated[Optional[str], typer.Option("--joint-states-topic", help="The sensor_msgs/JointState topic of --gripper-joint [default: /joint_states].", show_default=False)] = None,
     max_skew: term.MaxSkewOpt = None,
@@ -329,7 +329,7 @@ def demos_import(
 ) -> None:
     """Import a robot's RGB-D recordings (realsense2_camera's topics, tf, the gripper) as demonstration episodes in
     the base frame, keyframes by the project's rule; a recording that does not read is a failure row."""
-    from mov3d.demos.rosbag import import_recordings
+    from mov3d.demos.ros import import_recordings
 
     opts = term.import_options(color_topic=color_topic, depth_topic=depth_topic, info_topic=info_topic,
                                base_frame=base_frame, calibration=calibration, depth_scale=depth_scale, max_skew=max_skew,

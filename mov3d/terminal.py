@@ -176,12 +176,12 @@ RunRebuildOpt = Annotated[bool, typer.Option("--rebuild", help="Start the run in
 SimOpt = Annotated[str, typer.Option("--sim", help="Simulator (metaworld).", callback=lambda v: require_sim_option(v))]
 RootOpt = Annotated[Optional[Path], typer.Option("--root", help="Dataset root [default: $MOV3D_<SOURCE>_ROOT, else the recipe's sources.<source>.root].", show_default=False)]
 
-# what `mov3d demos import` and `mov3d predict` read from a recording: None = mov3d.demos.rosbag.ImportOptions's default
+# what `mov3d demos import` and `mov3d predict` read from a recording: None = mov3d.demos.ros.ImportOptions's default
 ColorTopicOpt = Annotated[Optional[str], typer.Option("--color-topic", help="Colour images: sensor_msgs/Image (rgb8, bgr8) or CompressedImage (JPEG/PNG) [default: /camera/camera/color/image_raw].", show_default=False)]
 DepthTopicOpt = Annotated[Optional[str], typer.Option("--depth-topic", help="Depth aligned to colour: 16UC1 (mm) or 32FC1 (m); 0 or NaN = no reading [default: /camera/camera/aligned_depth_to_color/image_raw].", show_default=False)]
 InfoTopicOpt = Annotated[Optional[str], typer.Option("--info-topic", help="sensor_msgs/CameraInfo of the colour camera (K; its frame_id is the optical frame) [default: /camera/camera/color/camera_info].", show_default=False)]
 BaseFrameOpt = Annotated[Optional[str], typer.Option("--base-frame", help="The robot's base frame, the episode's world frame [default: base_link].", show_default=False)]
-CalibrationOpt = Annotated[Optional[Path], typer.Option("--calibration", help="Base-to-camera transform (4x4 text, or JSON/YAML translation + rotation x y z w; docs/formats.md) for a recording without a tf chain to the camera.", show_default=False)]
+CalibrationOpt = Annotated[Optional[Path], typer.Option("--calibration", help="A hand-eye calibration placing the camera, for a recording without a tf chain to it: a 4x4 text matrix (base to optical frame), JSON/YAML translation + rotation x y z w, easy_handeye's YAML or easy_handeye2's .calib (docs/robot.md, 'The calibration file').", show_default=False)]
 DepthScaleOpt = Annotated[Optional[float], typer.Option("--depth-scale", help="Metres per depth unit [default: 0.001 for 16UC1, 1 for 32FC1].", show_default=False)]
 KeyframesOpt = Annotated[Optional[str], typer.Option("--keyframes", help="The keyframe rule: pause (gripper changes, pauses, the last step) or via (also via-points where the path bends, and the gripper acting where the arm rests; docs/robot.md) [default: pause].", show_default=False)]
 MaxSkewOpt = Annotated[Optional[float], typer.Option("--max-skew", help="Seconds a colour and a depth frame's header stamps may differ to be paired [default: 0.02].", show_default=False)]
@@ -190,7 +190,7 @@ MaxSkewOpt = Annotated[Optional[float], typer.Option("--max-skew", help="Seconds
 def import_options(**given):
     """``mov3d demos import`` / ``mov3d predict`` options as the library's ``ImportOptions`` (an option not given
     keeps the library's default: one place for each)."""
-    from mov3d.demos.rosbag import ImportOptions
+    from mov3d.demos.ros import ImportOptions
 
     return ImportOptions(**{k: v for k, v in given.items() if v is not None})
 

@@ -102,3 +102,11 @@ def test_the_cli_stays_thin():
     assert len(sizes) >= 20, sizes
     assert {k: v for k, v in sizes.items() if v > 12} == {}
     assert not [f for f in tree.body if isinstance(f, (ast.ClassDef,))]  # no library code hiding in the CLI
+
+def test_the_demos_modules_stay_small_and_the_episode_layout_is_spelled_once():
+    """Issue 35: no module of mov3d/demos over 450 lines (rosbag.py had grown to 906, eight concepts), and the
+    episode layout's path (<task>/all_variations/episodes/episode<N>) only in mov3d.demos.format (episode_dir)."""
+    sizes = {p.relative_to(ROOT).as_posix(): len(p.read_text().splitlines()) for p in (ROOT / "demos").rglob("*.py")}
+    assert len(sizes) >= 12 and {k: v for k, v in sizes.items() if v > 450} == {}
+    spelled = sorted(p.relative_to(ROOT).as_posix() for p in ROOT.rglob("*.py") if "all_variations" in p.read_text())
+    assert spelled == ["demos/format.py"]

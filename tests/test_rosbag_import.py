@@ -1,10 +1,5 @@
-"""ROS bag recordings -> mov3d episodes (mov3d.demos.rosbag), on bags written by mov3d.demos.bagfile.
-
-The synthetic recording: a 32 x 24 RGB-D camera looking down at a depth ramp whose every pixel's depth is known to
-the millimetre (and encodes the frame number), placed by a static tf chain base_link -> camera_link ->
-camera_color_optical_frame; tool0 moves 1 cm per frame, pauses while the gripper closes, moves on. Truth is float64,
-computed with ROS's optical-frame formulas (x = (u - cx) z / fx), independently of mov3d's OpenGL-convention camera
-dicts."""
+"""ROS bag recordings -> mov3d episodes (mov3d.demos.ros), on bags written by mov3d.demos.bagfile: the synthetic
+recordings of tests/recordings.py, whose truth is computed independently of mov3d's camera conventions."""
 
 import json
 import math
@@ -16,141 +11,16 @@ import pytest
 
 pytest.importorskip("rosbags")
 
+from recordings import (DT, H, K_ROS, N, T0, T_BASE_LINK, W, check_episode, depth_of, episode,  # noqa: E402
+                        frame_numbers, record, rgb_of)
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from mov3d.demos.bagfile import RecordingWriter  # noqa: E402
-from mov3d.demos.transforms import T_LINK_OPTICAL  # noqa: E402
 from mov3d.demos.format import read_episode  # noqa: E402
 from mov3d.demos.keyframes import keyframe_indices  # noqa: E402
-from mov3d.demos.rosbag import ImportOptions, TfBuffer, import_recordings, pair_stamps, read_frame  # noqa: E402
+from mov3d.demos.ros import ImportOptions, TfBuffer, import_recordings, pair_stamps, read_frame  # noqa: E402
 from mov3d.demos.transforms import make_transform  # noqa: E402
 from mov3d.errors import Mov3dError  # noqa: E402
-from mov3d.policy.views import frames_to_cloud  # noqa: E402
-
-W, H = 32, 24
-K_ROS = np.array([[30.0, 0.0, 15.5], [0.0, 30.0, 11.5], [0.0, 0.0, 1.0]])
-T0 = 1_700_000_000 * 10**9  # ns
-DT = 33_333_333  # ns: 30 Hz
-N = 40
-CLOSE_AT = 19  # the first closed frame
-T_BASE_LINK = make_transform([0.9, 0.05, 0.7], Rotation.from_euler("ZY", [180, 40], degrees=True).as_quat())
-T_TOOL_LINK = make_transform([0.0, 0.05, 0.02], Rotation.from_euler("Y", 90, degrees=True).as_quat())  # wrist camera
-EVERYWHERE = [-100, -100, -100, 100, 100, 100]
-
-
-def trajectory(n: int = N):
-    """tool0 poses [n, 4, 4] and gripper open [n]: +x 1 cm/frame (frames 1-14), rest (15-24, closing at 19),
-    then up and sideways; yawing throughout."""
-    p, out = np.array([0.4, 0.0, 0.3]), []
-    for k in range(n):
-        if 1 <= k <= 14:
-            p = p + [0.01, 0.0, 0.0]
-        elif k > 24:
-            p = p + [0.0, 0.005, 0.01]
-        out.append(make_transform(p, Rotation.from_euler("z", 0.01 * k).as_quat()))
-    return np.stack(out), (np.arange(n) < CLOSE_AT).astype(float)
-
-
-def depth_of(k: int) -> np.ndarray:
-    """Frame k's depth [H, W] metres, whole millimetres: 600 + 2u + v + 10k mm."""
-    v, u = np.mgrid[0:H, 0:W]
-    return (600 + 2 * u + v + 10 * k) / 1000.0
-
-
-def rgb_of(k: int) -> np.ndarray:
-    """Frame k's colour [H, W, 3]: red = 5k, green and blue smooth ramps."""
-    v, u = np.mgrid[0:H, 0:W]
-    return np.stack([np.full((H, W), 5 * k), 40 + 6 * u, 30 + 8 * v], -1).astype(np.uint8)
-
-
-def record(path, storage="mcap", n=N, color_enc="rgb8", depth_enc="16UC1", camera_tf="static", wrist=False,
-           skip_depth=(), extra_depth=(), depth_offset_ns=5_000_000, receipt_delay_ns=0, tf_from=0,
-           gripper="joint", gripper_offset_ns=0, holes=False, topics=("color", "depth", "info")):
-    """Write a synthetic recording; returns the truth: stamps [n], T_base_tool0 [n], open [n], T_base_optical [n]."""
-    ee, opened = trajectory(n)
-    cams = []
-    with RecordingWriter(path, storage) as w:
-        if camera_tf == "static" and not wrist:
-            w.tf(T0, "base_link", "camera_link", T_BASE_LINK, static=True)
-        if camera_tf in ("static", "link_only"):
-            w.tf(T0, "tool0" if wrist else "camera_link", "camera_link" if wrist else "camera_color_optical_frame",
-                 T_TOOL_LINK if wrist else T_LINK_OPTICAL, static=True)
-            if wrist:
-                w.tf(T0, "camera_link", "camera_color_optical_frame", T_LINK_OPTICAL, static=True)
-        for k in range(n):
-            s = T0 + k * DT
-            late = receipt_delay_ns + (k % 3) * 7_000_000  # a recorder receives late, with jitter
-            if "info" in topics:
-                w.camera_info(s, K_ROS, W, H, receipt_ns=s + late)
-            if "color" in topics:
-                w.color(s, rgb_of(k), color_enc, receipt_ns=s + late)
-            if "depth" in topics and k not in skip_depth:
-                d = depth_of(k)
-                if holes:
-                    d = d.copy()
-                    d[::5, ::7] = np.nan if depth_enc == "32FC1" else 0.0
-                w.depth(s + depth_offset_ns, d, depth_enc, receipt_ns=s + late)
-            if k >= tf_from:
-                w.tf(s, "base_link", "tool0", ee[k], receipt_ns=s + late)
-            if gripper == "joint":
-                w.joint_state(s + gripper_offset_ns, ["shoulder_joint", "panda_finger_joint1"],
-                              [0.1 * k, 0.04 * opened[k]], receipt_ns=s + late)
-            elif gripper == "robotiq":
-                w.joint_state(s, ["finger_joint"], [0.8 * (1 - opened[k])], receipt_ns=s + late)
-            elif gripper == "bool":
-                w.gripper(s, not opened[k], "/gripper/closed")
-            T_link = ee[k] @ T_TOOL_LINK if wrist else T_BASE_LINK
-            cams.append(T_link @ T_LINK_OPTICAL)
-        for s in extra_depth:
-            w.depth(s, depth_of(0), depth_enc)
-    return {"stamps": T0 + np.arange(n) * DT, "ee": ee, "open": opened, "cam": np.stack(cams)}
-
-
-def truth_points(k: int, T_base_optical: np.ndarray, holes=False) -> np.ndarray:
-    """Frame k's pixels back-projected in float64 with ROS's formulas, in frames_to_cloud's order (row-major)."""
-    v, u = np.mgrid[0:H, 0:W]
-    z = depth_of(k)
-    ok = np.ones((H, W), bool)
-    if holes:
-        ok[::5, ::7] = False
-    x, y = (u - K_ROS[0, 2]) * z / K_ROS[0, 0], (v - K_ROS[1, 2]) * z / K_ROS[1, 1]
-    p = np.stack([x[ok], y[ok], z[ok], np.ones(ok.sum())], 1)  # [N, 4] optical frame
-    return (p @ T_base_optical.T)[:, :3]
-
-
-def episode(out: Path, n: int = 0, task: str = "pick"):
-    folder = out / task / "all_variations" / "episodes" / f"episode{n}"
-    return read_episode(folder), json.loads((folder / "meta.json").read_text())
-
-
-def frame_numbers(meta) -> list:
-    return [(s - T0) // DT for s in meta["stamps_ns"]]
-
-
-def check_episode(out, truth, kept=None, n=0, holes=False, points=True):
-    """The stored frames are frame 0 + the keyframes of the kept frames' trajectory; poses, gripper states and
-    back-projected points match the truth."""
-    ep, meta = episode(out, n)
-    kept = list(range(len(truth["stamps"]))) if kept is None else kept
-    ee_pos, opened = truth["ee"][kept, :3, 3], truth["open"][kept]
-    keys = keyframe_indices(ee_pos[1:], opened[1:])
-    assert len(keys) >= 2 and meta["keyframe_steps"] == keys
-    expect = [kept[0]] + [kept[k + 1] for k in keys]
-    assert frame_numbers(meta) == expect
-    assert len(ep.frames) == len(expect) and ep.keyframes == list(range(1, len(expect)))
-    assert sorted(set(opened[[0] + [k + 1 for k in keys]])) == [0.0, 1.0]  # both gripper states stored
-    for fr, k in zip(ep.frames, expect):
-        np.testing.assert_allclose(fr.gripper_pose[:3], truth["ee"][k][:3, 3], atol=1e-9)
-        q = Rotation.from_matrix(truth["ee"][k][:3, :3]).as_quat()
-        assert min(np.abs(fr.gripper_pose[3:] - q).max(), np.abs(fr.gripper_pose[3:] + q).max()) < 1e-9
-        assert fr.gripper_open == truth["open"][k]
-        cam = fr.cameras["camera"]
-        assert cam["rgb"].shape == (H, W, 3) and cam["depth"].shape == (H, W)
-        assert int(np.median(cam["rgb"][..., 0])) == 5 * k  # the colour image of that frame
-        if points:
-            xyz, _ = frames_to_cloud({"camera": cam}, EVERYWHERE)
-            np.testing.assert_allclose(xyz, truth_points(k, truth["cam"][k], holes), atol=1e-4)
-    return ep, meta
 
 
 # -- containers ------------------------------------------------------------------------------------------------------
@@ -161,7 +31,7 @@ def test_import_reproduces_keyframes_poses_and_world_points(tmp_path, storage):
     truth = record(rec, storage)
     s = import_recordings([rec], tmp_path / "out", "pick")
     assert [(r, n, f) for r, n, f, _ in s.imported] == [(str(rec), 0, N)]
-    assert s.failures == [] and s.dropped_unpaired == s.dropped_no_pose == s.dropped_no_gripper == 0
+    assert s.failures == [] and sum(s.dropped.values()) == 0
     ep, meta = check_episode(tmp_path / "out", truth)
     assert meta["source"] == "rosbag" and meta["recording"] == str(rec) and meta["recording_name"] == rec.name
     assert meta["camera_pose"] == "tf" and meta["gripper"] == "joint panda_finger_joint1"
@@ -228,7 +98,7 @@ def test_header_stamps_not_receipt_times(tmp_path):
     are stamped 10 ms before their image: a frame's gripper state is the latest reading at or before its stamp."""
     truth = record(tmp_path / "rec", receipt_delay_ns=300_000_000, gripper_offset_ns=-10_000_000)
     s = import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
-    assert s.dropped_unpaired == s.dropped_no_pose == 0
+    assert s.dropped["unpaired"] == s.dropped["no_pose"] == 0
     check_episode(tmp_path / "out", truth)
 
 
@@ -237,7 +107,7 @@ def test_skew_pairing_drops_and_tf_range_are_counted(tmp_path):
     precede the first tool0 transform: 2 + 1 unpaired, 2 without a pose; the rest pair with their own depth."""
     truth = record(tmp_path / "rec", skip_depth=(3, 7), extra_depth=(T0 + N * DT + 10**9,), tf_from=2)
     s = import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
-    assert (s.dropped_unpaired, s.dropped_no_pose, s.dropped_no_gripper) == (3, 2, 0)
+    assert (s.dropped["unpaired"], s.dropped["no_pose"], s.dropped["no_gripper"]) == (3, 2, 0)
     kept = [k for k in range(N) if k not in (0, 1, 3, 7)]
     assert s.imported[0][2] == len(kept)
     ep, meta = check_episode(tmp_path / "out", truth, kept=kept)  # depth of frame k (600 + 10k mm) with colour k
@@ -289,6 +159,21 @@ def test_gripper_sources(tmp_path, gripper, options):
     check_episode(tmp_path / "out", truth, points=False)
 
 
+def test_noisy_finger_reads_as_the_truth_and_an_idle_one_as_open(tmp_path):
+    """panda_finger_joint1 with 0.5 mm of encoder noise: the states (and so the keyframes) are the truth's, one close;
+    a finger resting at 0.02 m with the same noise is one state for the whole recording, no gripper keyframe."""
+    truth = record(tmp_path / "rec", gripper_noise=5e-4)
+    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    _, meta = check_episode(tmp_path / "out", truth, points=False)
+    assert meta["gripper_flips"] == 1 and not meta["gripper_idle"] and len(meta["gripper_band"]) == 2
+    truth = record(tmp_path / "idle", gripper="idle", gripper_noise=5e-4)
+    import_recordings([tmp_path / "idle"], tmp_path / "out2", "pick")
+    ep, meta = episode(tmp_path / "out2")
+    assert meta["gripper_idle"] and meta["gripper_flips"] == 0 and meta["gripper_threshold"] is None
+    assert all(fr.gripper_open == 1.0 for fr in ep.frames)
+    assert meta["keyframe_steps"] == keyframe_indices(truth["ee"][1:, :3, 3], np.ones(N - 1))
+
+
 def test_gripper_joint_ambiguous_or_absent(tmp_path):
     with RecordingWriter(tmp_path / "rec") as w:
         for k in range(3):
@@ -306,34 +191,6 @@ def test_gripper_joint_ambiguous_or_absent(tmp_path):
 
 # -- placing the camera ----------------------------------------------------------------------------------------------
 
-def test_calibration_text_matrix_when_no_tf_to_the_camera(tmp_path):
-    truth = record(tmp_path / "rec", camera_tf="none")
-    cal = tmp_path / "base_to_optical.txt"
-    np.savetxt(cal, T_BASE_LINK @ T_LINK_OPTICAL)  # parent: base_link, child: camera_info's frame (the defaults)
-    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick", options=ImportOptions(calibration=cal))
-    _, meta = check_episode(tmp_path / "out", truth)
-    assert meta["camera_pose"] == "calibration"
-
-
-@pytest.mark.parametrize("form", ["mov3d", "easy_handeye"])
-def test_calibration_json_completes_the_driver_chain(tmp_path, form):
-    """A hand-eye calibration base_link -> camera_link + the driver's static camera_link -> optical frame."""
-    truth = record(tmp_path / "rec", camera_tf="link_only")
-    t, q = T_BASE_LINK[:3, 3].tolist(), Rotation.from_matrix(T_BASE_LINK[:3, :3]).as_quat().tolist()
-    if form == "mov3d":
-        doc = {"parent_frame": "base_link", "child_frame": "camera_link", "translation": t, "rotation": q}
-    else:
-        doc = {"parameters": {"eye_on_hand": False, "robot_base_frame": "base_link",
-                              "tracking_base_frame": "camera_link"},
-               "transformation": dict(zip(["x", "y", "z", "qx", "qy", "qz", "qw"], t + q))}
-    cal = tmp_path / "cal.json"
-    cal.write_text(json.dumps(doc))
-    import_recordings([tmp_path / "rec"], tmp_path / "out", "pick", options=ImportOptions(calibration=cal))
-    check_episode(tmp_path / "out", truth)
-    fr = read_frame(tmp_path / "rec", options=ImportOptions(calibration=cal))
-    np.testing.assert_allclose(fr.camera_to_base, truth["cam"][0], atol=1e-9)
-
-
 def test_no_camera_pose_names_the_missing_frames(tmp_path):
     record(tmp_path / "rec", camera_tf="none", n=5)
     with pytest.raises(Mov3dError, match=r"camera_color_optical_frame is not in the tf tree.*--calibration FILE"):
@@ -350,14 +207,6 @@ def _calibration_file(tmp_path):
     cal = tmp_path / "cal.txt"
     np.savetxt(cal, T_BASE_LINK)
     return cal
-
-
-def test_bad_calibration_file_is_a_user_error(tmp_path):
-    record(tmp_path / "rec", camera_tf="none", n=5)
-    cal = tmp_path / "cal.txt"
-    cal.write_text("1 0 0\n0 1 0\n0 0 1\n")
-    with pytest.raises(Mov3dError, match="3 x 3 matrix, expected 4 x 4"):
-        read_frame(tmp_path / "rec", options=ImportOptions(calibration=cal))
 
 
 # -- bad input -------------------------------------------------------------------------------------------------------
@@ -446,7 +295,7 @@ def test_metaworld_bags_import_to_the_native_keyframes(tmp_path, task):
     rec = bags / task / "episode0"
     assert (rec / "metadata.yaml").exists() and not [p for p in (bags / task).iterdir() if p.name.startswith(".")]
     imp = import_recordings([rec], tmp_path / "imported", task)
-    assert imp.failures == [] and imp.dropped_unpaired == imp.dropped_no_pose == 0
+    assert imp.failures == [] and imp.dropped["unpaired"] == imp.dropped["no_pose"] == 0
     got, meta = episode(tmp_path / "imported", 0, task)
     assert meta["keyframe_steps"] == native.meta["keyframe_steps"]
     assert len(got.frames) == len(native.frames)
