@@ -165,8 +165,8 @@ def one_per_rest(keys: list[int], ee_pos: np.ndarray, gripper_open: np.ndarray, 
     - those that change the gripper (from the previous keyframe's state; the first from step 0's), the last step
       and ``extra`` steps always stay (the last step is the trajectory's end: a recording that ends at rest keeps
       its arrival and its last step);
-    - if one of them changes the gripper, it is the rest's keyframe: the others go (the gripper acts where the
-      arm rests);
+    - if one of them changes the gripper within ``margin`` steps of [s, e], it is the rest's keyframe: the others
+      go (the gripper acts where the arm rests);
     - else the first inside [s, e] stays (the arrival; the first near one if none is inside) and the others go;
     - a rest at step 0 (the start pose) keeps none of them.
 
@@ -190,7 +190,7 @@ def one_per_rest(keys: list[int], ee_pos: np.ndarray, gripper_open: np.ndarray, 
     for r, (s, e) in enumerate(spans):
         mine = [k for k in keys if owner.get(k) == r]
         loose = [k for k in mine if k not in changes and k not in ends]
-        if s == 0 or any(k in changes for k in mine):
+        if s == 0 or any(k in changes and s - margin <= k <= e + margin for k in mine):  # the gripper acts in it
             drop.update(loose)
             continue
         inside = [k for k in loose if s <= k <= e]
