@@ -228,6 +228,24 @@ def test_translation_head_argmax_round_trips_a_known_point():
         assert torch.linalg.norm(predict_point(logits, cams, BOUNDS) - pt[0]) < 0.015  # < one heatmap cell (2 cm)
 
 
+def test_predict_point_stays_inside_the_bounds():
+    """A heatmap peaked at a boundary or beyond it (up to 1.3 coarse steps, as `act` was seen to return): the point
+    is the nearest in-bounds one to the peak, never outside; random heatmaps stay inside too."""
+    cams = render_views(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), bounds=BOUNDS).cameras
+    lo, hi = np.array(BOUNDS[:3]), np.array(BOUNDS[3:])
+    step = (hi - lo) / 23  # the coarse grid's step
+    for p in ([0.1, lo[1], 0.2], [0.1, lo[1] - 1.3 * step[1], 0.2], [hi[0] + 0.5 * step[0], 0.6, hi[2] + step[2]]):
+        pt = torch.tensor([p], dtype=torch.float32)
+        logits = torch.log(heatmap_targets(pt, cams, 56)[0] + 1e-12)
+        got = predict_point(logits, cams, BOUNDS).numpy()
+        assert (got >= lo).all() and (got <= hi).all(), (p, got)
+        assert np.linalg.norm(got - np.clip(p, lo, hi)) < 0.015, (p, got)  # the nearest in-bounds point, < a cell
+    g = torch.Generator().manual_seed(0)
+    for _ in range(10):
+        got = predict_point(torch.randn(5, 56, 56, generator=g) * 5, cams, BOUNDS).numpy()
+        assert (got >= lo).all() and (got <= hi).all()
+
+
 def test_augmentation_moves_points_and_target_together():
     rng = np.random.default_rng(0)
     xyz = rng.uniform([-0.4, 0.4, 0.0], [0.4, 0.9, 0.3], (500, 3)).astype(np.float32)

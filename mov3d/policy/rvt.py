@@ -191,19 +191,38 @@ def _score(logp: Tensor, cand: Tensor, cameras: list[dict], hm: int) -> Tensor:
     return s[:, 0, 0].sum(0)  # [N]
 
 
+def inner_float32(bounds) -> np.ndarray:
+    """Bounds (x0, y0, z0, x1, y1, z1) -> [2, 3] float32 rounded inwards: each float32 bound lies inside the given
+    one (float32(0.55) is 0.550000012; its inner neighbour 0.549999952), so a point clamped to them is inside the
+    bounds in any precision."""
+    b = np.asarray(bounds, np.float64).reshape(2, 3)
+    f = b.astype(np.float32)
+    f[0] = np.where(f[0].astype(np.float64) < b[0], np.nextafter(f[0], np.float32(np.inf)), f[0])
+    f[1] = np.where(f[1].astype(np.float64) > b[1], np.nextafter(f[1], np.float32(-np.inf)), f[1])
+    return f
+
+
 @torch.no_grad()
 def predict_point(logits: Tensor, cameras: list[dict], bounds, coarse: int = 24, fine: int = 9) -> Tensor:
-    """The workspace point whose projections score highest: logits [V, hm, hm] -> point [3] (coarse-to-fine)."""
+    """The workspace point whose projections score highest: logits [V, hm, hm] -> point [3] (coarse-to-fine), inside
+    ``bounds`` (x0, y0, z0, x1, y1, z1).
+
+    The coarse grid spans the bounds; each refinement searches ``fine`` points per axis within one step of the best
+    point, of which those outside the bounds are not candidates (a peak at or beyond the boundary used to come back
+    up to ~1.3 coarse steps outside it). So the result changes only where the refinement used to step outside."""
     hm = logits.shape[-1]
     logp = F.log_softmax(logits.float().flatten(-2), dim=-1).reshape_as(logits)
-    b = torch.as_tensor(np.asarray(bounds, np.float32).reshape(2, 3))
+    b = torch.as_tensor(np.asarray(bounds, np.float32).reshape(2, 3))  # [2, 3] the grids' span, as always
+    inner = torch.as_tensor(inner_float32(bounds))  # [2, 3] what the result must lie within
     axes = [torch.linspace(float(b[0, k]), float(b[1, k]), coarse) for k in range(3)]
     cand = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
     best = cand[_score(logp, cand, cameras, hm).argmax()]
     step = (b[1] - b[0]) / (coarse - 1)
+    tol = 1e-6 * (b[1] - b[0]).abs().max().clamp_min(1e-6)  # float32 rounding of the grid, not a margin
     for _ in range(2):  # refine twice around the best point
         axes = [torch.linspace(float(best[k] - step[k]), float(best[k] + step[k]), fine) for k in range(3)]
-        cand = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-        best = cand[_score(logp, cand, cameras, hm).argmax()]
+        cand = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)  # [fine^3, 3]
+        outside = ((cand < inner[0] - tol) | (cand > inner[1] + tol)).any(-1)  # [fine^3]; the centre (best) is inside
+        best = cand[_score(logp, cand, cameras, hm).masked_fill(outside, float("-inf")).argmax()]
         step = step * 2 / (fine - 1)
-    return best
+    return torch.minimum(torch.maximum(best, inner[0]), inner[1])  # exactly inside, past float32 rounding
