@@ -22,7 +22,7 @@ conversion:
    base frame, cropped to the policy's workspace ``bounds``;
 2. ``views.render_policy_views`` -> the policy's orthographic views (with the [render] settings of the recipe
    the policy was trained with, recorded in policy.json);
-3. the network under ``torch.no_grad`` in eval mode; position = ``rvt.predict_point`` (the workspace point
+3. the network under ``torch.no_grad`` in eval mode; position = ``rvt.predict_point`` (the point inside ``bounds``
    whose projections score highest over the views); gripper open = class 1 of the gripper head; orientation =
    the centre of each Euler axis' highest class (``rotation.bins_to_quat``), identity (0, 0, 0, 1) when the
    policy predicts none (``rot_bins`` = 0).
