@@ -96,3 +96,18 @@ def test_show_draws_targets_where_they_project(tmp_path):
     assert r.exit_code == 0 and "3 keyframe targets drawn" in r.output
     r = runner.invoke(app, ["demos", "show", str(folder), "--out", str(tmp_path / "x.png"), "--camera", "wrist"])
     assert r.exit_code == 2 and "no camera 'wrist'" in r.output
+
+
+def test_show_joins_the_labels_of_targets_at_one_place(tmp_path):
+    """A rest's arrival and the last step, and a grasp and the lift that starts there, land on one pixel: one label
+    each ("2,3"), not numbers printed over each other; a run of three reads "4-6"."""
+    from mov3d.demos.show import target_labels
+
+    targets = [TARGETS[0], TARGETS[1], TARGETS[1] + 1e-4, TARGETS[2], TARGETS[2], TARGETS[2] - 2e-4]
+    folder = tmp_path / "pick" / "all_variations" / "episodes" / "episode0"
+    write_episode(folder, _episode(targets, [1.0, 0.0, 0.0, 0.0, 1.0, 1.0]))
+    s = show_episode(folder, tmp_path / "show.png")
+    assert s.drawn == 6 and s.labels == ["1", "2,3", "4-6"]
+    assert "6 keyframe targets drawn at 3 places (2,3, 4-6 together)" in s.lines()[0]
+    uv = np.array([[0.0, 0.0], [30.0, 0.0], [5.0, 0.0], [31.0, 4.0], [100.0, 0.0]])
+    assert target_labels(uv, [1, 2, 3, 4, 5]) == [(0, "1,3"), (1, "2,4"), (4, "5")]

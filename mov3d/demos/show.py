@@ -6,12 +6,14 @@ Each keyframe target (the end-effector position of that keyframe, base frame) is
 frame's intrinsics and extrinsics (``mov3d.demos.transforms.project_points``, the inverse of the
 back-projection training uses) and drawn as a numbered disc, green where the gripper is open after it, red
 where closed, joined in order; the base frame's x, y, z axes (``axis_length`` m) from its origin in red,
-green, blue. Points behind the camera are not drawn (the summary counts them).
+green, blue. Points behind the camera are not drawn (the summary counts them). Targets that land within
+``MERGE_PX`` pixels of an earlier one (a rest's arrival and the last step, a grasp and the lift that starts there)
+share one label, their numbers joined ("9,10"; runs of three or more as "3-5"), so numbers never overprint.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +25,7 @@ from mov3d.store.atomic import atomic_write_bytes
 
 AXIS_COLOURS = ((230, 25, 25), (25, 200, 25), (40, 80, 255))  # x, y, z
 OPEN, CLOSED = (40, 220, 40), (240, 40, 40)
+MERGE_PX = 20.0  # targets closer than this (pixels of the drawn image, about a label's height) share a label
 
 
 @dataclass
@@ -32,12 +35,50 @@ class ShowSummary:
     drawn: int  # keyframe targets inside the image
     behind: int  # targets behind the camera or outside the image
     origin_pixel: tuple | None  # where the base frame's origin lands (None: behind the camera)
+    labels: list = field(default_factory=list)  # the labels drawn, one per place ("1", "2", "3,4")
 
     def lines(self) -> list[str]:
         where = (f"base frame origin at pixel ({self.origin_pixel[0]:.0f}, {self.origin_pixel[1]:.0f})"
                  if self.origin_pixel is not None else "base frame origin behind the camera")
+        shared = [lab for lab in self.labels if "," in lab or "-" in lab]
         return [f"{self.out}: camera {self.camera}, {self.drawn} keyframe targets drawn"
+                + (f" at {len(self.labels)} places ({', '.join(shared)} together)" if shared else "")
                 + (f", {self.behind} outside the image" if self.behind else "") + f"; {where}"]
+
+
+def target_labels(uv: np.ndarray, numbers: list[int], merge_px: float = MERGE_PX) -> list[tuple[int, str]]:
+    """Pixels [N, 2] of targets numbered ``numbers`` -> [(index of the target the label sits at, label)]: each target
+    joins the first earlier place within ``merge_px`` of it, a place's numbers joined ("9,10"; "3-5" for a run)."""
+    places: list[list[int]] = []
+    for i, p in enumerate(np.asarray(uv, np.float64).reshape(-1, 2)):
+        for place in places:
+            if np.linalg.norm(uv[place[0]] - p) < merge_px:
+                place.append(i)
+                break
+        else:
+            places.append([i])
+    return [(place[0], _number_list([numbers[i] for i in place])) for place in places]
+
+
+def _font(px: int):
+    """PIL's default font at ``px`` pixels (Pillow >= 10.1), else its fixed bitmap font."""
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=px)
+    except TypeError:  # Pillow < 10.1
+        return ImageFont.load_default()
+
+
+def _number_list(ns: list[int]) -> str:
+    """[3, 4, 5, 9] -> "3-5,9"; [9, 10] -> "9,10"."""
+    runs: list[list[int]] = []
+    for n in ns:
+        if runs and n == runs[-1][-1] + 1:
+            runs[-1].append(n)
+        else:
+            runs.append([n])
+    return ",".join(f"{r[0]}-{r[-1]}" if len(r) >= 3 else ",".join(map(str, r)) for r in runs)
 
 
 def show_episode(episode: Path, out: Path, camera: str | None = None, axis_length: float = 0.1,
@@ -83,10 +124,16 @@ def show_episode(episode: Path, out: Path, camera: str | None = None, axis_lengt
             continue
         colour = OPEN if ep.frames[ep.keyframes[i]].gripper_open > 0.5 else CLOSED
         draw.ellipse([p[0] - r, p[1] - r, p[0] + r, p[1] + r], fill=colour, outline=(0, 0, 0))
-        draw.text((p[0] + r + 1, p[1] - r), str(i + 1), fill=(255, 255, 255))
+    shown = np.flatnonzero(inside)
+    labels = target_labels(uv[shown], [int(i) + 1 for i in shown])
+    font = _font(max(12, round(2 * s)))
+    for j, text in labels:
+        p = uv[shown[j]]
+        draw.text((p[0] + r + 1, p[1] - r), text, fill=(255, 255, 255), font=font, stroke_width=1,
+                  stroke_fill=(0, 0, 0))
     import io
 
     buf = io.BytesIO()
     img.save(buf, format="PNG")
     atomic_write_bytes(Path(out), buf.getvalue())
-    return ShowSummary(Path(out), name, int(inside.sum()), int((~inside).sum()), origin)
+    return ShowSummary(Path(out), name, int(inside.sum()), int((~inside).sum()), origin, [t for _, t in labels])
