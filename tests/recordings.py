@@ -56,14 +56,21 @@ def rgb_of(k: int) -> np.ndarray:
 
 def record(path, storage="mcap", n=N, color_enc="rgb8", depth_enc="16UC1", camera_tf="static", wrist=False,
            skip_depth=(), extra_depth=(), depth_offset_ns=5_000_000, receipt_delay_ns=0, tf_from=0,
-           gripper="joint", gripper_offset_ns=0, gripper_noise=0.0, holes=False, topics=("color", "depth", "info")):
+           gripper="joint", gripper_offset_ns=0, gripper_noise=0.0, holes=False, topics=("color", "depth", "info"),
+           path_of=None):
     """Write a synthetic recording; returns the truth: stamps [n], T_base_tool0 [n], open [n], T_base_optical [n].
 
     ``camera_tf``: "static" (base_link -> camera_link, or tool0 -> camera_link for a ``wrist`` camera, and the
     driver's camera_link -> camera_color_optical_frame on /tf_static), "link_only" (the driver's edge alone) or "none".
     ``gripper``: "joint" (panda_finger_joint1, 0.04 m open, with Gaussian ``gripper_noise`` m), "robotiq" (finger_joint,
-    0.8 rad closed), "bool" (/gripper/closed) or "idle" (panda_finger_joint1 at 0.02 m, ``gripper_noise`` around it)."""
-    ee, opened = trajectory(n)
+    0.8 rad closed), "bool" (/gripper/closed) or "idle" (panda_finger_joint1 at 0.02 m, ``gripper_noise`` around it).
+    ``path_of``: (tool0 positions [n, 3], gripper open [n]) instead of ``trajectory``'s (n is their length)."""
+    if path_of is None:
+        ee, opened = trajectory(n)
+    else:
+        n = len(path_of[0])
+        ee = np.stack([make_transform(p, [0.0, 0.0, 0.0, 1.0]) for p in path_of[0]])
+        opened = np.asarray(path_of[1], float)
     if gripper == "idle":
         opened = np.ones(n)
     noise = np.random.default_rng(7).normal(0.0, gripper_noise, n) if gripper_noise else np.zeros(n)
@@ -149,3 +156,42 @@ def check_episode(out, truth, kept=None, n=0, holes=False, points=True):
             xyz, _ = frames_to_cloud({"camera": cam}, EVERYWHERE)
             np.testing.assert_allclose(xyz, truth_points(k, truth["cam"][k], holes), atol=1e-4)
     return ep, meta
+
+
+# -- an arm that rests at waypoints, as kinesthetic and teleoperated demonstrations do
+
+HZ = 30
+WAYPOINTS = np.array([[0.55, 0.10, 0.25], [0.50, 0.25, 0.12], [0.62, 0.05, 0.08], [0.45, -0.12, 0.20],
+                      [0.40, 0.08, 0.30], [0.58, -0.05, 0.15]])
+START = np.array([0.40, 0.0, 0.40])
+
+
+def _min_jerk(a, b, n):
+    """n steps from a (excluded) to b (included) along a minimum-jerk profile: s = 10 u^3 - 15 u^4 + 6 u^5."""
+    u = np.linspace(0.0, 1.0, n + 1)[1:, None]
+    return a + (b - a) * (10 * u**3 - 15 * u**4 + 6 * u**5)
+
+
+def recorded_rests(rest_s, jitter, seed=0, waypoints=WAYPOINTS, start_s=0.5, close=None):
+    """A demonstration as an arm records it at 30 Hz: at rest at START for ``start_s`` s, then to each waypoint at
+    about 15 cm/s (minimum jerk) and resting there ``rest_s`` s ((lo, hi): uniform per rest), every position with
+    jitter ``jitter``: (kind, m) per axis, Gaussian ("normal", sigma) or uniform ("uniform", amplitude).
+    ``close``: (i, j) closes the gripper in the middle of rest i and opens it in the middle of rest j.
+    -> (positions [T, 3], gripper open [T], [(first, last) step of each rest])."""
+    rng = np.random.default_rng(seed)
+    parts, spans, at = [np.repeat(START[None], int(start_s * HZ), 0)], [], START
+    for w in waypoints:
+        parts.append(_min_jerk(at, w, max(8, int(HZ * np.linalg.norm(w - at) / 0.15 * 1.2))))
+        n = int(round(rng.uniform(*rest_s) * HZ))
+        first = sum(len(x) for x in parts)
+        parts.append(np.repeat(w[None], n, 0))
+        spans.append((first, first + n - 1))
+        at = w
+    pos = np.concatenate(parts)
+    grip = np.ones(len(pos))
+    if close is not None:
+        i, j = close
+        grip[sum(spans[i]) // 2:sum(spans[j]) // 2] = 0.0
+    kind, size = jitter
+    noise = rng.normal(0.0, size, pos.shape) if kind == "normal" else rng.uniform(-size, size, pos.shape)
+    return pos + noise, grip, spans

@@ -1,8 +1,10 @@
-"""The keyframe rule's ``via`` option: via-points where the path bends without pausing, and the gripper acting
-where the arm comes to rest (peg-insert-side and pick-place-wall are not replayable without them)."""
+"""The keyframe rule (mov3d.demos.keyframes): the ``via`` option — via-points where the path bends without pausing,
+and the gripper acting where the arm comes to rest (peg-insert-side and pick-place-wall are not replayable without
+them) —, one keyframe per rest under pose jitter, and the Meta-World experts' keyframes kept as they were."""
 
 import numpy as np
 import pytest
+from recordings import START, WAYPOINTS, recorded_rests
 
 from mov3d.demos.keyframes import KEYFRAME_RULES, keyframe_indices, rests, rule_options, via_points
 from mov3d.errors import Mov3dError
@@ -74,43 +76,6 @@ def test_the_via_rule_makes_peg_insert_side_replayable():
 
 
 # -- rests: one keyframe each, under jitter ----------------------------------------------------------------------------
-
-HZ = 30
-WAYPOINTS = np.array([[0.55, 0.10, 0.25], [0.50, 0.25, 0.12], [0.62, 0.05, 0.08], [0.45, -0.12, 0.20],
-                      [0.40, 0.08, 0.30], [0.58, -0.05, 0.15]])
-START = np.array([0.40, 0.0, 0.40])
-
-
-def _min_jerk(a, b, n):
-    """n steps from a (excluded) to b (included) along a minimum-jerk profile: s = 10 u^3 - 15 u^4 + 6 u^5."""
-    u = np.linspace(0.0, 1.0, n + 1)[1:, None]
-    return a + (b - a) * (10 * u**3 - 15 * u**4 + 6 * u**5)
-
-
-def recorded_rests(rest_s, jitter, seed=0, waypoints=WAYPOINTS, start_s=0.5, close=None):
-    """A demonstration as an arm records it at 30 Hz: at rest at START for ``start_s`` s, then to each waypoint at
-    about 15 cm/s (minimum jerk) and resting there ``rest_s`` s ((lo, hi): uniform per rest), every position with
-    jitter ``jitter``: (kind, m) per axis, Gaussian ("normal", sigma) or uniform ("uniform", amplitude).
-    ``close``: (i, j) closes the gripper in the middle of rest i and opens it in the middle of rest j.
-    -> (positions [T, 3], gripper open [T], [(first, last) step of each rest])."""
-    rng = np.random.default_rng(seed)
-    parts, spans, at = [np.repeat(START[None], int(start_s * HZ), 0)], [], START
-    for w in waypoints:
-        parts.append(_min_jerk(at, w, max(8, int(HZ * np.linalg.norm(w - at) / 0.15 * 1.2))))
-        n = int(round(rng.uniform(*rest_s) * HZ))
-        first = sum(len(x) for x in parts)
-        parts.append(np.repeat(w[None], n, 0))
-        spans.append((first, first + n - 1))
-        at = w
-    pos = np.concatenate(parts)
-    grip = np.ones(len(pos))
-    if close is not None:
-        i, j = close
-        grip[sum(spans[i]) // 2:sum(spans[j]) // 2] = 0.0
-    kind, size = jitter
-    noise = rng.normal(0.0, size, pos.shape) if kind == "normal" else rng.uniform(-size, size, pos.shape)
-    return pos + noise, grip, spans
-
 
 REST_LENGTHS = {"0.3-0.6 s": (0.3, 0.6), "1 s": (1.0, 1.0), "3 s": (3.0, 3.0)}
 

@@ -11,8 +11,8 @@ import pytest
 
 pytest.importorskip("rosbags")
 
-from recordings import (DT, H, K_ROS, N, T0, T_BASE_LINK, W, check_episode, depth_of, episode,  # noqa: E402
-                        frame_numbers, record, rgb_of)
+from recordings import (DT, H, K_ROS, N, T0, T_BASE_LINK, W, WAYPOINTS, check_episode, depth_of,  # noqa: E402
+                        episode, frame_numbers, record, recorded_rests, rgb_of)
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from mov3d.demos.bagfile import RecordingWriter  # noqa: E402
@@ -144,6 +144,26 @@ def test_wrist_camera_is_looked_up_per_frame(tmp_path):
     import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
     ep, _ = check_episode(tmp_path / "out", truth)
     assert not np.allclose(ep.frames[0].cameras["camera"]["extrinsics"], ep.frames[-1].cameras["camera"]["extrinsics"])
+
+
+# -- rests -----------------------------------------------------------------------------------------------------------
+
+def test_a_jittered_recording_resting_at_each_waypoint_gives_one_keyframe_per_rest(tmp_path):
+    """As a Franka FR3 with a D435 records it: JPEG colour, depth stamped 7 ms after colour, tool0 jittering by
+    0.2 mm per axis, at rest 0.5 s at the start and 0.3-0.6 s at each of 4 waypoints, the gripper closing in the
+    second rest and opening in the fourth: 4 or 5 keyframes, none at the start pose, each waypoint within 5 mm of one,
+    the gripper's changes where it acted."""
+    pos, grip, spans = recorded_rests((0.3, 0.6), ("normal", 2e-4), seed=3, waypoints=WAYPOINTS[:4], close=(1, 3))
+    truth = record(tmp_path / "rec", color_enc="jpeg", depth_offset_ns=7_000_000, path_of=(pos, grip))
+    s = import_recordings([tmp_path / "rec"], tmp_path / "out", "pick")
+    ep, meta = episode(tmp_path / "out")
+    targets = np.array([fr.gripper_pose[:3] for fr in ep.frames[1:]])  # [K, 3] the keyframes' positions
+    assert len(targets) in (4, 5) and s.imported[0][3] == len(targets) and sum(s.dropped.values()) == 0
+    assert np.linalg.norm(targets - pos[0], axis=1).min() > 0.005  # none at the start pose
+    assert max(np.linalg.norm(targets - w, axis=1).min() for w in WAYPOINTS[:4]) < 0.005
+    states = [ep.frames[0].gripper_open] + [fr.gripper_open for fr in ep.frames[1:]]
+    assert states[:5] == [1.0, 1.0, 0.0, 0.0, 1.0]  # closed at the second rest, open again at the fourth
+    np.testing.assert_allclose(targets[:4], truth["ee"][[k + 1 for k in meta["keyframe_steps"][:4]], :3, 3], atol=1e-9)
 
 
 # -- gripper ---------------------------------------------------------------------------------------------------------
