@@ -15,8 +15,13 @@ experiment's (pick-place-wall-v3, peg-insert-side-v3 x 50), and the keyframe rep
 25; the keyframe-rule comparison's episodes 0-7 and 100-119) — by the pause and the via rule: the number whose keyframes
 differ from stage 1's (0 means the committed demonstrations and replays keep their keyframes).
 
+``--bags N``: the sim-bag round trip under the rule: N episodes of reach-v3 and pick-place-v3 (pause) and of
+peg-insert-side-v3 and pick-place-wall-v3 (via, as the robot experiment keys them) generated with ``--as-bags``
+(corner camera, 32 px), the bags imported with the same rule: how many episodes get their native keyframes.
+
 Usage: python benchmarks/keyframe_rests.py [--trials 20] [--waypoints 6]
        OMP_NUM_THREADS=1 python benchmarks/keyframe_rests.py --metaworld      # about 2 minutes on one core
+       OMP_NUM_THREADS=1 python benchmarks/keyframe_rests.py --bags 3         # about 3 minutes
 """
 
 from __future__ import annotations
@@ -120,13 +125,46 @@ def metaworld() -> None:
     print(f"{trajectories} expert trajectories x 2 rules: {differ} keyed differently by one keyframe per rest")
 
 
+def bags(n: int) -> None:
+    import json
+    import tempfile
+    from pathlib import Path
+
+    from mov3d.demos.format import episode_dir
+    from mov3d.demos.ros import ImportOptions, import_recordings
+    from mov3d.sim.generate import generate_demos
+
+    same = total = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        tmp = Path(tmp)
+        for task, rule in (("reach-v3", "pause"), ("pick-place-v3", "pause"), ("peg-insert-side-v3", "via"),
+                           ("pick-place-wall-v3", "via")):
+            generate_demos([task], n, tmp / "native", cameras=("corner",), size=32, as_bags=tmp / "bags",
+                           keyframes=rule)
+            import_recordings(sorted((tmp / "bags" / task).glob("episode*")), tmp / "imported", task,
+                              options=ImportOptions(keyframes=rule))
+            for e in range(n):
+                native, imported = (json.loads((episode_dir(tmp / d, task, e) / "meta.json").read_text())["keyframe_steps"]
+                                    for d in ("native", "imported"))
+                total += 1
+                same += native == imported
+                print(f"{task} episode {e} ({rule}): native {native}, imported {imported}")
+    print(f"{same} of {total} episodes imported from their bags with their native keyframes")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trials", type=int, default=20)
     ap.add_argument("--waypoints", type=int, default=6)
     ap.add_argument("--metaworld", action="store_true", help="check the committed experiments' expert trajectories")
+    ap.add_argument("--bags", type=int, default=0, help="the sim-bag round trip with this many episodes per task")
     a = ap.parse_args()
-    metaworld() if a.metaworld else synthetic(a.trials, a.waypoints)
+    if a.metaworld:
+        metaworld()
+    elif a.bags:
+        bags(a.bags)
+    else:
+        synthetic(a.trials, a.waypoints)
 
 
 if __name__ == "__main__":

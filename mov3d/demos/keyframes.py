@@ -8,7 +8,7 @@ Two stages:
 2. one keyframe per rest (``one_per_rest``): a recorded arm *rests* — kinesthetic and teleoperated demonstrations
    hold still for a moment at each waypoint, and the end-effector pose jitters while it does, as encoders do. Under
    jitter the speed of stage 1 wanders around its thresholds, so a rest gave a keyframe every ``min_gap`` steps
-   (a 3 s rest about 10), and the start pose one. A rest (``rests``) is a run of at least ``rest_steps`` steps
+   (a 3 s rest about 8), and the start pose one. A rest (``rests``) is a run of at least ``rest_steps`` steps
    within ``rest_radius`` of its median position; its keyframes collapse to one.
 
 On the Meta-World experts' trajectories the committed experiments trained on, stage 2 changes nothing (every
@@ -22,7 +22,7 @@ import numpy as np
 
 REST_RADIUS = 0.003  # m: a rest stays within 3 mm of its median (jitter of 0.5 mm per axis stays well inside)
 REST_STEPS = 6  # a rest lasts at least 6 steps (0.2 s at 30 Hz)
-REST_NEAR = 3.0  # keyframes this many radii from a rest, just before or after it, are its arrival or departure
+REST_NEAR = 3.0  # keyframes within this many radii of a rest, in the steps just before it, are its arrival
 
 
 def keyframe_indices(ee_pos: np.ndarray, gripper_open: np.ndarray, pause_speed: float = 1e-3,
