@@ -11,17 +11,18 @@ from mov3d.sim.base import CameraFrame, Simulator, policy_cloud
 from mov3d.sim.episodes import EVAL_SEED_OFFSET, rollout_expert
 from mov3d.sim.policies import parse_policy
 
-#: A tiny policy (finetune_tiny, torch seed 0, tasks reach-v3 + button-press-v3) and the controls, episodes 0-1 of
+#: A tiny policy (finetune_tiny, torch seed 2, tasks reach-v3 + button-press-v3) and the controls, episodes 0-1 of
 #: sim seed 0, as run by mov3d at 3adb563 (before the interface: sim.evaluate.run_policy, run_keyframe_expert,
-#: run_noop): the outcome and the end effector's position (mm) after each episode.
+#: run_noop): the outcome and the end effector's position (m) after each episode. (Torch seed 0's policy predicts
+#: points beyond the workspace, which predict_point now keeps inside it: its poses differ by design.)
 BEFORE = {
-    "reach-v3": [{"policy": 1, "ee": [0.040295, 0.863531, 0.102843], "keyframe": 1, "kee": [0.017452, 0.849962, 0.104295],
+    "reach-v3": [{"policy": 0, "ee": [-0.067437, 0.5655, 0.16303], "keyframe": 1, "kee": [0.017452, 0.849962, 0.104295],
                   "noop": 0, "nee": [-3.8e-05, 0.600301, 0.151188]},
-                 {"policy": 0, "ee": [0.541034, 0.45061, 0.476549], "keyframe": 1, "kee": [-0.062626, 0.857462, 0.049313],
+                 {"policy": 0, "ee": [-0.067437, 0.5655, 0.16303], "keyframe": 1, "kee": [-0.062626, 0.857462, 0.049313],
                   "noop": 0, "nee": [-3.8e-05, 0.600301, 0.151188]}],
-    "button-press-v3": [{"policy": 0, "ee": [0.162343, 0.915695, 0.150715], "keyframe": 1,
+    "button-press-v3": [{"policy": 0, "ee": [0.167391, 0.405064, 0.003804], "keyframe": 1,
                          "kee": [0.028189, 0.689784, 0.006521], "noop": 0, "nee": [-8e-06, 0.40015, 0.15125]},
-                        {"policy": 0, "ee": [0.139392, 0.764517, 0.14518], "keyframe": 1,
+                        {"policy": 0, "ee": [0.167391, 0.405064, 0.003804], "keyframe": 1,
                          "kee": [0.057871, 0.706162, 0.00726], "noop": 0, "nee": [-8e-06, 0.40015, 0.15125]}],
 }
 
@@ -33,7 +34,7 @@ def _tiny_policy(tmp_path, tasks):
     from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig
 
     recipe = load_recipe("finetune_tiny")
-    torch.manual_seed(0)
+    torch.manual_seed(2)
     model = MultiviewPolicy(PolicyConfig.from_recipe(recipe, tasks))
     save_policy(tmp_path / "run", model, {"kind": "none"}, recipe)
     return load(tmp_path / "run")
