@@ -7,7 +7,7 @@ BIN    := $(VENV)/bin
 WORK   ?= mov3d-work
 DEMO_TASKS = reach-v3,button-press-v3
 
-.PHONY: demo test test-slow test-all install install-test system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
+.PHONY: demo test test-slow test-all install install-test install-robosuite system clean docs exp-demos exp-corpus exp-pretrain-geolink exp-pretrain-mae exp-rvt \
         exp-scratch exp-mae exp-geolink exp-controls exp-blank exp-results exp-all exp-pilot
 
 compile_site = $(BIN)/python -m compileall -q -j 0 "$$($(BIN)/python -c 'import sysconfig; print(sysconfig.get_paths()["purelib"])')" > /dev/null || true
@@ -27,10 +27,19 @@ $(BIN)/.mov3d-installed: pyproject.toml
 	$(compile_site)
 	touch $@
 
-$(BIN)/.mov3d-test-installed: $(BIN)/.mov3d-installed
-	$(BIN)/python -m pip install --quiet --no-compile -e '.[test,ray,robot]'
+# robosuite (`--sim robosuite`): its other needs from the extra, robosuite itself without its dependencies (it pins
+# mink==0.0.5, the GR1 humanoid's IK, which needs numpy < 2: mov3d.sim.robosuite)
+$(BIN)/.mov3d-robosuite-installed: $(BIN)/.mov3d-installed
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[robot,robosuite]'
+	$(BIN)/python -m pip install --quiet --no-compile --no-deps robosuite==1.5.2
+	touch $@
+
+$(BIN)/.mov3d-test-installed: $(BIN)/.mov3d-installed $(BIN)/.mov3d-robosuite-installed
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[test,ray,robot,robosuite]'
 	$(compile_site)
 	touch $@
+
+install-robosuite: system $(BIN)/.mov3d-robosuite-installed
 
 install: system $(BIN)/.mov3d-installed
 
@@ -364,3 +373,51 @@ exp-robot-pilot: $(EXPR)/eval/rvt-s0/results.json | install
 exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval/controls/results.json | install
 	$(BIN)/mov3d eval-table $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) --relative --grasp-stage $(EXPR_INSERTION) --out $(EXPR)/table.md
 	$(BIN)/mov3d results $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)) $(EXPR)/eval/controls --out $(EXPR)/results
+
+# ---------------------------------------------------------------------------------------------------------
+# The orientation experiment (docs/results.md "robosuite: a gripper that must turn"): robosuite's tasks whose success
+# needs the gripper's orientation (docs/simulators.md), EXPS_DEMOS expert demonstrations each with the orientation in
+# every keyframe target, `finetune_robosuite` (RVT's 72 rotation bins per Euler axis) at EXPS_STEPS steps, RVT alone vs
+# GeoLink (the policy experiment's pt-geolink encoder, finetuned jointly), EXPS_SEEDS paired training seeds; every
+# policy evaluated on the same EXPS_EPISODES episodes per task as it decides and with every keyframe at the episode's
+# start orientation (`--fixed-rotation`: EXPS/eval-fixed), the controls (expert, keyframe replay, the replay at fixed
+# rotation) on the same episodes. `OMP_NUM_THREADS=1 make -j2 exp-robosuite` resumes all of it.
+# Pilot rule: a task whose RVT-alone seed-0 rate is 0 % or 100 % resolves nothing: `make exp-robosuite-pilot` first,
+# then raise EXPS_STEPS (or replace a task that stays at 0, and say so).
+EXPS          ?= experiments/robosuite
+EXPS_TASKS    ?= NutAssemblySquare,LiftBar,PickPlaceBar
+EXPS_DEMOS    ?= 50
+EXPS_SEEDS    ?= 0 1 2
+EXPS_STEPS    ?= 2000
+EXPS_EPISODES ?= 25
+EXPS_CKPT_EVERY ?= 100
+EXPS_CONDS     = rvt geolink
+exp_rs_encoder_rvt     = none
+exp_rs_encoder_geolink = $(EXP)/runs/pt-geolink/encoder.safetensors
+EXPS_RUNS      = $(foreach s,$(EXPS_SEEDS),$(foreach c,$(EXPS_CONDS),$(c)-s$(s)))
+exp_rs_eval    = $(BIN)/mov3d eval --sim robosuite --tasks $(EXPS_TASKS) --episodes $(EXPS_EPISODES) --seed 0 --no-baselines
+.PRECIOUS: $(EXPS)/runs/%/metrics.json $(EXPS)/eval/%/results.json $(EXPS)/eval-fixed/%/results.json $(EXPS)/.stamps/%
+.PHONY: exp-robosuite exp-robosuite-pilot
+
+$(EXPS)/.stamps/demos: | install-robosuite
+	$(BIN)/mov3d demos generate --sim robosuite --tasks $(EXPS_TASKS) --episodes $(EXPS_DEMOS) --seed 0 --out $(EXPS)/demos
+	$(BIN)/mov3d demos info $(EXPS)/demos
+	mkdir -p $(@D) && touch $@
+$(EXPS)/runs/%/metrics.json: | install-robosuite $(EXPS)/.stamps/demos  # pt-geolink's encoder: committed
+	$(BIN)/mov3d train finetune --config finetune_robosuite --demos $(EXPS)/demos --out $(EXPS)/runs/$* \
+	    --encoder $(exp_rs_encoder_$(firstword $(subst -s, ,$*))) --set finetune.seed=$(lastword $(subst -s, ,$*)) \
+	    --set finetune.steps=$(EXPS_STEPS) --set finetune.ckpt_every=$(EXPS_CKPT_EVERY) $(call exp_resume,$(EXPS)/runs/$*)
+$(EXPS)/eval/%/results.json: | install-robosuite $(EXPS)/runs/%/metrics.json
+	$(exp_rs_eval) --policy $(EXPS)/runs/$* --out $(EXPS)/eval/$*
+$(EXPS)/eval-fixed/%/results.json: | install-robosuite $(EXPS)/runs/%/metrics.json
+	$(exp_rs_eval) --fixed-rotation --policy $(EXPS)/runs/$* --out $(EXPS)/eval-fixed/$*
+$(EXPS)/eval/controls/results.json: | install-robosuite
+	$(exp_rs_eval) --policy expert,keyframe-expert --out $(EXPS)/eval/controls
+$(EXPS)/eval-fixed/controls/results.json: | install-robosuite
+	$(exp_rs_eval) --fixed-rotation --policy keyframe-expert --out $(EXPS)/eval-fixed/controls
+exp-robosuite-pilot: $(EXPS)/eval/rvt-s0/results.json $(EXPS)/eval-fixed/rvt-s0/results.json | install-robosuite
+	cat $(EXPS)/eval/rvt-s0/results.md $(EXPS)/eval-fixed/rvt-s0/results.md
+exp-robosuite: $(foreach r,$(EXPS_RUNS),$(EXPS)/eval/$(r)/results.json $(EXPS)/eval-fixed/$(r)/results.json) \
+               $(EXPS)/eval/controls/results.json $(EXPS)/eval-fixed/controls/results.json | install-robosuite
+	$(BIN)/mov3d results $(foreach r,$(EXPS_RUNS),$(EXPS)/eval/$(r) $(EXPS)/eval-fixed/$(r)) \
+	    $(EXPS)/eval/controls $(EXPS)/eval-fixed/controls --out $(EXPS)/results

@@ -409,6 +409,11 @@ def test_every_finetuning_recipe_runs(tmp_path, name):
         for k in range(3):
             _synthetic_episode(root / "open_drawer" / "variation0" / "episodes" / f"episode{k}", "open_drawer",
                                [[0.2, 0.1 * k, 0.8], [0.25, -0.1, 1.2]], cameras=cams)
+    elif name == "finetune_robosuite":  # robosuite's table (z 0.8 m), inside its bounds
+        from mov3d.demos.format import episode_dir
+
+        for k in range(3):
+            _synthetic_episode(episode_dir(root, "LiftBar", k), "LiftBar", [[0.05 * k, 0.0, 0.85], [-0.05 * k, 0.1, 0.95]])
     else:
         _synthetic_demos(root, episodes=3)
     s = run_finetune(root, tmp_path / "run", recipe, "none")
@@ -484,7 +489,7 @@ def test_sim_holds_simulators_and_their_drivers_and_the_analysis_is_a_package_of
 
     sim = sorted(m for m in graph if m.startswith("mov3d.sim"))
     assert set(sim) <= {"mov3d.sim", "mov3d.sim.base", "mov3d.sim.metaworld", "mov3d.sim.robosuite", "mov3d.sim.perturb",
-                        "mov3d.sim.mujoco_cameras",
+                        "mov3d.sim.mujoco_cameras", "mov3d.sim.robosuite_tasks", "mov3d.sim.robosuite_envs",
                         "mov3d.sim.episodes", "mov3d.sim.policies", "mov3d.sim.evaluate", "mov3d.sim.generate",
                         "mov3d.sim.scenes"}
     analysis = {m for m in graph if m.startswith("mov3d.analysis.")}
@@ -538,3 +543,43 @@ def test_eval_and_demos_defaults_are_base_tomls_and_the_evaluated_near_plane_dro
         m.reset(1_000_000)
         assert min(float(f.depth.min()) for f in m.observe()) > CAMERA_NEAR + 1e-6
         m.close()
+
+
+def test_fixed_rotation_is_a_condition_of_its_own_compared_with_its_policy_only(tmp_path):
+    """An evaluation with --fixed-rotation tags every policy ``[fixed rotation]`` (label and condition) and records
+    fixed_rotation: true; mov3d results pairs a condition with its fixed-rotation twin over the shared seeds and with
+    other conditions, never a twin with another condition."""
+    from mov3d.analysis.eval_tables import write_results
+    from mov3d.analysis.outcomes import FIXED, policy_identity
+
+    ident = policy_identity("keyframe-expert", False, fixed_rotation=True)
+    assert ident["label"] == ident["condition"] == "keyframe-expert" + FIXED and ident["fixed_rotation"] is True
+    rng = np.random.default_rng(3)
+    k = {c: rng.integers(3, 23, (3, 2)) for c in ("rvt", "rvt" + FIXED, "geo", "geo" + FIXED)}
+    for c, ks in k.items():
+        _eval_json(tmp_path / c.replace(" ", "_"), [(c, s, {"t1": int(ks[s, 0]), "t2": int(ks[s, 1])}) for s in range(3)])
+    _, _ = write_results([tmp_path / c.replace(" ", "_") for c in k], tmp_path / "out")
+    pairs = {(r["a"], r["b"]) for r in __import__("csv").DictReader(open(tmp_path / "out" / "paired.csv"))}
+    assert pairs == {("rvt", "rvt" + FIXED), ("rvt", "geo"), ("geo", "geo" + FIXED)}
+
+
+def test_tables_over_evaluations_whose_weights_are_unknown_say_so(tmp_path):
+    """A results.json without the weights' sha256 (written before mov3d recorded it) is named under the results
+    tables and the reproduction table, instead of being paired as if the weights were known."""
+    from mov3d.analysis.eval_tables import reproduction_table, write_results
+    from mov3d.analysis.outcomes import read_outcomes, unknown_weights
+
+    runs = tmp_path / "runs"
+    for s in range(2):
+        (runs / f"A-s{s}").mkdir(parents=True)
+    for where in ("new", "ref"):
+        _eval_json(tmp_path / where / "A", [("A", s, {"t1": 10, "t2": 12}) for s in range(2)], runs=runs)
+    doc = json.loads((tmp_path / "new" / "A" / "results.json").read_text())
+    doc["policies"][0]["weights_sha256"] = "ab" * 32  # seed 0 known in the new evaluation only
+    (tmp_path / "new" / "A" / "results.json").write_text(json.dumps(doc))
+    assert unknown_weights(read_outcomes([tmp_path / "new" / "A" / "results.json"])) == ["A-s1"]
+    md, _ = write_results([tmp_path / "new" / "A"], tmp_path / "out")
+    assert "Weights unknown for 1 evaluation(s) (A-s1)" in md.read_text()
+    table = reproduction_table([tmp_path / "new" / "A"], tmp_path / "ref")
+    assert "| A-s0 | unknown (reference) |" in table
+    assert "Weights unknown for 1 evaluation(s) (A-s0)" in table

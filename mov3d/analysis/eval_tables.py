@@ -35,9 +35,11 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.errors import Mov3dError
-from mov3d.analysis.outcomes import BLANK, Condition, pair_by_episode, read_evals, read_outcomes, seed_average, task_set
+from mov3d.analysis.outcomes import (Condition, note_unknown_weights, pair_by_episode, read_evals, read_outcomes, seed_average,
+                                     task_set, untagged)
 from mov3d.analysis.significance import paired, wilson
 from mov3d.sim.evaluate import TaskResult
+from mov3d.sim.policies import is_control
 from mov3d.sim.perturb import CLEAN
 from mov3d.store.atomic import atomic_write_bytes
 
@@ -212,8 +214,8 @@ def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], lis
             lines.append(f"| {name} | {ft_text} | {ev} |")
     prs = []
     for (na, a), (nb, b) in combinations(learned.items(), 2):
-        if (na.endswith(BLANK) or nb.endswith(BLANK)) and na.removesuffix(BLANK) != nb.removesuffix(BLANK):
-            continue  # a blank-image control is compared with its own condition only
+        if (untagged(na) != na or untagged(nb) != nb) and untagged(na) != untagged(nb):
+            continue  # a control (blank images, fixed rotation) is compared with its own condition only
         if a.setting != b.setting:
             continue  # conditions are compared under one setting; a drop from clean is eval-table's, by episode
         common = sorted(set(a.seeds) & set(b.seeds))
@@ -240,6 +242,7 @@ def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], lis
             cells = [next((f"{round(100 * x['mean'], 1) + 0.0:+.1f} (p {p_text(x['p'], 2)})" for x in prs
                            if x["a"] == na and x["b"] == nb and x["task"] == t), "n/a") for t in tasks]
             lines.append(f"| {na} | {nb} | " + " | ".join(cells) + " |")
+    lines += note_unknown_weights(sorted({u for c in conds.values() for u in c.unknown_weights}))
     lines += ["", f"With {ref['episodes']} episodes a single task's interval spans roughly "
               f"±{100 * 1.96 * math.sqrt(0.25 / max(ref['episodes'], 1)):.0f} points; the pooled interval covers "
               "episode noise only — the spread between training seeds is in the per-seed table and the paired test."]
@@ -263,16 +266,19 @@ def write_results(folders: list[Path], out: Path, reproduces: Path | None = None
 
 def reproduction_table(folders: list[Path], reference: Path) -> str:
     """Does each evaluation of ``folders`` reproduce the one of the same folder name under ``reference``?
-    Per policy: the episodes both ran (same sim seed and episode index, ``outcomes.pair_by_episode``) and whether
-    every outcome is identical, else how many differ and the first (task, episode). A policy counts as the same
-    policy only if all are identical."""
+    Per policy: the weights (the same sha256 on both sides, other weights, or unknown where a results.json
+    records none), the episodes both ran (same sim seed and episode index, ``outcomes.pair_by_episode``) and
+    whether every outcome is identical, else how many differ and the first (task, episode). A policy counts as the
+    same policy only if all are identical; an evaluation whose weights are unknown on either side is named below
+    the table (its identical outcomes cannot confirm the same weights)."""
     rows = ["| policy | weights sha256 | episodes compared | outcomes | successes (this, reference) |",
             "|---|---|---|---|---|"]
-    same = 0
+    same, unknown = 0, []
     for f in folders:
         f = Path(f)
         mine = read_outcomes([f / "results.json" if f.is_dir() else f])
-        ref = {(r.policy, r.perturbation, r.task): r for r in read_outcomes([Path(reference) / f.name / "results.json"])}
+        theirs = read_outcomes([Path(reference) / f.name / "results.json"])
+        ref = {(r.policy, r.perturbation, r.task): r for r in theirs}
         n = differ = k_a = k_b = 0
         first = None
         for r in mine:
@@ -285,9 +291,23 @@ def reproduction_table(folders: list[Path], reference: Path) -> str:
             differ += len(bad)
             if len(bad) and first is None:
                 first = f"{r.task} episode {int(bad[0])}"
-        sha = (mine[0].weights_sha256 or "–")[:12] if mine else "–"
+        sha = _weights_cell(mine, theirs)
+        if sha.startswith("unknown"):
+            unknown.append(mine[0].policy if mine else f.name)
         verdict = "identical" if not differ else f"{differ} differ (first: {first})"
         same += not differ
         rows.append(f"| {mine[0].policy if mine else f.name} | {sha} | {n} | {verdict} | {k_a}, {k_b} |")
     return "\n".join([f"{same} of {len(folders)} evaluations reproduce the reference outcomes under {reference} "
-                      "episode by episode.", ""] + rows) + "\n"
+                      "episode by episode.", ""] + rows + note_unknown_weights(unknown)) + "\n"
+
+
+def _weights_cell(mine: list, theirs: list) -> str:
+    """The weights column: the sha256 both record, "other weights", or "unknown (...)" naming the side without it."""
+    a = next((r.weights_sha256 for r in mine if r.weights_sha256), None)
+    b = next((r.weights_sha256 for r in theirs if r.weights_sha256), None)
+    learned = any(r.spec and not is_control(r.spec) for r in mine)
+    if not learned:
+        return "–"
+    if a and b:
+        return a[:12] if a == b else f"other weights ({a[:12]} vs {b[:12]})"
+    return "unknown (" + " and ".join(w for w, x in (("this", a), ("reference", b)) if not x) + ")"

@@ -122,7 +122,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     envs: dict = {}  # every (task, setting, cameras) built once, for every policy (evaluate's envs)
     try:
         for spec in specs:
-            ident = policy_identity(spec, blank and not spec.control)
+            ident = policy_identity(spec, blank and not spec.control, fixed_rotation)
             if camera is not None and not spec.control:
                 ident = {**ident, "camera": camera, "via": "act"}  # the label stays the run's: seeds pool by it
             served = None
@@ -131,8 +131,6 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
 
                 served = served_policy(server, spec.run)
                 ident = {**ident, "via": "server", "server": server_identity(served)}
-            if fixed_rotation:
-                ident = {**ident, "fixed_rotation": True}
             label = ident["label"]
             t0, results[label] = time.perf_counter(), []
             policy = None

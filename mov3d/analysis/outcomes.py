@@ -35,6 +35,15 @@ from mov3d.store.atomic import atomic_write_bytes
 RESULTS_KIND = "mov3d-eval"
 SEED_SUFFIX = re.compile(r"-s(\d+)$")  # a run folder <condition>-s<training seed>
 BLANK = " [blank]"  # the tag of a policy fed blank images, on its label and condition
+FIXED = " [fixed rotation]"  # the tag of a policy (or replay) run with every keyframe at the start orientation
+CONTROL_TAGS = (BLANK, FIXED)  # a tagged condition is a control of its untagged self, compared with it only
+
+
+def untagged(name: str) -> str:
+    """A condition's name without its control tags (``rvt [fixed rotation]`` -> ``rvt``)."""
+    for t in CONTROL_TAGS:
+        name = name.replace(t, "")
+    return name
 def condition_of(label: str) -> str:
     """The condition of a policy labelled ``<condition>-s<seed>`` (the whole label where there is no suffix)."""
     return SEED_SUFFIX.sub("", label)
@@ -46,12 +55,17 @@ def train_seed_of(label: str) -> str:
     return m.group(1) if m else label
 
 
-def policy_identity(spec: PolicySpec | str, blank: bool) -> dict:
+def policy_identity(spec: PolicySpec | str, blank: bool, fixed_rotation: bool = False) -> dict:
     """label, condition, training seed and the weights' sha256 of an eval ``--policy`` entry (policy.json and a
-    hash of policy.safetensors: the weights themselves are loaded by the evaluation)."""
+    hash of policy.safetensors: the weights themselves are loaded by the evaluation). ``fixed_rotation``: the
+    entry ran with every keyframe at the episode's start orientation: its label and condition carry ``FIXED``, and
+    ``"fixed_rotation": true``."""
     spec = spec if isinstance(spec, PolicySpec) else parse_policy(spec)
+    fixed = {"fixed_rotation": True} if fixed_rotation else {}
     if spec.control:
-        return {"label": spec.name, "condition": spec.name, "train_seed": None, "spec": spec.text, "blank": False}
+        tag = FIXED if fixed_rotation else ""
+        return {"label": spec.name + tag, "condition": spec.name + tag, "train_seed": None, "spec": spec.text,
+                "blank": False, **fixed}
     from mov3d.policy.io import policy_paths
     from mov3d.store.hashing import sha256_file
 
@@ -59,11 +73,11 @@ def policy_identity(spec: PolicySpec | str, blank: bool) -> dict:
     meta = json.loads(meta_path.read_text())
     name = meta_path.parent.name
     seed = meta.get("recipe", {}).get("finetune", {}).get("seed")
-    tag = BLANK if blank else ""
+    tag = (BLANK if blank else "") + (FIXED if fixed_rotation else "")
     return {"label": name + tag, "condition": condition_of(name) + tag,
             "train_seed": None if seed is None else int(seed), "spec": spec.text, "blank": bool(blank),
             "encoder": meta.get("encoder", {}),
-            "weights_sha256": sha256_file(weights)}  # which weights were evaluated, checkable against any copy
+            "weights_sha256": sha256_file(weights), **fixed}  # which weights were evaluated, checkable against any copy
 
 
 def write_results_json(out: Path, identities: list[dict], results: list[list], seed: int, first_episode: int,
@@ -94,6 +108,7 @@ class Condition:
     seeds: dict = field(default_factory=dict)  # train seed (or None) -> {task: (successes, episodes)}
     finetune_cpu_s: dict = field(default_factory=dict)  # train seed -> CPU seconds of its finetune (RUN/metrics.json)
     eval_s: list = field(default_factory=list)  # wall seconds per evaluated episode, one per eval output
+    unknown_weights: list = field(default_factory=list)  # labels of learned policies whose results.json has no sha256
 
 
 def finetune_cpu_seconds(run: Path) -> float | None:
@@ -132,6 +147,8 @@ def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
                 raise Mov3dError(f"{p['condition']} training seed {s} appears twice ({src[(c.name, s)]} and {path})")
             src[(c.name, s)] = path
             c.seeds[s] = {t: (int(v["successes"]), int(v["episodes"])) for t, v in p["tasks"].items()}
+            if s is not None and not p.get("weights_sha256"):
+                c.unknown_weights.append(p["label"])
             if s is not None and not p.get("blank"):
                 cpu = finetune_cpu_seconds(Path(p["spec"])) if p.get("spec") else None
                 if cpu is not None:
@@ -141,7 +158,7 @@ def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
     if ref is None:
         raise Mov3dError("no eval outputs given")
     # learned conditions first (in the order given), then blank-image controls, then the fixed controls
-    rank = {n: (None in c.seeds) * 2 + n.endswith(BLANK) for n, c in conds.items()}
+    rank = {n: (None in c.seeds) * 2 + (n != untagged(n)) for n, c in conds.items()}
     return ref, dict(sorted(conds.items(), key=lambda kv: rank[kv[0]]))
 
 
@@ -220,6 +237,22 @@ def read_outcomes(paths: list[Path]) -> list[EpisodeOutcomes]:
     return out
 
 
+def unknown_weights(records: list[EpisodeOutcomes]) -> list[str]:
+    """The learned policies among ``records`` whose evaluation recorded no weights' sha256 (outputs written before
+    results.json held it): their outcomes are paired by label, and that they came from one set of weights is not
+    checked. A table over them says so (``note_unknown_weights``)."""
+    return sorted({r.policy for r in records if r.spec and not parse_policy(r.spec).control and not r.weights_sha256})
+
+
+def note_unknown_weights(labels: list[str]) -> list[str]:
+    """The table lines that name the evaluations whose weights are unknown (none: no line)."""
+    if not labels:
+        return []
+    return ["", f"Weights unknown for {len(labels)} evaluation(s) ({', '.join(labels)}): their results.json records no "
+            "weights' sha256 (evaluated before mov3d recorded it), so pairing them by label cannot confirm that the "
+            "same weights were evaluated; re-evaluate them to record it."]
+
+
 def grasp_stage(records: list[EpisodeOutcomes], tasks) -> list[EpisodeOutcomes]:
     """The records of ``tasks`` with their grasp stage as the outcome (the episode's object held and lifted), for
     the tables of a task's stages; an error where an evaluation did not record it."""
@@ -251,6 +284,7 @@ def pair_with_clean(pert: EpisodeOutcomes, clean: EpisodeOutcomes) -> tuple[np.n
     task, sim seed and episode index e. A perturbation episode without that clean counterpart is an error:
     a drop is never taken against other episodes."""
     where = f"{pert.policy} {pert.task} under {pert.perturbation} ({pert.source}) against {clean.source}"
+    # (where either side records no weights' sha256 the pair is by label alone: unknown_weights names them)
     if clean.perturbation != CLEAN:
         raise Mov3dError(f"{where}: the counterpart is not a clean evaluation ({clean.perturbation})")
     if (pert.policy, pert.task) != (clean.policy, clean.task):

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.analysis.eval_tables import p_text, rate_cell, seed_count
-from mov3d.analysis.outcomes import (EpisodeOutcomes, clean_counterpart, condition_of, grasp_stage, pair_with_clean,
-                                     read_outcomes, train_seed_of)
+from mov3d.analysis.outcomes import (EpisodeOutcomes, clean_counterpart, condition_of, grasp_stage, note_unknown_weights,
+                                     pair_with_clean, read_outcomes, train_seed_of, unknown_weights)
 from mov3d.analysis.significance import paired, wilson
 from mov3d.analysis.visibility import ViewChange, invisible_reason, pct
 from mov3d.errors import Mov3dError
@@ -234,6 +234,7 @@ def pooled_perturbation_table(records: list[EpisodeOutcomes], changes: dict | No
             text = f"**{c}: no visible effect.** {same.capitalize()}; {invisible_reason(changes[c])}."
         lines += ["", text]
     lines += paired_drop_table(groups, factors, {k: seed_drops(v) for k, v in pairs.items()}, invisible)
+    lines += note_unknown_weights(unknown_weights(records))
     return "\n".join(lines) + "\n"
 
 

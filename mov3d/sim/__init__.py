@@ -1,6 +1,7 @@
 """Simulators behind one interface (``mov3d.sim.base.Simulator``) and the registry ``--sim`` resolves.
 
 - ``metaworld``: Meta-World (MuJoCo), the Sawyer with a fixed gripper orientation (``mov3d.sim.metaworld``);
+- ``robosuite``: robosuite (MuJoCo), the Panda turning its gripper with the scene (``mov3d.sim.robosuite``);
 
 Everything that runs episodes — ``demos generate``, ``demos scenes``, ``eval``, ``probe``, the perturbation figure —
 builds its tasks with ``make_task(sim, task, ...)``; nothing else names a simulator class.
@@ -14,7 +15,8 @@ from importlib import import_module
 os.environ.setdefault("MUJOCO_GL", "egl")  # every simulator here renders through MuJoCo, headless; before mujoco loads
 
 #: name -> (module, class) of each simulator's task class
-SIMULATORS = {"metaworld": ("mov3d.sim.metaworld", "MetaWorldTask")}
+SIMULATORS = {"metaworld": ("mov3d.sim.metaworld", "MetaWorldTask"),
+              "robosuite": ("mov3d.sim.robosuite", "RobosuiteTask")}
 
 
 def require_sim(name: str) -> None:

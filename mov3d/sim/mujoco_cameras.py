@@ -47,9 +47,11 @@ def close_all() -> None:
 class MujocoCameras:
     """The named cameras of one MuJoCo model rendered at ``size`` x ``size`` px (``frames(data)``)."""
 
-    def __init__(self, model, names, size: int, site_groups: bool = True):
+    def __init__(self, model, names, size: int, site_groups: bool = True, geom_groups: tuple | None = None):
         """``names``: camera names of ``model`` (an unknown one: ``ValueError`` listing the scene's cameras);
-        ``site_groups``: render every site group (the goal markers), else MuJoCo's default groups."""
+        ``site_groups``: render every site group (Meta-World's goal marker), else none; ``geom_groups``: only these
+        geom groups (robosuite's visual geoms are group 1, its collision geoms group 0), None: MuJoCo's default.
+        The renderer (its GL context) is made on first use: an expert that never looks renders nothing."""
         import mujoco
 
         self.model, self.names, self.size = model, tuple(names), int(size)
@@ -58,17 +60,33 @@ class MujocoCameras:
         if min(self.ids, default=0) < 0:
             known = ", ".join(model.camera(i).name for i in range(model.ncam))
             bad = ", ".join(c for c, i in zip(self.names, self.ids) if i < 0)
-            raise ValueError(f"unknown camera {bad} (the scene's cameras: {known})")
-        self.renderer = mujoco.Renderer(model, self.size, self.size)
-        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-        self.renderer.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+            raise ValueError(f"camera {bad} (the scene's cameras: {known})")
         self.option = mujoco.MjvOption()
-        if site_groups:
-            self.option.sitegroup[:] = 1
-        _OPEN.add(self)
-        if not _REGISTERED:
-            atexit.register(close_all)
-            _REGISTERED.append(close_all)
+        self.option.sitegroup[:] = 1 if site_groups else 0
+        if geom_groups is not None:
+            self.option.geomgroup[:] = 0
+            for g in geom_groups:
+                self.option.geomgroup[g] = 1
+        self._renderer = None
+        self._closed = False
+
+    @property
+    def renderer(self):
+        """The ``mujoco.Renderer`` every camera is drawn with (shadows and reflections off), made on first use."""
+        if self._renderer is None:
+            import mujoco
+
+            if self._closed:
+                raise RuntimeError("the cameras were closed")
+            r = mujoco.Renderer(self.model, self.size, self.size)
+            r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+            r.scene.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = False
+            self._renderer = r
+            _OPEN.add(self)
+            if not _REGISTERED:  # after mujoco.egl registered its eglTerminate: close_all runs before it
+                atexit.register(close_all)
+                _REGISTERED.append(close_all)
+        return self._renderer
 
     def intrinsics(self, cid: int) -> np.ndarray:
         """[3, 3] from the camera's vertical field of view (square pixels, principal point at the centre)."""
@@ -117,7 +135,7 @@ class MujocoCameras:
 
     def close(self) -> None:
         """Free the GL context now (not at interpreter exit, where EGL may already be gone); idempotent."""
-        r, self.renderer = self.renderer, None
+        r, self._renderer, self._closed = self._renderer, None, True
         _OPEN.discard(self)
         if r is not None:
             r.close()
