@@ -446,6 +446,21 @@ def results_cmd(
     term.show([md.read_text(), f"{len(conds)} conditions; tables: {md}, {out / 'results.csv'}, {out / 'paired.csv'}"])
 
 
+@cli.command("results-figure")
+@guarded
+def results_figure_cmd(
+    experiments: Annotated[list[str], typer.Argument(metavar="NAME=RESULTS", help="`mov3d results` output folders (their paired.csv), each named as the figure should label it; repeatable, drawn in order.")],
+    out: Annotated[Path, typer.Option("--out", help="The PNG to write.")],
+) -> None:
+    """The paired differences of several experiments in one figure: per comparison the mean difference of the
+    task-averaged success over training seeds with its 95% t-interval, over a band of +-MDD."""
+    from mov3d.analysis.differences_figure import parse_experiments, write_differences_figure
+
+    path, rows = write_differences_figure(parse_experiments(experiments), out)
+    term.show([f"{d.experiment}: {d.a} - {d.b} {d.mean:+.1f} [{d.low:+.1f}, {d.high:+.1f}] points, MDD {d.mdd:.1f} "
+               f"({d.n} seeds)" for d in rows] + [f"figure: {path}"])
+
+
 # ------------------------------------------------------------------------------------------ stats
 @cli.command("probe")
 @guarded

@@ -583,3 +583,25 @@ def test_tables_over_evaluations_whose_weights_are_unknown_say_so(tmp_path):
     table = reproduction_table([tmp_path / "new" / "A"], tmp_path / "ref")
     assert "| A-s0 | unknown (reference) |" in table
     assert "Weights unknown for 1 evaluation(s) (A-s0)" in table
+
+
+def test_the_differences_figure_draws_every_task_averaged_comparison_deterministically(tmp_path):
+    from mov3d.analysis.differences_figure import parse_experiments, row_label, write_differences_figure
+
+    k = {"A": np.array([[10, 12], [14, 9], [11, 13]]), "B": np.array([[8, 12], [12, 10], [10, 9]])}
+    for c, ks in k.items():
+        _eval_json(tmp_path / c, [(c, s, {"t1": int(ks[s, 0]), "t2": int(ks[s, 1])}) for s in range(3)])
+    from mov3d.analysis.eval_tables import write_results
+
+    write_results([tmp_path / "A", tmp_path / "B"], tmp_path / "res")
+    exps = parse_experiments([f"first={tmp_path / 'res'}", str(tmp_path / "res")])
+    assert list(exps) == ["first", "res"]
+    path, rows = write_differences_figure(exps, tmp_path / "f1.png")
+    _, again = write_differences_figure(exps, tmp_path / "f2.png")
+    assert path.read_bytes() == (tmp_path / "f2.png").read_bytes() and path.read_bytes()[:4] == b"\x89PNG"
+    d = (k["A"].mean(1) - k["B"].mean(1)) * 100 / 25
+    assert len(rows) == 2 and rows[0].n == 3 and math.isclose(rows[0].mean, d.mean(), abs_tol=1e-3)
+    assert rows[0].low < rows[0].mean < rows[0].high and rows[0].mdd > 0
+    assert row_label(rows[0]) == "A − B (3 seeds)"
+    with pytest.raises(Mov3dError, match="no paired.csv"):
+        write_differences_figure({"x": tmp_path}, tmp_path / "f3.png")
