@@ -13,7 +13,7 @@ environment, so only mov3d's code differs); the versions alternate ``--repeat`` 
 falls on both alike; ratios are baseline / this checkout of the per-version medians (> 1: this checkout is faster).
 The policy is the experiment's geolink-s0 (its weights from 3962361, read from the history), or ``--policy RUN``.
 
-Usage: python benchmarks/eval_speed.py [--base 3adb563] [--policy RUN] [--tasks button-press-wall-v3,reach-wall-v3]
+Usage: python benchmarks/eval_speed.py [--base 3adb563] [--policy RUN] [--tasks handle-press-side-v3,button-press-wall-v3]
        [--episodes 5] [--repeat 2] [--iters 10]
 """
 
@@ -51,7 +51,8 @@ for _ in range(int(sys.argv[3])):
     t0 = time.process_time()
     pol.act(rgb, depth, K, T, task=pol.tasks[0])
     ts.append(time.process_time() - t0)
-print(json.dumps({"ms": 1000 * float(np.median(ts)), "action": a.as_dict()}))
+import mov3d
+print(json.dumps({"ms": 1000 * float(np.median(ts)), "action": a.as_dict(), "mov3d": mov3d.__file__}))
 """
 
 
@@ -85,21 +86,24 @@ def outcomes(out: Path) -> list[int]:
 def act_ms(pythonpath: Path, run: Path, iters: int) -> dict:
     env = {**os.environ, "PYTHONPATH": str(pythonpath), "OMP_NUM_THREADS": "1"}
     out = subprocess.run([sys.executable, "-c", ACT_SCRIPT, str(run), str(ROOT / "benchmarks"), str(iters)], env=env,
-                         check=True, capture_output=True, text=True).stdout
-    return json.loads(out.strip().splitlines()[-1])
+                         check=True, capture_output=True, text=True, cwd=str(pythonpath)).stdout  # its own mov3d
+    got = json.loads(out.strip().splitlines()[-1])
+    if Path(got["mov3d"]).resolve() != (Path(pythonpath) / "mov3d" / "__init__.py").resolve():
+        raise SystemExit(f"the act run imported {got['mov3d']}, not the mov3d of {pythonpath}")
+    return got
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--base", default="3adb563")
     ap.add_argument("--policy", type=Path, default=None)
-    ap.add_argument("--tasks", default="button-press-wall-v3,reach-wall-v3")
+    ap.add_argument("--tasks", default="handle-press-side-v3,button-press-wall-v3")
     ap.add_argument("--episodes", type=int, default=5)
     ap.add_argument("--repeat", type=int, default=2)
     ap.add_argument("--iters", type=int, default=10)
     a = ap.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix="mov3d-speed-"))
-    run = a.policy or committed_run(tmp / "runs" / "geolink-s0")
+    run = (a.policy or committed_run(tmp / "runs" / "geolink-s0")).resolve()
     base = with_recipes(archive_commit(a.base, tmp / "base"))
     n_tasks = len([t for t in a.tasks.split(",") if t])
     per_episode: dict[str, list[float]] = {"base": [], "this": []}

@@ -38,12 +38,14 @@ def archive_commit(commit: str, dest: Path) -> Path:
 
 
 def run_mov3d(pythonpath: Path, args: list[str]) -> float:
-    """``python -m mov3d ARGS`` with the mov3d of ``pythonpath``, one thread; the CPU seconds (user + system) it took."""
+    """``python -m mov3d ARGS`` with the mov3d of ``pythonpath``, one thread; the CPU seconds (user + system) it took.
+    It runs in ``pythonpath`` itself: ``python -m`` puts the working directory first on sys.path, so run from this
+    checkout every version would import this checkout's mov3d (paths in ``args`` must be absolute)."""
     env = {**os.environ, "PYTHONPATH": str(pythonpath), "OMP_NUM_THREADS": "1"}
     env.pop("MOV3D_WORK", None)
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     subprocess.run([sys.executable, "-m", "mov3d", *args], env=env, check=True, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
+                   stderr=subprocess.DEVNULL, cwd=str(pythonpath))
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mov3d.client.action import Action  # the value act returns, shared with the client of `mov3d serve`
+from mov3d.client.action import Action, check_frames  # what act takes and gives, shared with `mov3d serve`'s client
 from mov3d.demos.transforms import camera_from_ros
 from mov3d.errors import Mov3dError
 from mov3d.policy.rotation import bins_to_quat
@@ -49,10 +49,6 @@ from mov3d.policy.views import RENDER_KEYS, frames_to_cloud, render_policy_views
 log = logging.getLogger(__name__)
 
 IDENTITY = (0.0, 0.0, 0.0, 1.0)  # x y z w
-
-
-def _listed(x) -> list:
-    return list(x) if isinstance(x, (list, tuple)) else [x]
 
 
 class Policy:
@@ -91,29 +87,13 @@ class Policy:
     def cameras(self, rgb, depth, intrinsics, camera_to_base) -> dict[str, dict]:
         """ROS-convention camera arrays (one camera, or lists of them) -> mov3d camera dicts ``camera0``, ...
         (``transforms.camera_from_ros``; depth float64 metres with NaN and inf set to 0: no reading)."""
-        rgbs, depths, Ks, Ts = (_listed(x) for x in (rgb, depth, intrinsics, camera_to_base))
-        if not len(rgbs) == len(depths) == len(Ks) == len(Ts) or not rgbs:
-            raise Mov3dError(f"give one rgb, depth, intrinsics and camera_to_base per camera (got {len(rgbs)}, "
-                             f"{len(depths)}, {len(Ks)}, {len(Ts)})")
+        try:
+            frames = check_frames(rgb, depth, intrinsics, camera_to_base)  # the checks the client makes, one home
+        except ValueError as e:
+            raise Mov3dError(str(e)) from None
         out = {}
-        for i, (c, d, K, T) in enumerate(zip(rgbs, depths, Ks, Ts)):
-            c, d = np.asarray(c), np.asarray(d)
-            where = f"camera {i}"
-            if c.dtype != np.uint8 or c.ndim != 3 or c.shape[2] != 3:
-                raise Mov3dError(f"{where}: rgb must be (H, W, 3) uint8, got {c.shape} {c.dtype}")
-            if not np.issubdtype(d.dtype, np.floating):
-                raise Mov3dError(f"{where}: depth must be float metres, got {d.dtype} (a 16UC1 image in "
-                                 f"millimetres: depth_mm * 0.001)")
-            if d.shape != c.shape[:2]:
-                raise Mov3dError(f"{where}: depth {d.shape} is not aligned to rgb {c.shape[:2]} (use the driver's "
-                                 f"aligned depth, e.g. aligned_depth_to_color)")
-            K, T = np.asarray(K, np.float64), np.asarray(T, np.float64)
-            if K.size != 9:
-                raise Mov3dError(f"{where}: intrinsics must be camera_info K (3 x 3 or 9 values), got {K.shape}")
-            if T.shape != (4, 4) or not np.allclose(T[3], [0, 0, 0, 1]) or \
-                    not np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-4):
-                raise Mov3dError(f"{where}: camera_to_base must be a rigid 4 x 4 transform (T_base_optical)")
-            K_m, E_m = camera_from_ros(K.reshape(3, 3), T)
+        for i, (c, d, K, T) in enumerate(frames):
+            K_m, E_m = camera_from_ros(K, T)
             out[f"camera{i}"] = {"rgb": c, "depth": np.where(np.isfinite(d), d, 0.0).astype(np.float64),
                                  "intrinsics": K_m, "extrinsics": E_m}
         return out

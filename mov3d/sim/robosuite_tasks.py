@@ -172,6 +172,27 @@ def _held_target(task, mem, obj_pos_goal, obj_R_goal):
     return obj_pos_goal - R_t @ p_rel, R_t
 
 
+def grasp_stages(pre, descend, lift_enter) -> list[Stage]:
+    """Every task's first stages: pregrasp* (``pre``) - descend (``descend``) - close* - lift* (the target
+    ``lift_enter`` stores as ``mem["lift"]``, reached within 1 cm)."""
+    return [Stage("pregrasp", "move", True, pre),
+            Stage("descend", "move", True, descend, keyframe=False),
+            Stage("close", "grip", False),
+            Stage("lift", "move", False, lambda t, m: m["lift"], lift_enter, tol=(0.01, ROT_TOL))]
+
+
+def place_stages(carry, carry_enter, lower, retreat_height: float) -> list[Stage]:
+    """A placing task's last stages: carry* - lower* - release* - retreat* (``retreat_height`` m straight up, the
+    orientation kept, within 1 cm)."""
+    def retreat_enter(task, mem):
+        mem["retreat"] = (task.ee_pos + [0, 0, retreat_height], task.ee_R.copy())
+
+    return [Stage("carry", "move", False, carry, carry_enter),
+            Stage("lower", "move", False, lower),
+            Stage("release", "grip", True),
+            Stage("retreat", "move", True, lambda t, m: m["retreat"], retreat_enter, tol=(0.01, ROT_TOL))]
+
+
 class NutSpec(TaskSpec):
     """robosuite's NutAssemblySquare / NutAssemblyRound (single nut). robosuite draws the nut's yaw uniformly in
     [0, 2 pi) (``UniformRandomSampler(rotation=None)``: ``_sample_quat`` -> (cos a/2, 0, 0, sin a/2), w x y z) and
@@ -258,19 +279,7 @@ class NutSpec(TaskSpec):
             z = task.env.table_offset[2] + 0.01 + self.LOW_DZ
             return _held_target(task, mem, np.r_[peg_xy(task), z], mem["nut_R"])
 
-        def retreat_enter(task, mem):
-            mem["retreat"] = (task.ee_pos + [0, 0, self.RETREAT_H], task.ee_R.copy())
-
-        return [
-            Stage("pregrasp", "move", True, pre),
-            Stage("descend", "move", True, descend, keyframe=False),
-            Stage("close", "grip", False),
-            Stage("lift", "move", False, lambda t, m: m["lift"], lift_enter, tol=(0.01, ROT_TOL)),
-            Stage("carry", "move", False, carry, carry_enter),
-            Stage("lower", "move", False, lower),
-            Stage("release", "grip", True),
-            Stage("retreat", "move", True, lambda t, m: m["retreat"], retreat_enter, tol=(0.01, ROT_TOL)),
-        ]
+        return grasp_stages(pre, descend, lift_enter) + place_stages(carry, carry_enter, lower, self.RETREAT_H)
 
 
 class LiftBarSpec(TaskSpec):
@@ -310,12 +319,7 @@ class LiftBarSpec(TaskSpec):
         def lift_enter(task, mem):
             mem["lift"] = (task.ee_pos + [0, 0, self.LIFT_H], task.ee_R.copy())
 
-        return [
-            Stage("pregrasp", "move", True, pre),
-            Stage("descend", "move", True, descend, keyframe=False),
-            Stage("close", "grip", False),
-            Stage("lift", "move", False, lambda t, m: m["lift"], lift_enter, tol=(0.01, ROT_TOL)),
-        ]
+        return grasp_stages(pre, descend, lift_enter)
 
 
 class PickPlaceBarSpec(TaskSpec):
@@ -377,19 +381,7 @@ class PickPlaceBarSpec(TaskSpec):
             rim = p_t[2] + env.TRAY_SIZE[2] / 2
             return place(task, mem, rim + self.DROP_GAP + env.BAR_HALF[2])
 
-        def retreat_enter(task, mem):
-            mem["retreat"] = (task.ee_pos + [0, 0, self.RETREAT_H], task.ee_R.copy())
-
-        return [
-            Stage("pregrasp", "move", True, pre),
-            Stage("descend", "move", True, descend, keyframe=False),
-            Stage("close", "grip", False),
-            Stage("lift", "move", False, lambda t, m: m["lift"], lift_enter, tol=(0.01, ROT_TOL)),
-            Stage("carry", "move", False, carry, carry_enter),
-            Stage("lower", "move", False, lower),
-            Stage("release", "grip", True),
-            Stage("retreat", "move", True, lambda t, m: m["retreat"], retreat_enter, tol=(0.01, ROT_TOL)),
-        ]
+        return grasp_stages(pre, descend, lift_enter) + place_stages(carry, carry_enter, lower, self.RETREAT_H)
 
 
 #: the task's description stored with its demonstrations
