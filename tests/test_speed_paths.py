@@ -92,3 +92,28 @@ def test_one_render_pass_gives_the_renderers_colour_and_depth():
         assert r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] == 0
     finally:
         sim.close()
+
+
+def test_predict_point_reuses_its_coarse_grid_only_for_the_same_cameras():
+    """The coarse candidates' projections are computed once per (bounds, cameras) and reused: the same point as a
+    fresh computation, and another workspace gets its own grid (never a stale one)."""
+    import torch
+
+    import mov3d.policy.rvt as rvt
+    from mov3d.policy.views import render_policy_views
+
+    g = torch.Generator().manual_seed(0)
+    results = {}
+    for bounds in ([-0.5, -0.5, 0.0, 0.5, 0.5, 0.6], [-0.2, 0.1, 0.7, 0.4, 0.6, 1.2]):
+        _, _, cams = render_policy_views(np.zeros((0, 3), np.float32), np.zeros((0, 3), np.uint8), bounds, size=32)
+        logits = [torch.randn(5, 16, 16, generator=g) * 4 for _ in range(3)]
+        rvt._COARSE.clear()
+        fresh = []
+        for lg in logits:
+            rvt._COARSE.clear()
+            fresh.append(rvt.predict_point(lg, cams, bounds))
+        results[tuple(bounds)] = (cams, logits, fresh)
+    for bounds, (cams, logits, fresh) in results.items():  # both workspaces' grids in the cache at once
+        for lg, want in zip(logits, fresh):
+            assert torch.equal(rvt.predict_point(lg, cams, list(bounds)), want)
+    assert len(rvt._COARSE) == 2

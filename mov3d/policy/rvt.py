@@ -183,12 +183,36 @@ def heatmap_loss(logits: Tensor, target: Tensor) -> Tensor:
     return -(target.flatten(-2) * logp).sum(-1).mean()
 
 
-def _score(logp: Tensor, cand: Tensor, cameras: list[dict], hm: int) -> Tensor:
-    """Sum over views of bilinear log-prob at each candidate's projection: logp [V, hm, hm], cand [N, 3] -> [N]."""
+def _sample_grid(cand: Tensor, cameras: list[dict], hm: int) -> Tensor:
+    """Each candidate's projection in every view as grid_sample's coordinates: cand [N, 3] -> [V, 1, N, 2] in [-1, 1]."""
     uv = project_to_heatmap(cand, cameras, hm)  # [N, V, 2]
-    grid = (uv / hm * 2.0 - 1.0).permute(1, 0, 2).unsqueeze(1)  # [V, 1, N, 2] in [-1, 1]
+    return (uv / hm * 2.0 - 1.0).permute(1, 0, 2).unsqueeze(1)
+
+
+def _score(logp: Tensor, cand: Tensor, cameras: list[dict], hm: int, grid: Tensor | None = None) -> Tensor:
+    """Sum over views of bilinear log-prob at each candidate's projection: logp [V, hm, hm], cand [N, 3] -> [N]
+    (``grid``: the candidates' ``_sample_grid``, when already computed)."""
+    grid = _sample_grid(cand, cameras, hm) if grid is None else grid
     s = F.grid_sample(logp.unsqueeze(1), grid, mode="bilinear", padding_mode="border", align_corners=False)
     return s[:, 0, 0].sum(0)  # [N]
+
+
+_COARSE: dict = {}  # (bounds, views' cameras, sizes) -> (candidates, their sample grid): the same for every decision
+
+
+def _coarse_candidates(b: Tensor, cameras: list[dict], hm: int, coarse: int) -> tuple[Tensor, Tensor]:
+    """The coarse grid over the bounds ``b`` [2, 3] ([coarse^3, 3]) and its sample grid, computed once per policy
+    (its cameras are fixed by its bounds and views) and kept: the same tensors every decision would compute."""
+    key = (b.numpy().tobytes(), hm, coarse, tuple((np.asarray(c["world_to_view"], np.float64).tobytes(),
+                                                   float(c["cube_half_extent"])) for c in cameras))
+    got = _COARSE.get(key)
+    if got is None:
+        axes = [torch.linspace(float(b[0, k]), float(b[1, k]), coarse) for k in range(3)]
+        cand = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+        got = _COARSE[key] = (cand, _sample_grid(cand, cameras, hm))
+        while len(_COARSE) > 8:  # a few policies at most in one process
+            _COARSE.pop(next(iter(_COARSE)))
+    return got
 
 
 def inner_float32(bounds) -> np.ndarray:
@@ -214,9 +238,8 @@ def predict_point(logits: Tensor, cameras: list[dict], bounds, coarse: int = 24,
     logp = F.log_softmax(logits.float().flatten(-2), dim=-1).reshape_as(logits)
     b = torch.as_tensor(np.asarray(bounds, np.float32).reshape(2, 3))  # [2, 3] the grids' span, as always
     inner = torch.as_tensor(inner_float32(bounds))  # [2, 3] what the result must lie within
-    axes = [torch.linspace(float(b[0, k]), float(b[1, k]), coarse) for k in range(3)]
-    cand = torch.stack(torch.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
-    best = cand[_score(logp, cand, cameras, hm).argmax()]
+    cand, grid = _coarse_candidates(b, cameras, hm, coarse)
+    best = cand[_score(logp, cand, cameras, hm, grid).argmax()]
     step = (b[1] - b[0]) / (coarse - 1)
     tol = 1e-6 * (b[1] - b[0]).abs().max().clamp_min(1e-6)  # float32 rounding of the grid, not a margin
     for _ in range(2):  # refine twice around the best point
