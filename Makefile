@@ -34,10 +34,11 @@ $(BIN)/.mov3d-robosuite-installed: $(BIN)/.mov3d-installed
 	$(BIN)/python -m pip install --quiet --no-compile --no-deps robosuite==1.5.2
 	touch $@
 
-$(BIN)/.mov3d-test-installed: $(BIN)/.mov3d-installed $(BIN)/.mov3d-robosuite-installed
+$(BIN)/.mov3d-test-installed: $(BIN)/.mov3d-installed  # robosuite's too, in the same pip run
 	$(BIN)/python -m pip install --quiet --no-compile -e '.[test,ray,robot,robosuite]'
+	$(BIN)/python -m pip install --quiet --no-compile --no-deps robosuite==1.5.2
 	$(compile_site)
-	touch $@
+	touch $(BIN)/.mov3d-robosuite-installed $@
 
 install-robosuite: system $(BIN)/.mov3d-robosuite-installed
 

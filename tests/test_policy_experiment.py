@@ -605,3 +605,17 @@ def test_the_differences_figure_draws_every_task_averaged_comparison_determinist
     assert row_label(rows[0]) == "A − B (3 seeds)"
     with pytest.raises(Mov3dError, match="no paired.csv"):
         write_differences_figure({"x": tmp_path}, tmp_path / "f3.png")
+
+
+def test_results_report_each_condition_s_held_out_keyframe_errors(tmp_path):
+    from mov3d.analysis.eval_tables import write_results
+
+    runs = tmp_path / "runs"
+    for s, (t, r) in enumerate(((0.05, 12.0), (0.07, 20.0), (0.06, 16.0))):
+        (runs / f"A-s{s}").mkdir(parents=True)
+        (runs / f"A-s{s}" / "metrics.json").write_text(json.dumps(
+            {"steps": 10, "offline": {"translation_error_m": t, "rotation_error_deg": r, "gripper_accuracy": 1.0,
+                                      "samples": 18}}))
+    _eval_json(tmp_path / "A", [("A", s, {"t1": 10, "t2": 12}) for s in range(3)], runs=runs)
+    text = write_results([tmp_path / "A"], tmp_path / "out")[0].read_text()
+    assert "| A | 18 | 6.0 (5.0–7.0) | 16.0 (12.0–20.0) | 100 (100–100) |" in text

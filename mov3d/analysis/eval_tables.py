@@ -212,6 +212,7 @@ def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], lis
             ft_text = f"{np.mean(ft):.0f} ({min(ft):.0f}–{max(ft):.0f})" if ft else "–"
             ev = f"{np.mean(c.eval_s):.2f}" if c.eval_s else "–"
             lines.append(f"| {name} | {ft_text} | {ev} |")
+    lines += offline_table(conds)
     prs = []
     for (na, a), (nb, b) in combinations(learned.items(), 2):
         if (untagged(na) != na or untagged(nb) != nb) and untagged(na) != untagged(nb):
@@ -247,6 +248,28 @@ def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], lis
               f"±{100 * 1.96 * math.sqrt(0.25 / max(ref['episodes'], 1)):.0f} points; the pooled interval covers "
               "episode noise only — the spread between training seeds is in the per-seed table and the paired test."]
     return "\n".join(lines) + "\n", rows, prs
+
+
+def offline_table(conds: dict[str, Condition]) -> list[str]:
+    """Per condition, its finetunes' metrics on their held-out keyframes (RUN/metrics.json), mean (min–max) over
+    training seeds: the translation error (cm), the rotation error (degrees, with a rotation head) and the gripper's
+    accuracy; no lines when no run records them."""
+    rows = [(n, c) for n, c in conds.items() if c.offline and c.setting == CLEAN]  # one row per trained run
+    if not rows:
+        return []
+
+    def cell(c: Condition, key: str, scale: float, fmt: str) -> str:
+        v = [scale * float(o[key]) for o in c.offline.values() if o.get(key) is not None]
+        return f"{np.mean(v):{fmt}} ({min(v):{fmt}}–{max(v):{fmt}})" if v else "–"
+
+    out = ["", "### Held-out keyframes (each finetune's RUN/metrics.json: its held-out episodes), mean (min–max) over "
+           "training seeds", "", "| condition | samples | translation error (cm) | rotation error (deg) | "
+           "gripper accuracy (%) |", "|---|---|---|---|---|"]
+    for name, c in rows:
+        n = sorted({int(o.get("samples", 0)) for o in c.offline.values()})
+        out.append(f"| {name} | {', '.join(map(str, n))} | {cell(c, 'translation_error_m', 100, '.1f')} | "
+                   f"{cell(c, 'rotation_error_deg', 1, '.1f')} | {cell(c, 'gripper_accuracy', 100, '.0f')} |")
+    return out
 
 
 def write_results(folders: list[Path], out: Path, reproduces: Path | None = None) -> tuple[Path, dict[str, Condition]]:

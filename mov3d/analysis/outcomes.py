@@ -109,6 +109,7 @@ class Condition:
     finetune_cpu_s: dict = field(default_factory=dict)  # train seed -> CPU seconds of its finetune (RUN/metrics.json)
     eval_s: list = field(default_factory=list)  # wall seconds per evaluated episode, one per eval output
     unknown_weights: list = field(default_factory=list)  # labels of learned policies whose results.json has no sha256
+    offline: dict = field(default_factory=dict)  # train seed -> its finetune's held-out metrics (RUN/metrics.json)
 
 
 def finetune_cpu_seconds(run: Path) -> float | None:
@@ -122,6 +123,15 @@ def finetune_cpu_seconds(run: Path) -> float | None:
     if not t.get("steps"):
         return None
     return float(t["cpu_s"]) / int(t["steps"]) * int(m["steps"])
+
+
+def run_offline_metrics(run: Path) -> dict | None:
+    """A finetune's metrics on its held-out keyframes (``RUN/metrics.json`` ``offline``: translation_error_m,
+    gripper_accuracy, rotation_error_deg with a rotation head); None without the file."""
+    path = Path(run) / "metrics.json"
+    if not path.is_file():
+        return None
+    return json.loads(path.read_text()).get("offline") or None
 
 
 def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
@@ -149,10 +159,13 @@ def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
             c.seeds[s] = {t: (int(v["successes"]), int(v["episodes"])) for t, v in p["tasks"].items()}
             if s is not None and not p.get("weights_sha256"):
                 c.unknown_weights.append(p["label"])
-            if s is not None and not p.get("blank"):
+            if s is not None and untagged(c.name) == c.name:  # a run's own costs, not its controls'
                 cpu = finetune_cpu_seconds(Path(p["spec"])) if p.get("spec") else None
                 if cpu is not None:
                     c.finetune_cpu_s[s] = cpu
+                offline = run_offline_metrics(Path(p["spec"])) if p.get("spec") else None
+                if offline:
+                    c.offline[s] = offline
             if p.get("wall_s_per_episode") is not None:
                 c.eval_s.append(float(p["wall_s_per_episode"]))
     if ref is None:

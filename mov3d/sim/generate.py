@@ -110,12 +110,15 @@ class GenerateSummary:
     keyframes: dict = field(default_factory=dict)  # task -> mean keyframes per episode
     bags: int = 0  # --as-bags: bags written by this run
     bags_dir: Path | None = None
+    rule_ignored: bool = False  # --keyframes was given for experts that declare their own waypoints (warned once)
 
     def lines(self, out: Path) -> list[str]:
         """What ``mov3d demos generate`` prints: episodes and keyframes per task, what was skipped, bags written."""
         return ([f"{t}: {n} episodes, {self.keyframes[t]:.1f} keyframes each" for t, n in self.episodes.items()]
                 + [f"{self.skipped} already present, {self.discarded} unsuccessful expert runs discarded; demos in {out}"]
-                + ([f"{self.bags} ROS 2 bags written in {self.bags_dir}"] if self.bags_dir is not None else []))
+                + ([f"{self.bags} ROS 2 bags written in {self.bags_dir}"] if self.bags_dir is not None else [])
+                + (["warning: --keyframes was ignored: these experts declare their waypoints as the keyframes"]
+                   if self.rule_ignored else []))
 
 
 def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, seed: int | None = None, cameras=None,
@@ -134,6 +137,7 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
     tasks = default_tasks(sim) if tasks is None else tasks
     episodes = base_default("demonstrations.episodes") if episodes is None else episodes
     seed = base_default("demonstrations.seed") if seed is None else seed
+    rule_given = keyframes is not None
     keyframes = base_default("demonstrations.keyframes") if keyframes is None else keyframes
     rule_options(keyframes)  # an unknown rule: one line before any work
 
@@ -182,6 +186,10 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
                             MAX_ATTEMPTS, kept, kept)
                 break
             keys = rollout_keyframes(r, keyframes)  # the expert's waypoints, or gripper changes, pauses, the last step
+            if r.keyframes is not None and rule_given and not s.rule_ignored:
+                s.rule_ignored = True
+                log.warning("--keyframes %s does not apply to --sim %s: its experts declare their waypoints, which are "
+                            "the keyframes (meta.json keyframe_rule: expert-waypoints)", keyframes, sim)
             env.reset(episode_seed)
             frames = [frame_from(env, -1, 1.0)]
             for t, a in enumerate(r.actions):
