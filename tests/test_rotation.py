@@ -181,3 +181,36 @@ def test_finetune_with_rotation_bins_trains_the_head_and_reports_the_rotation_er
     ea = EventAccumulator(str(tmp_path / "run" / "tb"))
     ea.Reload()
     assert len(ea.Scalars("train/rotation_ce")) == 3 and "val/rotation_error_deg" in ea.Tags()["scalars"]
+
+
+def test_rvt_rotation_features_read_the_views_where_the_heatmap_points_against_a_float64_reference():
+    """rot_features = "rvt": [task, per view max over tokens, per view tokens weighted by the heatmap's softmax
+    summed onto the token grid] (float64 by hand), the heatmap detached; a policy.json without the key loads the
+    legacy pooled head, whose weights still fit."""
+    from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, rot_features
+
+    g = torch.Generator().manual_seed(0)
+    b, v, G, up, d = 2, 3, 4, 2, 5
+    task, tokens = torch.randn(b, d, generator=g), torch.randn(b, v, G * G, d, generator=g).requires_grad_()
+    heat = torch.randn(b, v, G * up, G * up, generator=g, requires_grad=True)
+    got = rot_features(task, tokens, heat, up).double()
+    tokens_ = tokens.detach()
+    want = []
+    for i in range(b):
+        row = [task[i].double()]
+        row += [tokens_[i, k].double().max(0).values for k in range(v)]
+        for k in range(v):
+            p = torch.softmax(heat[i, k].detach().double().flatten(), 0).reshape(G * up, G * up)
+            w = torch.stack([p[r * up:(r + 1) * up, c * up:(c + 1) * up].sum() for r in range(G) for c in range(G)])
+            row.append((w[:, None] * tokens_[i, k].double()).sum(0))
+        want.append(torch.cat(row))
+    assert torch.allclose(got.detach(), torch.stack(want), atol=1e-6)
+    got.sum().backward()
+    assert heat.grad is None and tokens.grad is not None  # the rotation loss moves the tokens, never the heatmap
+    cfg = PolicyConfig(views=("top", "front"), dim=32, heads=2, tasks=("a",), rot_bins=8)
+    assert cfg.rot_features == "rvt"
+    d_old = PolicyConfig(views=("top", "front"), dim=32, heads=2, tasks=("a",), rot_bins=8, rot_features="pooled").to_dict()
+    del d_old["rot_features"]  # a policy.json from before the key (the robot protocol's runs)
+    old = MultiviewPolicy(PolicyConfig.from_dict(json.loads(json.dumps(d_old))))
+    assert old.cfg.rot_features == "pooled" and old.rot.in_features == 64
+    assert MultiviewPolicy(cfg).rot.in_features == (1 + 2 * 2) * 32

@@ -10,9 +10,14 @@ Per view (any number of views, named as in docs/cameras.md):
 3. ``per-view blocks`` (self-attention within a view), then ``joint blocks`` over all views' tokens plus a
    task token (a learned table: the task id is the policy's only non-image input);
 4. heads: a translation heatmap per view (each token predicts a (r x r) patch of a (14 r)^2 heatmap,
-   pixel-shuffle), gripper open/close from pooled tokens, and when ``rot_bins`` > 0 the orientation as
-   ``rot_bins`` classes per xyz Euler axis from the same pooled tokens (RVT: 72, 5 degrees;
-   ``mov3d.policy.rotation``; Meta-World's Sawyer keeps its orientation: 0, no head).
+   pixel-shuffle), gripper open/close from pooled tokens (the task token and the mean of every token), and when
+   ``rot_bins`` > 0 the orientation as ``rot_bins`` classes per xyz Euler axis (RVT: 72, 5 degrees;
+   ``mov3d.policy.rotation``; Meta-World's Sawyer keeps its orientation: 0, no head) from RVT's features
+   (``rot_features = "rvt"``): per view, the max over its tokens and the sum of its tokens weighted by that
+   view's heatmap (softmax, detached: the rotation loss does not move the translation heatmap), with the task
+   token — what the scene looks like *where the gripper goes*, which a mean over every token washes out.
+   ``rot_features = "pooled"``: the gripper's pooled tokens, as policies trained before this head existed
+   (their policy.json records no ``rot_features``; the robot protocol's runs) load and act.
 
 Translation in 3D (RVT): the workspace point whose projections score highest summed over views —
 ``predict_point`` searches a coarse grid, then a finer grid around the best cell, scoring each candidate by
@@ -51,6 +56,7 @@ class PolicyConfig(DictConfig):
     heatmap_size: int = recipe_field("policy.heatmap_size")  # per view; multiple of the token grid
     tasks: tuple = ()
     rot_bins: int = recipe_field("policy.rot_bins")  # classes per Euler axis (policy.rotation); 0: no rotation head
+    rot_features: str = recipe_field("policy.rot_features")  # rvt: max- and heatmap-pooled per view | pooled (legacy)
     use_depth: bool = recipe_field("policy.use_depth")
     encoder_mode: str = recipe_field("policy.encoder_mode")  # finetune (jointly with the policy, the paper) | frozen
     bounds: tuple = recipe_field("policy.bounds", tuple)  # (x0, y0, z0, x1, y1, z1) m
@@ -58,9 +64,10 @@ class PolicyConfig(DictConfig):
 
     @classmethod
     def from_dict(cls, d: dict) -> "PolicyConfig":
-        """A policy.json's config; one written before ``rot_bins`` was saved has no rotation head (0), whatever
-        base.toml says, and loading it reads no recipe file."""
-        return super().from_dict({"rot_bins": 0, **d})
+        """A policy.json's config; one written before ``rot_bins`` was saved has no rotation head (0), and one
+        written before ``rot_features`` its rotation head on the pooled tokens, whatever base.toml says; loading it
+        reads no recipe file."""
+        return super().from_dict({"rot_bins": 0, "rot_features": "pooled", **d})
 
     @classmethod
     def from_recipe(cls, recipe: dict, tasks=()) -> "PolicyConfig":
@@ -88,7 +95,10 @@ class MultiviewPolicy(nn.Module):
         self.norm = nn.LayerNorm(D)
         self.heat = nn.Linear(D, self.up * self.up)
         self.grip = nn.Sequential(nn.Linear(2 * D, D), nn.GELU(), nn.Linear(D, 2))
-        self.rot = nn.Linear(2 * D, 3 * cfg.rot_bins) if cfg.rot_bins else None
+        if cfg.rot_features not in ("rvt", "pooled"):
+            raise ValueError(f"policy.rot_features {cfg.rot_features!r}: rvt or pooled")
+        rot_in = (1 + 2 * len(cfg.views)) * D if cfg.rot_features == "rvt" else 2 * D
+        self.rot = nn.Linear(rot_in, 3 * cfg.rot_bins) if cfg.rot_bins else None
         init_weights(self.stem)
         for m in (self.per_view, self.joint, self.heat, self.grip):
             init_weights(m)
@@ -147,8 +157,20 @@ class MultiviewPolicy(nn.Module):
         pooled = torch.cat([task_tok, tokens.mean(dim=(1, 2))], dim=-1)
         out = {"heatmap": heat, "gripper": self.grip(pooled)}
         if self.rot is not None:
-            out["rotation"] = self.rot(pooled).reshape(b, 3, self.cfg.rot_bins)
+            feat = rot_features(task_tok, tokens, heat, self.up) if self.cfg.rot_features == "rvt" else pooled
+            out["rotation"] = self.rot(feat).reshape(b, 3, self.cfg.rot_bins)
         return out
+
+
+def rot_features(task_tok: Tensor, tokens: Tensor, heat: Tensor, up: int) -> Tensor:
+    """RVT's rotation features: task [B, D], tokens [B, V, G*G, D], heatmap logits [B, V, H, H] (H = G up) ->
+    [B, (1 + 2 V) D] = [task, per view: max over its tokens, sum of its tokens weighted by the heatmap's softmax
+    over the view summed onto the token grid (w_v,g = sum of the (up x up) cells of token g), detached]."""
+    b, v, n, d = tokens.shape
+    g = int(round(n ** 0.5))
+    w = F.softmax(heat.detach().flatten(2), dim=-1).reshape(b, v, g, up, g, up).sum(dim=(3, 5))  # [B, V, G, G]
+    weighted = (w.reshape(b, v, n, 1) * tokens).sum(dim=2)  # [B, V, D]
+    return torch.cat([task_tok, tokens.amax(dim=2).flatten(1), weighted.flatten(1)], dim=-1)
 
 
 # ---------------------------------------------------------------------------------------------- geometry
