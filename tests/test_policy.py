@@ -197,9 +197,10 @@ def test_policy_config_defaults_are_base_toml_and_from_recipe_builds_the_same_fi
                "heads": 2, "heatmap_size": 56, "img_size": 112, "joint_depth": 1, "patch_size": 16,
                "per_view_depth": 1, "rot_bins": 0, "tasks": ["reach-v3"], "use_depth": True,
                "views": ["top", "front", "back", "left", "right"]}
-    old = PolicyConfig.from_dict(written)
-    assert old == PolicyConfig(img_size=112, dim=32, heads=2, joint_depth=1, tasks=("reach-v3",))
-    assert old.to_dict() == written and isinstance(old.views, tuple) and isinstance(old.bounds, tuple)
+    old = PolicyConfig.from_dict(written)  # no rot_features: its rotation head (none here) would read the pooled tokens
+    assert old == PolicyConfig(img_size=112, dim=32, heads=2, joint_depth=1, tasks=("reach-v3",), rot_features="pooled")
+    assert old.to_dict() == {**written, "rot_features": "pooled"}
+    assert isinstance(old.views, tuple) and isinstance(old.bounds, tuple)
 
 
 def test_policy_with_geolink_encoder_fuses_and_freezes():
