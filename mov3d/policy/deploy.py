@@ -125,7 +125,8 @@ class Policy:
                                                            blank=blank, render=self.render)
         if views_out is not None:
             views_out.append(np.concatenate(list(views_rgb), axis=1))
-        self.model.eval()
+        if self.model.training:  # someone switched it back (fine-tuning it in place): eval()'s walk only then
+            self.model.eval()
         with torch.no_grad():
             o = self.model(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]).to(self.device),
                            torch.from_numpy(views_depth.astype(np.int32)[None]).to(self.device),
