@@ -253,8 +253,5 @@ class MetaWorldTask:
 
     def close(self) -> None:
         """Free the renderer's GL context and the environment now, not at interpreter exit."""
-        try:
-            self._cameras.close()
-        except Exception:  # noqa: BLE001 - a context already gone must not mask the caller's error
-            pass
+        self._cameras.close()  # quiet about a context already gone
         self.env.close()

@@ -24,11 +24,14 @@ mov3d's convention).
 from __future__ import annotations
 
 import atexit
+import logging
 import weakref
 
 import numpy as np
 
 from mov3d.sim.base import CameraFrame
+
+log = logging.getLogger(__name__)
 
 _OPEN: "weakref.WeakSet[MujocoCameras]" = weakref.WeakSet()  # renderers not closed yet
 _REGISTERED = []  # close_all's atexit registration, made once
@@ -134,8 +137,12 @@ class MujocoCameras:
         return out
 
     def close(self) -> None:
-        """Free the GL context now (not at interpreter exit, where EGL may already be gone); idempotent."""
+        """Free the GL context now (not at interpreter exit, where EGL may already be gone); idempotent, and
+        quiet about a context already gone (closing must not mask the error a caller is unwinding from)."""
         r, self._renderer, self._closed = self._renderer, None, True
         _OPEN.discard(self)
         if r is not None:
-            r.close()
+            try:
+                r.close()
+            except Exception as e:  # noqa: BLE001 - see the docstring
+                log.debug("closing a renderer: %s: %s", type(e).__name__, e)

@@ -28,6 +28,11 @@ def register_envs() -> None:
         return CustomMaterial(texture=tex, tex_name=name, mat_name=f"{name}_mat", tex_attrib={"type": "cube"},
                               mat_attrib={"texrepeat": "1 1", "specular": "0.4", "shininess": "0.1"})
 
+    def bar(half):
+        """The red wooden bar both tasks grasp, half sizes ``half`` (m), with a grip that holds it when turned."""
+        return BoxObject(name="bar", size=list(half), rgba=[1, 0, 0, 1], material=wood("redwood", "WoodRed"),
+                         density=400.0, friction=(1.5, 0.005, 0.0001))
+
     def arena(env):
         xpos = env.robots[0].robot_model.base_xpos_offset["table"](env.table_full_size[0])
         env.robots[0].robot_model.set_base_xpos(xpos)
@@ -47,8 +52,7 @@ def register_envs() -> None:
         def _load_model(self):
             super(Lift, self)._load_model()
             mujoco_arena = arena(self)
-            self.cube = BoxObject(name="bar", size=list(self.BAR_HALF), rgba=[1, 0, 0, 1],
-                                  material=wood("redwood", "WoodRed"), density=400.0, friction=(1.5, 0.005, 0.0001))
+            self.cube = bar(self.BAR_HALF)
             self.placement_initializer = UniformRandomSampler(
                 name="ObjectSampler", mujoco_objects=self.cube, x_range=[-0.05, 0.05], y_range=[-0.05, 0.05],
                 rotation=None, ensure_object_boundary_in_range=False, ensure_valid_placement=True,
@@ -72,8 +76,7 @@ def register_envs() -> None:
         def _load_model(self):
             super(Lift, self)._load_model()
             mujoco_arena = arena(self)
-            self.cube = BoxObject(name="bar", size=list(self.BAR_HALF), rgba=[1, 0, 0, 1],
-                                  material=wood("redwood", "WoodRed"), density=400.0, friction=(1.5, 0.005, 0.0001))
+            self.cube = bar(self.BAR_HALF)
             self.tray = Bin(name="tray", bin_size=self.TRAY_SIZE, wall_thickness=self.TRAY_WALL,
                             transparent_walls=False, density=1000.0)
             s = SequentialCompositeSampler(name="ObjectSampler")
