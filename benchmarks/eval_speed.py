@@ -6,7 +6,9 @@
    compared between the versions (the same seeded episodes: they must agree, else it stops).
 2. ``act``: CPU milliseconds per call of ``mov3d.policy.load(RUN).act`` on one synthetic 640 x 480 RGB-D frame
    (benchmarks/act_latency.py's D435-like camera over Meta-World's table), one thread, median over ``--iters``
-   calls after a warm-up, each version in its own process; the two Actions must be identical.
+   calls after a warm-up, each version in its own process; the two Actions must be identical. Then the split of
+   ``act`` (a second pass under cProfile): the cloud (cameras -> back-projected, cropped points), rendering the
+   policy's views, the network's forward pass, decoding its outputs, the rest.
 
 The baseline is a ``git archive`` of ``--base`` put first on PYTHONPATH with its own recipes (the same virtual
 environment, so only mov3d's code differs); the versions alternate ``--repeat`` times so that load on the machine
@@ -51,8 +53,27 @@ for _ in range(int(sys.argv[3])):
     t0 = time.process_time()
     pol.act(rgb, depth, K, T, task=pol.tasks[0])
     ts.append(time.process_time() - t0)
+import cProfile, pstats
+prof = cProfile.Profile(timer=time.process_time)  # the split: a second, profiled pass over as many calls
+prof.enable()
+for _ in range(int(sys.argv[3])):
+    pol.act(rgb, depth, K, T, task=pol.tasks[0])
+prof.disable()
+total, split = 0.0, {"cloud": 0.0, "render": 0.0, "network": 0.0, "decode": 0.0}
+parts = {("policy/deploy.py", "cloud"): "cloud", ("render/__init__.py", "render_views"): "render",
+         ("policy/rvt.py", "forward"): "network", ("policy/deploy.py", "decode"): "decode"}
+for (path, _, name), (_, _, _, cum, _) in pstats.Stats(prof).stats.items():
+    path = path.replace("\\", "/")
+    for (tail, fn), part in parts.items():
+        if name == fn and path.endswith(tail):
+            split[part] += cum
+    if name == "act" and path.endswith("policy/deploy.py"):
+        total += cum
+n = int(sys.argv[3])
+split = {k: 1000 * v / n for k, v in split.items()} | {"other": 1000 * (total - sum(split.values())) / n}
 import mov3d
-print(json.dumps({"ms": 1000 * float(np.median(ts)), "action": a.as_dict(), "mov3d": mov3d.__file__}))
+print(json.dumps({"ms": 1000 * float(np.median(ts)), "action": a.as_dict(), "mov3d": mov3d.__file__,
+                  "split": split}))
 """
 
 
@@ -109,6 +130,7 @@ def main() -> None:
     per_episode: dict[str, list[float]] = {"base": [], "this": []}
     act: dict[str, list[float]] = {"base": [], "this": []}
     seen: dict[str, list] = {}
+    splits: dict[str, list[dict]] = {}
     for r in range(a.repeat):
         for name, path in (("base", base), ("this", ROOT)):
             cpu = {}
@@ -124,6 +146,7 @@ def main() -> None:
             if seen.setdefault("action", got["action"]) != got["action"]:
                 raise SystemExit(f"{name}: act gave {got['action']}, not {seen['action']}")
             act[name].append(got["ms"])
+            splits.setdefault(name, []).append(got["split"])
             label = a.base if name == "base" else "this checkout"
             print(f"{label} run {r}: {per_episode[name][-1]:.3f} CPU-s per added episode "
                   f"({sum(seen[f'eval{a.episodes}'])}/{len(seen[f'eval{a.episodes}'])} successes), act {got['ms']:.1f} ms",
@@ -134,6 +157,10 @@ def main() -> None:
           f"this checkout {et:.3f} -> x{eb / et:.2f}; outcomes identical episode by episode")
     print(f"act (640 x 480 RGB-D, 1 thread): {a.base} {ab:.1f} ms, this checkout {at:.1f} ms -> x{ab / at:.2f}; "
           f"the same Action {seen['action']}")
+    for name in ("base", "this"):  # cProfile's cumulative CPU ms per call (profiling adds a little to each part)
+        med = {k: statistics.median(s[k] for s in splits[name]) for k in splits[name][0]}
+        print(f"act split, {a.base if name == 'base' else 'this checkout'} (cProfile, ms per call): "
+              + ", ".join(f"{k} {v:.1f}" for k, v in med.items()))
 
 
 if __name__ == "__main__":
