@@ -384,12 +384,13 @@ exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval
 # start orientation (`--fixed-rotation`: EXPS/eval-fixed), the controls (expert, keyframe replay, the replay at fixed
 # rotation) on the same episodes. `OMP_NUM_THREADS=1 make -j2 exp-robosuite` resumes all of it.
 # Pilot rule: a task whose RVT-alone seed-0 rate is 0 % or 100 % resolves nothing: `make exp-robosuite-pilot` first,
-# then raise EXPS_STEPS (or replace a task that stays at 0, and say so).
+# then raise EXPS_STEPS (or replace a task that stays at 0, and say so). The 2,000-step pilot (EXPS/pilot-steps2000/:
+# NutAssemblySquare 0 of 25 for RVT alone and GeoLink) raised it to 4,000.
 EXPS          ?= experiments/robosuite
 EXPS_TASKS    ?= NutAssemblySquare,LiftBar,PickPlaceBar
 EXPS_DEMOS    ?= 50
 EXPS_SEEDS    ?= 0 1 2
-EXPS_STEPS    ?= 2000
+EXPS_STEPS    ?= 4000
 EXPS_EPISODES ?= 25
 EXPS_CKPT_EVERY ?= 100
 EXPS_CONDS     = rvt geolink

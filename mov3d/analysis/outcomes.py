@@ -125,6 +125,22 @@ def finetune_cpu_seconds(run: Path) -> float | None:
     return float(t["cpu_s"]) / int(t["steps"]) * int(m["steps"])
 
 
+def run_folder(spec: str, eval_folder: Path, weights_sha256: str | None) -> Path:
+    """The run an evaluation entry names (its ``spec``), or — when that path no longer exists, an experiment's
+    folders moved together (a pilot kept beside its experiment) — the run of that name beside the evaluation:
+    ``X/eval*/NAME`` -> ``X/runs/NAME``, unless weights there have another sha256 than the ones evaluated."""
+    run = Path(spec)
+    if run.exists():
+        return run
+    beside = eval_folder.parent.parent / "runs" / run.name
+    from mov3d.store.hashing import sha256_file
+
+    weights = beside / "policy.safetensors"
+    if weights_sha256 and weights.exists() and sha256_file(weights) != weights_sha256:
+        return run
+    return beside
+
+
 def run_offline_metrics(run: Path) -> dict | None:
     """A finetune's metrics on its held-out keyframes (``RUN/metrics.json`` ``offline``: translation_error_m,
     gripper_accuracy, rotation_error_deg with a rotation head); None without the file."""
@@ -159,11 +175,12 @@ def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
             c.seeds[s] = {t: (int(v["successes"]), int(v["episodes"])) for t, v in p["tasks"].items()}
             if s is not None and not p.get("weights_sha256"):
                 c.unknown_weights.append(p["label"])
-            if s is not None and untagged(c.name) == c.name:  # a run's own costs, not its controls'
-                cpu = finetune_cpu_seconds(Path(p["spec"])) if p.get("spec") else None
+            if s is not None and untagged(c.name) == c.name and p.get("spec"):  # a run's own costs, not its controls'
+                run = run_folder(p["spec"], path.parent, p.get("weights_sha256"))
+                cpu = finetune_cpu_seconds(run)
                 if cpu is not None:
                     c.finetune_cpu_s[s] = cpu
-                offline = run_offline_metrics(Path(p["spec"])) if p.get("spec") else None
+                offline = run_offline_metrics(run)
                 if offline:
                     c.offline[s] = offline
             if p.get("wall_s_per_episode") is not None:
