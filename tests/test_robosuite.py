@@ -100,8 +100,14 @@ def test_the_expert_turns_succeeds_and_its_keyframes_replay_only_with_their_orie
         plan = rollout_plan(r, keys)  # what keyframe-expert replays (mov3d.sim.policies.run_keyframe_expert)
         lift.reset(EVAL_SEED_OFFSET + e)
         replay.append(execute_plan(lift, plan))
+        assert lift.grasped == replay[-1]  # the grasp stage: held by both fingers and lifted
         lift.reset(EVAL_SEED_OFFSET + e)
         fixed.append(execute_plan(lift, fix_rotation(plan, lift.ee_quat)))
+    # a hold counts each finger's body as well as its pad (a bar pinched by a finger's side lifts too)
+    assert [sorted(g) for g in lift._fingers] == [sorted(["gripper0_right_finger1_collision",
+                                                          "gripper0_right_finger1_pad_collision"]),
+                                                  sorted(["gripper0_right_finger2_collision",
+                                                          "gripper0_right_finger2_pad_collision"])]
     spread = max(abs((a - b + 90) % 180 - 90) for a in headings for b in headings)  # the gripper's 180-deg symmetry
     assert spread > 20, headings
     assert replay == [True, True, True] and sum(fixed) < 3, fixed

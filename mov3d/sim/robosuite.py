@@ -48,7 +48,7 @@ DEFAULT_CAMERAS = ("agentview", "frontview", "birdview", "sideview")
 #: the depth range (m) kept: MuJoCo clips at znear * extent (~1.1 cm in these scenes); empty pixels lie far beyond
 CAMERA_NEAR, CAMERA_FAR = 0.01, 5.0
 CONTROL_FREQ = 20
-GRASP_LIFT = 0.02  # the grasp stage: the object held (both finger pads touch it) and lifted this far (m)
+GRASP_LIFT = 0.02  # the grasp stage: the object held (each finger touches it) and lifted this far (m)
 OSC_POS_MAX, OSC_ROT_MAX = 0.05, 0.5  # m, rad per unit action (robosuite's OSC_POSE output_max)
 Q7_RANGE = 2.8  # rad: |joint 7| kept below this by the expert's heading plan (the Panda's limit is 2.8973)
 INSTALL = "pip install 'mov3d[robosuite]' && pip install --no-deps robosuite==1.5.2"
@@ -136,7 +136,10 @@ class RobosuiteTask:
         robot = self.env.robots[0]
         self._site = robot.eef_site_id["right"]
         self._arm = robot.part_controllers["right"]
-        self._gripper = robot.gripper["right"]
+        g = robot.gripper["right"].important_geoms
+        # a hold: each finger touching the object, by its pad or its body (a bar pinched by a finger's side lifts
+        # as well as one between the pads; robosuite's default _check_grasp counts the pads only)
+        self._fingers = [g["left_finger"], g["right_finger"]]
         self._q7_adr = robot._ref_joint_pos_indexes[6]
         self._q7_start = 0.0
         self.steps, self.grasped, self._obj_z0, self.start_R = 0, False, None, np.eye(3)
@@ -180,7 +183,8 @@ class RobosuiteTask:
 
     def step(self, action) -> bool:
         """One 20 Hz control step -> the task's success at this step. Keeps ``grasped``: true from the first step
-        where the object is held (both finger pads touch it) and lifted ``GRASP_LIFT`` above its start."""
+        where the object is held (each finger, by its pad or its body, touches it) and lifted ``GRASP_LIFT`` above
+        its start."""
         import mujoco
 
         self.env.step(np.asarray(action, np.float64))
@@ -188,7 +192,7 @@ class RobosuiteTask:
         self.steps += 1
         if not self.grasped:
             z = self.object_pose()[1][2]
-            if z > self._obj_z0 + GRASP_LIFT and self.env._check_grasp(self._gripper, self.spec.object_model(self.env)):
+            if z > self._obj_z0 + GRASP_LIFT and self.env._check_grasp(self._fingers, self.spec.object_model(self.env)):
                 self.grasped = True
         return self.success()
 
