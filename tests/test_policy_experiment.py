@@ -620,20 +620,3 @@ def test_results_report_each_condition_s_held_out_keyframe_errors(tmp_path):
     text = write_results([tmp_path / "A"], tmp_path / "out")[0].read_text()
     assert "| A | 18 | 6.0 (5.0–7.0) | 16.0 (12.0–20.0) | 100 (100–100) |" in text
 
-
-def test_a_moved_experiment_finds_its_runs_beside_its_evaluations(tmp_path):
-    """A pilot's folders moved together (X/runs/NAME, X/eval/NAME): the spec's path is gone, the run beside the
-    evaluation is read instead — unless weights there are other weights than the ones evaluated."""
-    from mov3d.analysis.outcomes import run_folder
-    from mov3d.store.hashing import sha256_file
-
-    spec = tmp_path / "old" / "runs" / "rvt-s0"
-    beside = tmp_path / "pilot" / "runs" / "rvt-s0"
-    ev = tmp_path / "pilot" / "eval" / "rvt-s0"
-    beside.mkdir(parents=True), ev.mkdir(parents=True)
-    assert run_folder(str(spec), ev, None) == beside
-    (beside / "policy.safetensors").write_bytes(b"weights")
-    assert run_folder(str(spec), ev, sha256_file(beside / "policy.safetensors")) == beside
-    assert run_folder(str(spec), ev, "0" * 64) == spec  # other weights: not this evaluation's run
-    spec.mkdir(parents=True)
-    assert run_folder(str(spec), ev, None) == spec  # the named run, where it still is

@@ -112,42 +112,19 @@ class Condition:
     offline: dict = field(default_factory=dict)  # train seed -> its finetune's held-out metrics (RUN/metrics.json)
 
 
-def finetune_cpu_seconds(run: Path) -> float | None:
-    """CPU seconds of a finetune's training loop, from ``RUN/metrics.json``: the last sitting's CPU seconds per
-    step times the run's steps (a resumed run records only its last sitting); None without the file."""
+def run_metrics(run: Path) -> dict:
+    """A finetune's ``RUN/metrics.json`` ({} without the file)."""
     path = Path(run) / "metrics.json"
-    if not path.is_file():
-        return None
-    m = json.loads(path.read_text())
+    return json.loads(path.read_text()) if path.is_file() else {}
+
+
+def finetune_cpu_seconds(m: dict) -> float | None:
+    """CPU seconds of a finetune's training loop, from its metrics.json ``m``: the last sitting's CPU seconds per
+    step times the run's steps (a resumed run records only its last sitting); None where it records none."""
     t = m.get("train_time_this_sitting") or {}
     if not t.get("steps"):
         return None
     return float(t["cpu_s"]) / int(t["steps"]) * int(m["steps"])
-
-
-def run_folder(spec: str, eval_folder: Path, weights_sha256: str | None) -> Path:
-    """The run an evaluation entry names (its ``spec``), or — when that path no longer exists, an experiment's
-    folders moved together (a pilot kept beside its experiment) — the run of that name beside the evaluation:
-    ``X/eval*/NAME`` -> ``X/runs/NAME``, unless weights there have another sha256 than the ones evaluated."""
-    run = Path(spec)
-    if run.exists():
-        return run
-    beside = eval_folder.parent.parent / "runs" / run.name
-    from mov3d.store.hashing import sha256_file
-
-    weights = beside / "policy.safetensors"
-    if weights_sha256 and weights.exists() and sha256_file(weights) != weights_sha256:
-        return run
-    return beside
-
-
-def run_offline_metrics(run: Path) -> dict | None:
-    """A finetune's metrics on its held-out keyframes (``RUN/metrics.json`` ``offline``: translation_error_m,
-    gripper_accuracy, rotation_error_deg with a rotation head); None without the file."""
-    path = Path(run) / "metrics.json"
-    if not path.is_file():
-        return None
-    return json.loads(path.read_text()).get("offline") or None
 
 
 def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
@@ -176,13 +153,12 @@ def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
             if s is not None and not p.get("weights_sha256"):
                 c.unknown_weights.append(p["label"])
             if s is not None and untagged(c.name) == c.name and p.get("spec"):  # a run's own costs, not its controls'
-                run = run_folder(p["spec"], path.parent, p.get("weights_sha256"))
-                cpu = finetune_cpu_seconds(run)
+                m = run_metrics(Path(p["spec"]))  # the run as the evaluation named it
+                cpu = finetune_cpu_seconds(m)
                 if cpu is not None:
                     c.finetune_cpu_s[s] = cpu
-                offline = run_offline_metrics(run)
-                if offline:
-                    c.offline[s] = offline
+                if m.get("offline"):  # its held-out keyframes: translation_error_m, gripper_accuracy, rotation_error_deg
+                    c.offline[s] = m["offline"]
             if p.get("wall_s_per_episode") is not None:
                 c.eval_s.append(float(p["wall_s_per_episode"]))
     if ref is None:
