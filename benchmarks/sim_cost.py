@@ -1,6 +1,6 @@
 """What an evaluation episode costs on each simulator, measured in one run: CPU seconds per episode of the expert,
-the keyframe replay and a learned policy, and the learned policy's split per decision (cameras, cloud, act, the
-controller's steps), one thread.
+the keyframe replay and a learned policy, and the learned policy's split per decision (cameras, act, the simulator's
+control steps, the rest: the cloud and the keyframe driver), one thread, from the same episodes.
 
 Meta-World: the policy experiment's geolink-s0 (weights from 3962361, read from the history) on two of its tasks;
 robosuite: a run of the orientation experiment (``--robosuite-policy``, default experiments/robosuite/runs/rvt-s0)
@@ -24,37 +24,41 @@ from eval_speed import committed_run
 from timing import ROOT
 
 
-def decision_split(sim, policy, task: str, episodes: int) -> dict:
-    """The learned policy's episodes with each decision's parts timed (CPU s): cameras, cloud, act, controller."""
-    from mov3d.sim.base import policy_cloud
-    from mov3d.sim.episodes import EVAL_SEED_OFFSET, execute_keyframe
-    from mov3d.sim.policies import action_target
+def timed(obj, name: str, into: dict, key: str, count: str | None = None) -> None:
+    """Wrap ``obj.name`` (on the instance) so that its CPU seconds add up in ``into[key]`` (and its calls in
+    ``into[count]``)."""
+    fn = getattr(obj, name)
 
-    t = {"cameras": 0.0, "cloud": 0.0, "act": 0.0, "controller": 0.0, "reset": 0.0}
-    decisions = 0
-    ti = policy.task_index(task)
-    for e in range(episodes):
+    def wrapper(*args, **kwargs):
         c0 = time.process_time()
-        sim.reset(EVAL_SEED_OFFSET + e)
-        t["reset"] += time.process_time() - c0
-        steps, was_open = 0, True
-        for _ in range(25):
-            if steps >= sim.max_steps:
-                break
-            c0 = time.process_time()
-            frames = sim.observe()
-            c1 = time.process_time()
-            xyz, rgb = policy_cloud(sim, policy.bounds, frames)
-            c2 = time.process_time()
-            target = action_target(policy.act_on_cloud(xyz, rgb, ti))
-            c3 = time.process_time()
-            n, ok = execute_keyframe(sim, target, was_open, sim.max_steps - steps)
-            t["controller"] += time.process_time() - c3
-            t["cameras"], t["cloud"], t["act"] = t["cameras"] + c1 - c0, t["cloud"] + c2 - c1, t["act"] + c3 - c2
-            steps, was_open, decisions = steps + n, target.gripper_open, decisions + 1
-            if ok:
-                break
-    return {k: v / episodes for k, v in t.items()} | {"decisions": decisions / episodes}
+        try:
+            return fn(*args, **kwargs)
+        finally:
+            into[key] += time.process_time() - c0
+            if count:
+                into[count] += 1
+
+    setattr(obj, name, wrapper)
+
+
+def learned_episodes(sim, spec, task: str, policy, episodes: int) -> tuple[float, dict]:
+    """The learned policy's episodes through its own runner (``PolicySpec.runner``: the evaluation's decision loop),
+    with the simulator's cameras, its control steps and the policy's ``act_on_cloud`` timed on the instances: CPU s
+    per episode and the parts per episode (the rest: the cloud, the keyframe driver's own work, resets)."""
+    t = {"cameras": 0.0, "act": 0.0, "controller": 0.0, "decisions": 0}
+    sim.observe()  # the renderer's one-time creation, outside the timing (an evaluation pays it once per task)
+    timed(sim, "observe", t, "cameras")
+    timed(sim, "step", t, "controller")
+    timed(policy, "act_on_cloud", t, "act", count="decisions")
+    try:
+        total = per_episode(spec.runner(sim, task, policy), episodes)
+    finally:
+        for name in ("observe", "step"):
+            del sim.__dict__[name]
+        del policy.__dict__["act_on_cloud"]
+    parts = {k: v / episodes for k, v in t.items()}
+    parts["rest"] = total - parts["cameras"] - parts["act"] - parts["controller"]
+    return total, parts
 
 
 def per_episode(run, episodes: int) -> float:
@@ -78,9 +82,9 @@ def main() -> None:
     plan = [("metaworld", mw_run, ("button-press-wall-v3", "handle-press-side-v3")),
             ("robosuite", a.robosuite_policy, ("NutAssemblySquare", "LiftBar", "PickPlaceBar"))]
     print(f"CPU s per episode, {a.episodes} episodes per task, 1 thread")
-    print("| simulator | task | expert | keyframe replay | learned policy | decisions | per decision: cameras, cloud, "
-          "act, controller (ms) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| simulator | task | expert | keyframe replay | learned policy | decisions | per decision (ms): cameras | "
+          "act | control steps | the rest |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     totals: dict = {}
     for sim_name, run, tasks in plan:
         policy = load(run)
@@ -90,13 +94,12 @@ def main() -> None:
             try:
                 ex = per_episode(parse_policy("expert").runner(sim, task), a.episodes)
                 kf = per_episode(parse_policy("keyframe-expert").runner(sim, task), a.episodes)
-                pol = per_episode(spec.runner(sim, task, policy), a.episodes)
-                s = decision_split(sim, policy, task, a.episodes)
+                pol, s = learned_episodes(sim, spec, task, policy, a.episodes)
             finally:
                 sim.close()
             d = max(s["decisions"], 1e-9)
             print(f"| {sim_name} | {task} | {ex:.2f} | {kf:.2f} | {pol:.2f} | {s['decisions']:.1f} | "
-                  + ", ".join(f"{1000 * s[k] / d:.0f}" for k in ("cameras", "cloud", "act", "controller")) + " |",
+                  + " | ".join(f"{1000 * s[k] / d:.0f}" for k in ("cameras", "act", "controller", "rest")) + " |",
                   flush=True)
             totals.setdefault(sim_name, []).append((ex, kf, pol))
     for sim_name, rows in totals.items():
