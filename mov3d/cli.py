@@ -435,15 +435,17 @@ def eval_table_cmd(
 @guarded
 def results_cmd(
     evals: Annotated[list[Path], typer.Argument(help="mov3d eval output folders (each holds results.json).")],
-    out: Annotated[Path, typer.Option("--out", help="Folder for results.md, results.csv and paired.csv.")],
+    out: Annotated[Path, typer.Option("--out", help="Folder for results.md, results.csv, paired.csv and, where a policy's control twin is given (its --fixed-rotation or --blank evaluation), twins.csv.")],
     reproduces: Annotated[Optional[Path], typer.Option("--reproduces", help="Also write OUT/reproduce.md: does each evaluation give, episode by episode, the outcomes of the same-named folder under this one?", show_default=False)] = None,
 ) -> None:
     """The experiment's tables from several eval outputs: per-task success with Wilson intervals, per-seed
-    averages, paired differences over training seeds (t-interval, p, minimal detectable difference)."""
+    averages, paired differences over training seeds (t-interval, p, minimal detectable difference), each policy
+    against its control twin episode by episode (exact McNemar)."""
     from mov3d.analysis.eval_tables import write_results
 
     md, conds = write_results(evals, out, reproduces)
-    term.show([md.read_text(), f"{len(conds)} conditions; tables: {md}, {out / 'results.csv'}, {out / 'paired.csv'}"])
+    written = [md] + [out / n for n in ("results.csv", "paired.csv", "twins.csv") if (out / n).exists()]
+    term.show([md.read_text(), f"{len(conds)} conditions; tables: " + ", ".join(map(str, written))])
 
 
 @cli.command("results-figure")

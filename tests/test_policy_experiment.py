@@ -620,3 +620,44 @@ def test_results_report_each_condition_s_held_out_keyframe_errors(tmp_path):
     text = write_results([tmp_path / "A"], tmp_path / "out")[0].read_text()
     assert "| A | 18 | 6.0 (5.0–7.0) | 16.0 (12.0–20.0) | 100 (100–100) |" in text
 
+
+
+def test_each_policy_is_paired_with_its_control_twin_by_episode_with_an_exact_mcnemar_test(tmp_path):
+    """mov3d results pairs ``rvt-s<k>`` with ``rvt-s<k> [fixed rotation]`` episode by episode: the discordant
+    counts pooled over seeds and tasks, computed here from the outcome arrays, and the exact McNemar p against
+    scipy's binomial test; twins of other weights are refused."""
+    from scipy import stats
+
+    from mov3d.analysis.eval_tables import write_results
+    from mov3d.analysis.outcomes import FIXED, write_results_json
+    from mov3d.analysis.significance import mcnemar
+    from mov3d.sim.evaluate import TaskResult
+
+    rng = np.random.default_rng(5)
+    tasks, n = ("t1", "t2"), 25
+    given = rng.random((3, 2, n)) < 0.5  # [seed, task, episode]
+    fixed = given & (rng.random((3, 2, n)) < 0.6) | (rng.random((3, 2, n)) < 0.1)
+
+    def write(folder, outcomes, tag, sha="ab" * 32):
+        idents = [{"label": f"rvt-s{s}{tag}", "condition": "rvt" + tag, "train_seed": s, "weights_sha256": sha}
+                  for s in range(3)]
+        results = [[TaskResult(t, "rvt", int(outcomes[s, i].sum()), n, [int(x) for x in outcomes[s, i]])
+                    for i, t in enumerate(tasks)] for s in range(3)]
+        return write_results_json(folder, idents, results, 0, 0, n, list(tasks))
+
+    write(tmp_path / "given", given, "")
+    write(tmp_path / "fixed", fixed, FIXED)
+    md, _ = write_results([tmp_path / "given", tmp_path / "fixed"], tmp_path / "out")
+    b, c = int((given & ~fixed).sum()), int((~given & fixed).sum())
+    assert b != c and b + c > 20
+    p = mcnemar(b, c)
+    assert math.isclose(p, stats.binomtest(min(b, c), b + c, 0.5).pvalue, rel_tol=1e-12)
+    assert mcnemar(0, 0) == 1.0 and mcnemar(3, 3) == 1.0 and math.isclose(mcnemar(0, 5), 2 / 32)
+    row = (f"| rvt | rvt{FIXED} | 0, 1, 2 | 150 | {int(given.sum())} | {int(fixed.sum())} | {b} | {c} | "
+           f"{100 * (b - c) / 150:+.1f} | {p:.3f} |")
+    assert row in md.read_text()
+    twins = list(__import__("csv").DictReader(open(tmp_path / "out" / "twins.csv")))
+    assert len(twins) == 6 and sum(int(r["only_policy"]) for r in twins) == b
+    write(tmp_path / "other", fixed, FIXED, sha="cd" * 32)
+    with pytest.raises(Mov3dError, match="other weights"):
+        write_results([tmp_path / "given", tmp_path / "other"], tmp_path / "out2")

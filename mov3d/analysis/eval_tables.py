@@ -16,7 +16,12 @@ from the outputs' results.json (``mov3d.analysis.outcomes.read_evals``), grouped
 3. for each pair of conditions with >= 2 training seeds in common: the paired difference d_s = A_s - B_s of the
    per-seed averages (points), its mean, SD, 95 % t-interval mean ± t(0.975, n-1) SD / sqrt(n), the two-sided
    paired t-test's p, and the minimal detectable difference at 80 % power given n pairs and the observed SD,
-   with the seeds that the observed mean difference would need for 80 % power (``significance.paired``).
+   with the seeds that the observed mean difference would need for 80 % power (``significance.paired``);
+4. each policy against its own control twin (its label tagged ``[fixed rotation]`` or ``[blank]``: the same
+   weights on the same episodes), episode by episode (``control_twins``): the successes of both, the episodes
+   only one of them succeeds in, the difference (points) and the exact McNemar test's p, pooled over training
+   seeds and tasks (episode noise only: the spread over seeds is the paired t-test's); per seed and task in
+   ``twins.csv``.
 
 ``reproduction_table`` (``mov3d results --reproduces``): does each evaluation give the reference's outcomes
 episode by episode. The perturbation tables of ``mov3d eval-table`` are ``mov3d.analysis.perturbation_tables``'.
@@ -35,9 +40,10 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.errors import Mov3dError
-from mov3d.analysis.outcomes import (Condition, note_unknown_weights, pair_by_episode, read_evals, read_outcomes, seed_average,
-                                     task_set, untagged)
-from mov3d.analysis.significance import paired, wilson
+from mov3d.analysis.outcomes import (CONTROL_TAGS, Condition, EpisodeOutcomes, condition_of, note_unknown_weights,
+                                     pair_by_episode, read_evals, read_outcomes, seed_average, task_set, train_seed_of,
+                                     untagged)
+from mov3d.analysis.significance import mcnemar, paired, wilson
 from mov3d.sim.evaluate import TaskResult
 from mov3d.sim.policies import is_control
 from mov3d.sim.perturb import CLEAN
@@ -65,8 +71,11 @@ def _pct(x: float) -> str:
 
 
 def p_text(p: float, digits: int) -> str:
-    """A p-value, or "n/a" where the paired t-test is undefined (every seed's difference the same, not zero)."""
-    return f"{p:.{digits}f}" if math.isfinite(p) else "n/a"
+    """A p-value to ``digits`` decimals, ``< 0.001`` where it would round to zero, or "n/a" where the paired
+    t-test is undefined (every seed's difference the same, not zero)."""
+    if not math.isfinite(p):
+        return "n/a"
+    return f"< {10.0 ** -digits:.{digits}f}" if p < 0.5 * 10.0 ** -digits else f"{p:.{digits}f}"
 
 
 def _csv(rows: list[dict]) -> bytes:
@@ -163,8 +172,10 @@ def perturbation_summary(results_by_policy: dict[str, list[TaskResult]], setting
 # ------------------------------------------------------------------------------------------ mov3d results
 
 
-def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], list[dict]]:
-    """(results.md text, per condition x seed x task rows, paired rows)."""
+def tables(ref: dict, conds: dict[str, Condition],
+           records: list[EpisodeOutcomes] = ()) -> tuple[str, list[dict], list[dict], list[dict]]:
+    """(results.md text, per condition x seed x task rows, paired rows, control-twin rows); ``records``: the
+    outputs' per-episode outcomes (``read_outcomes``), for the control twins' table."""
     tasks = list(ref["tasks"])
     rows, lines = [], []
     lines += [f"Evaluation: {ref['episodes']} seeded episodes per task (--seed {ref['seed']}, episodes "
@@ -243,11 +254,59 @@ def tables(ref: dict, conds: dict[str, Condition]) -> tuple[str, list[dict], lis
             cells = [next((f"{round(100 * x['mean'], 1) + 0.0:+.1f} (p {p_text(x['p'], 2)})" for x in prs
                            if x["a"] == na and x["b"] == nb and x["task"] == t), "n/a") for t in tasks]
             lines.append(f"| {na} | {nb} | " + " | ".join(cells) + " |")
+    twin_lines, twins = control_twins(list(records), tasks)
+    lines += twin_lines
     lines += note_unknown_weights(sorted({u for c in conds.values() for u in c.unknown_weights}))
     lines += ["", f"With {ref['episodes']} episodes a single task's interval spans roughly "
               f"±{100 * 1.96 * math.sqrt(0.25 / max(ref['episodes'], 1)):.0f} points; the pooled interval covers "
               "episode noise only — the spread between training seeds is in the per-seed table and the paired test."]
-    return "\n".join(lines) + "\n", rows, prs
+    return "\n".join(lines) + "\n", rows, prs, twins
+
+
+def control_twins(records: list[EpisodeOutcomes], tasks: list[str]) -> tuple[list[str], list[dict]]:
+    """Each policy against its control twin, episode by episode: (results.md lines, one row per condition, twin,
+    training seed and task).
+
+    A twin is the policy's label with a control tag (``rvt-s0 [fixed rotation]`` of ``rvt-s0``) under the same
+    perturbation setting, on the same task: the same weights (an error where both record other sha256s) on the
+    same seeded episodes (``pair_by_episode``). Per condition and twin, pooled over seeds and tasks: the paired
+    episodes n, successes of each, the episodes only the policy succeeds in (b) and only its twin (c), the
+    difference (b - c) / n and the exact McNemar p (``significance.mcnemar``)."""
+    by_key = {(r.policy, r.perturbation, r.task): r for r in records}  # read_outcomes refuses duplicates
+    rows = []
+    for r in records:
+        tag = next((t for t in CONTROL_TAGS if r.policy.endswith(t)), None)
+        base = by_key.get((r.policy.removesuffix(tag), r.perturbation, r.task)) if tag else None
+        if base is None:
+            continue  # a control without its policy among the inputs: nothing to pair
+        if base.weights_sha256 and r.weights_sha256 and base.weights_sha256 != r.weights_sha256:
+            raise Mov3dError(f"{r.policy} {r.task} ({r.source}) and {base.policy} ({base.source}) evaluated other "
+                             f"weights (sha256 {r.weights_sha256[:12]}… vs {base.weights_sha256[:12]}…)")
+        if base.seed != r.seed:
+            raise Mov3dError(f"{r.policy} {r.task} ({r.source}) ran sim seed {r.seed}, {base.policy} ({base.source}) "
+                             f"{base.seed}: a policy is compared with its control on the same episodes")
+        _, a, b = pair_by_episode(base.outcomes, r.outcomes, base.first_episode, r.first_episode)
+        setting = "" if r.perturbation == CLEAN else f" [{r.perturbation}]"
+        rows.append({"condition": condition_of(base.policy) + setting, "twin": condition_of(base.policy) + tag + setting,
+                     "train_seed": train_seed_of(base.policy) if condition_of(base.policy) != base.policy else "",
+                     "task": r.task, "episodes": len(a), "successes": int(a.sum()), "twin_successes": int(b.sum()),
+                     "only_policy": int(((a == 1) & (b == 0)).sum()), "only_twin": int(((a == 0) & (b == 1)).sum())})
+    if not rows:
+        return [], rows
+    lines = ["", "### Each policy against its control twin, paired by episode (the same weights on the same episodes)", "",
+             "Pooled over training seeds and tasks: successes of the policy and of its twin, the episodes only one of "
+             "them succeeds in, the difference (points) and the exact McNemar test's p. It covers episode noise only; "
+             "the spread over training seeds is the paired t-test's above.", "",
+             "| policy | twin | seeds | paired episodes | policy succeeds | twin succeeds | only the policy | only the twin "
+             "| difference (points) | p (exact McNemar) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for cond, twin in dict.fromkeys((x["condition"], x["twin"]) for x in rows):
+        mine = [x for x in rows if (x["condition"], x["twin"]) == (cond, twin)]
+        n, b, c = (sum(x[k] for x in mine) for k in ("episodes", "only_policy", "only_twin"))
+        seeds = ", ".join(dict.fromkeys(x["train_seed"] for x in mine)) or "–"
+        lines.append(f"| {cond} | {twin} | {seeds} | {n} | {sum(x['successes'] for x in mine)} | "
+                     f"{sum(x['twin_successes'] for x in mine)} | {b} | {c} | {100 * (b - c) / n:+.1f} | "
+                     f"{p_text(mcnemar(b, c), 3)} |")
+    return lines, rows
 
 
 def offline_table(conds: dict[str, Condition]) -> list[str]:
@@ -277,10 +336,13 @@ def write_results(folders: list[Path], out: Path, reproduces: Path | None = None
     ``reproduces``, ``reproduce.md``: ``reproduction_table`` against that folder); returns the md path and the
     conditions."""
     ref, conds = read_evals(folders)
-    md, rows, prs = tables(ref, conds)
+    records = read_outcomes([Path(f) / "results.json" if Path(f).is_dir() else Path(f) for f in folders])
+    md, rows, prs, twins = tables(ref, conds, records)
     out = Path(out)
     atomic_write_bytes(out / "results.csv", _csv(rows))
     atomic_write_bytes(out / "paired.csv", _csv(prs))
+    if twins:
+        atomic_write_bytes(out / "twins.csv", _csv(twins))
     atomic_write_bytes(out / "results.md", md.encode())
     if reproduces is not None:
         atomic_write_bytes(out / "reproduce.md", reproduction_table(folders, reproduces).encode())

@@ -2,6 +2,8 @@
 
 - ``wilson``: the 95 % Wilson score interval of one success rate k / n (episode noise);
 - ``paired``: the paired comparison of per-seed values a_s, b_s (mean difference, t-interval, paired t-test);
+- ``mcnemar``: the exact test of two policies' outcomes paired by episode (a policy against its own control on the
+  same seeded episodes: discordant episodes only);
 - ``t_power``, ``mdd``, ``seeds_needed``: the power of that paired t-test, the smallest true difference it
   detects with 80 % power (minimal detectable difference), and the seeds a given difference would need.
 
@@ -51,6 +53,21 @@ def paired(a: np.ndarray, b: np.ndarray, alpha: float = 0.05, power: float = 0.8
         p = 1.0 if abs(mean) < 1e-9 else float("nan")
     return {"n": n, "mean": mean, "sd": sd, "ci_low": mean - half, "ci_high": mean + half, "p": p,
             "mdd": mdd(sd, n, alpha, power), "seeds_needed": seeds_needed(abs(mean), sd, alpha, power)}
+
+
+def mcnemar(only_a: int, only_b: int) -> float:
+    """Exact (binomial) McNemar test of outcomes paired by episode, two-sided: of the n = only_a + only_b
+    discordant episodes (a succeeds and b fails, or the reverse), under H0 (a and b succeed equally often) each
+    falls either way with probability 1/2, so
+
+        p = min(1, 2 P[X <= min(only_a, only_b)]),   X ~ Binomial(n, 1/2);
+
+    p = 1 without a discordant episode. The concordant episodes carry no information about the difference."""
+    n, k = only_a + only_b, min(only_a, only_b)
+    if n == 0:
+        return 1.0
+    tail = sum(math.comb(n, i) for i in range(k + 1)) / 2 ** n  # P[X <= k], exact integers until the division
+    return min(1.0, 2 * tail)
 
 
 def t_power(delta: float, sd: float, n: int, alpha: float = 0.05) -> float:
