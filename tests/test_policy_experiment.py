@@ -621,7 +621,6 @@ def test_results_report_each_condition_s_held_out_keyframe_errors(tmp_path):
     assert "| A | 18 | 6.0 (5.0–7.0) | 16.0 (12.0–20.0) | 100 (100–100) |" in text
 
 
-
 def test_each_policy_is_paired_with_its_control_twin_by_episode_with_an_exact_mcnemar_test(tmp_path):
     """mov3d results pairs ``rvt-s<k>`` with ``rvt-s<k> [fixed rotation]`` episode by episode: the discordant
     counts pooled over seeds and tasks, computed here from the outcome arrays, and the exact McNemar p against

@@ -41,8 +41,8 @@ import numpy as np
 
 from mov3d.errors import Mov3dError
 from mov3d.analysis.outcomes import (CONTROL_TAGS, Condition, EpisodeOutcomes, condition_of, note_unknown_weights,
-                                     pair_by_episode, read_evals, read_outcomes, seed_average, task_set, train_seed_of,
-                                     untagged)
+                                     pair_by_episode, read_evals, read_outcomes, results_json, seed_average, task_set,
+                                     train_seed_of, untagged)
 from mov3d.analysis.significance import mcnemar, paired, wilson
 from mov3d.sim.evaluate import TaskResult
 from mov3d.sim.policies import is_control
@@ -254,7 +254,7 @@ def tables(ref: dict, conds: dict[str, Condition],
             cells = [next((f"{round(100 * x['mean'], 1) + 0.0:+.1f} (p {p_text(x['p'], 2)})" for x in prs
                            if x["a"] == na and x["b"] == nb and x["task"] == t), "n/a") for t in tasks]
             lines.append(f"| {na} | {nb} | " + " | ".join(cells) + " |")
-    twin_lines, twins = control_twins(list(records), tasks)
+    twin_lines, twins = control_twins(list(records))
     lines += twin_lines
     lines += note_unknown_weights(sorted({u for c in conds.values() for u in c.unknown_weights}))
     lines += ["", f"With {ref['episodes']} episodes a single task's interval spans roughly "
@@ -263,7 +263,7 @@ def tables(ref: dict, conds: dict[str, Condition],
     return "\n".join(lines) + "\n", rows, prs, twins
 
 
-def control_twins(records: list[EpisodeOutcomes], tasks: list[str]) -> tuple[list[str], list[dict]]:
+def control_twins(records: list[EpisodeOutcomes]) -> tuple[list[str], list[dict]]:
     """Each policy against its control twin, episode by episode: (results.md lines, one row per condition, twin,
     training seed and task).
 
@@ -336,7 +336,7 @@ def write_results(folders: list[Path], out: Path, reproduces: Path | None = None
     ``reproduces``, ``reproduce.md``: ``reproduction_table`` against that folder); returns the md path and the
     conditions."""
     ref, conds = read_evals(folders)
-    records = read_outcomes([Path(f) / "results.json" if Path(f).is_dir() else Path(f) for f in folders])
+    records = read_outcomes([results_json(f) for f in folders])
     md, rows, prs, twins = tables(ref, conds, records)
     out = Path(out)
     atomic_write_bytes(out / "results.csv", _csv(rows))
@@ -361,7 +361,7 @@ def reproduction_table(folders: list[Path], reference: Path) -> str:
     same, unknown = 0, []
     for f in folders:
         f = Path(f)
-        mine = read_outcomes([f / "results.json" if f.is_dir() else f])
+        mine = read_outcomes([results_json(f)])
         theirs = read_outcomes([Path(reference) / f.name / "results.json"])
         ref = {(r.policy, r.perturbation, r.task): r for r in theirs}
         n = differ = k_a = k_b = 0

@@ -127,11 +127,17 @@ def finetune_cpu_seconds(m: dict) -> float | None:
     return float(t["cpu_s"]) / int(t["steps"]) * int(m["steps"])
 
 
+def results_json(output: Path) -> Path:
+    """An eval output's results.json: the folder's, or the path itself where it names the file."""
+    output = Path(output)
+    return output / "results.json" if output.is_dir() else output
+
+
 def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
     """(the episodes every output ran, conditions by name); refuses outputs that ran other episodes."""
     ref, conds, src = None, {}, {}
     for f in folders:
-        path = Path(f) / "results.json" if Path(f).is_dir() else Path(f)
+        path = results_json(f)
         if not path.exists():
             raise Mov3dError(f"{f}: no results.json (run `mov3d eval --out {f}` with this version of mov3d)")
         doc = json.loads(path.read_text())
