@@ -174,6 +174,13 @@ def test_finetune_with_rotation_bins_trains_the_head_and_reports_the_rotation_er
     s = run_finetune(tmp_path / "demos", tmp_path / "run", rec, "none")
     assert s.steps == 3 and all(np.isfinite(v) for _, v in s.losses)
     assert 0.0 <= s.offline["rotation_error_deg"] <= 180.0 and any("rotation error" in x for x in s.lines())
+    # per keyframe (which stage a policy misses): keyframe j's target is the episode's j-th keyframe
+    assert [(x.keyframe, tuple(x.quaternion)) for x in val] == [(0, tuple(down[1])), (1, tuple(down[2]))]
+    rows = s.offline["by_keyframe"]
+    assert [(r["task"], r["keyframe"], r["samples"]) for r in rows] == [("turn", 0, 1), ("turn", 1, 1)]
+    assert np.mean([r["rotation_error_deg"] for r in rows]) == pytest.approx(s.offline["rotation_error_deg"])
+    assert np.mean([r["translation_error_m"] for r in rows]) == pytest.approx(s.offline["translation_error_m"])
+    assert json.loads((tmp_path / "run" / "metrics.json").read_text())["offline"]["by_keyframe"] == rows
     m = load_policy(tmp_path / "run")
     assert m.cfg.rot_bins == 8 and m.rot is not None
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator

@@ -60,6 +60,7 @@ class Sample:
     target: np.ndarray  # [3]
     gripper_open: float
     quaternion: np.ndarray | None = None  # [4] x y z w, the target orientation (rotation training only)
+    keyframe: int = 0  # which of its episode's keyframes the target is (0: the first)
 
 
 @dataclass
@@ -97,7 +98,7 @@ def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int
         n_val = min(val_episodes, max(0, len(eps) - 1))
         for k, ep in enumerate(eps):
             keys = [0] + list(ep.keyframes)
-            for a, b in zip(keys[:-1], keys[1:]):
+            for j, (a, b) in enumerate(zip(keys[:-1], keys[1:])):  # the target: keyframe j
                 xyz, rgb = frames_to_cloud(ep.frames[a].cameras, bounds)
                 pose = np.asarray(ep.frames[b].gripper_pose, float)
                 if rotation and not np.linalg.norm(pose[3:7]) > 1e-6:
@@ -105,7 +106,7 @@ def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int
                     raise Mov3dError(f"{where}: frame {b} has no orientation (gripper_pose[3:7] = "
                                      f"{pose[3:7].tolist()}): policy.rot_bins > 0 needs x y z w quaternions")
                 s = Sample(ti, xyz, rgb, pose[:3].copy(), float(ep.frames[b].gripper_open),
-                           pose[3:7].copy() if rotation else None)
+                           pose[3:7].copy() if rotation else None, keyframe=j)
                 (val if k >= len(eps) - n_val else train).append(s)
     return names, train, val
 
@@ -310,9 +311,10 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     summary.steps = step
     train_time = {"wall_s": round(time.perf_counter() - wall0, 1), "cpu_s": round(time.process_time() - cpu0, 1),
                   "steps": step - summary.start_step, "torch_threads": torch.get_num_threads()}
-    summary.offline = offline_metrics(model, val, cfg) if val else {}
+    summary.offline = offline_metrics(model, val, cfg, tasks) if val else {}
     for k, v in summary.offline.items():
-        writer.add_scalar(f"val/{k}", v, step)
+        if isinstance(v, (int, float)):
+            writer.add_scalar(f"val/{k}", v, step)
     writer.close()
     save_policy(out, model, enc_info, recipe, demos_info)
     atomic_write_bytes(out / "metrics.json", json.dumps({"steps": step, "offline": summary.offline,
@@ -332,10 +334,13 @@ def rotation_loss(logits: torch.Tensor, classes: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyConfig) -> dict:
+def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyConfig,
+                    names: list[str] | None = None) -> dict:
     """On held-out samples: mean translation error (m) of the predicted next keyframe, gripper accuracy and, with
     a rotation head, the mean geodesic angle (degrees) between the predicted classes' centre rotation and the
-    target orientation (the target itself, not its classes: the discretisation's own error counts)."""
+    target orientation (the target itself, not its classes: the discretisation's own error counts). With the task
+    ``names`` (``Sample.task`` indexes them) also ``by_keyframe``: the same per task and keyframe index (which
+    stage a policy misses: the tasks' keyframe stages in order, docs/simulators.md)."""
     model.eval()
     errs, acc, rot = [], [], []
     for i in range(len(samples)):
@@ -350,4 +355,24 @@ def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyCo
            "samples": len(samples)}
     if rot:
         out["rotation_error_deg"] = float(np.mean(rot))
+    if names is not None:
+        out["by_keyframe"] = by_keyframe(samples, names, errs, acc, rot)
     return out
+
+
+def by_keyframe(samples: list[Sample], names: list[str], errs, acc, rot) -> list[dict]:
+    """Per (task, keyframe index), in that order: samples, mean translation error (m), gripper accuracy and (with
+    ``rot``) mean and median rotation error (deg): one dict per group. ``errs``, ``acc``, ``rot``: per sample."""
+    groups: dict[tuple[str, int], list[int]] = {}
+    for i, s in enumerate(samples):
+        groups.setdefault((names[s.task], s.keyframe), []).append(i)
+    rows = []
+    for (task, k), idx in sorted(groups.items()):
+        row = {"task": task, "keyframe": k, "samples": len(idx),
+               "translation_error_m": float(np.mean([errs[i] for i in idx])),
+               "gripper_accuracy": float(np.mean([acc[i] for i in idx]))}
+        if rot:
+            row["rotation_error_deg"] = float(np.mean([rot[i] for i in idx]))
+            row["rotation_error_deg_median"] = float(np.median([rot[i] for i in idx]))
+        rows.append(row)
+    return rows
