@@ -83,6 +83,42 @@ def test_layouts_are_seeded_and_draw_the_objects_yaw(lift):
     assert np.ptp(np.mod(yaws, 180)) > 20  # the bar's yaw varies between episodes
 
 
+def test_the_nuts_drawn_yaw_keeps_the_experts_place_heading_on_one_branch():
+    """NutAssemblySquare draws the nut's yaw inside NutSpec.YAW_RANGE (robosuite's sampler, seeded), and over that
+    range, at the Panda's start heading +-6 deg, the expert's least-turn plan places the nut at one heading: the
+    grasp heading (yaw - 90 deg) turns with the nut, the place target never jumps by 180 deg. Over the full circle
+    it would (the switch the range avoids)."""
+    from types import SimpleNamespace
+
+    from mov3d.sim.robosuite_tasks import NutSpec, plan_headings, top_down, wrap, yaw_of
+
+    sim = make_task("robosuite", "NutAssemblySquare", 0, cameras=("agentview",))
+    try:
+        lo, hi = NutSpec.YAW_RANGE
+        yaws, starts = [], []
+        for e in range(12):
+            sim.reset(EVAL_SEED_OFFSET + e)
+            yaws.append(float(np.mod(yaw_of(sim.object_pose()[0]), 2 * np.pi)))
+            starts.append(yaw_of(sim.start_R))
+        window = sim.heading_window()
+    finally:
+        sim.close()
+    assert all(lo - 1e-6 <= a <= hi + 1e-6 for a in yaws), np.degrees(yaws)
+    assert np.ptp(yaws) > np.radians(90)  # drawn, not fixed
+
+    def place_heading(a, start):
+        t = SimpleNamespace(start_R=top_down(start), heading_window=lambda: window)
+        mem = {}
+        plan_headings(t, mem, [(a + d, NutSpec.PLACE_YAW + d) for d in (-np.pi / 2, np.pi / 2)])
+        return float(np.degrees(wrap(mem["psi_p"]))), float(np.degrees(wrap(mem["psi_g"] - a)))
+
+    s0 = float(np.median(starts))
+    inside = {place_heading(a, s0 + np.radians(ds)) for a in np.linspace(lo, hi, 91) for ds in (-6, 0, 6)}
+    assert {round(p) for p, _ in inside} == {90} and {round(g) for _, g in inside} == {-90}, inside
+    circle = {round(place_heading(a, s0)[0]) for a in np.linspace(0, 2 * np.pi, 181)}
+    assert circle == {90, -90}
+
+
 def test_the_expert_turns_succeeds_and_its_keyframes_replay_only_with_their_orientation(lift):
     """LiftBar's expert on three episodes: it succeeds; its grasp turns with the bar (> 20 deg between episodes);
     its keyframe targets replayed through the controller succeed, and with the start orientation instead

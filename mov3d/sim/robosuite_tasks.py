@@ -4,11 +4,12 @@ the scripted 6-DoF waypoint expert that solves it (``mov3d.sim.robosuite.Robosui
 Tasks (``TASKS``), each needing the gripper's orientation to follow the scene (the spec classes' docstrings state
 the layout drawn per episode, the stages and the success test):
 
-- ``NutAssemblySquare``, ``NutAssemblyRound`` (robosuite's): the nut's yaw uniform in [0, 2 pi); grasp the handle
-  across it, turn the nut so its hole goes over the peg, lower it;
+- ``NutAssemblySquare``, ``NutAssemblyRound`` (robosuite's): the nut's yaw uniform in ``NutSpec.YAW_RANGE`` (a
+  180-deg range, not robosuite's [0, 2 pi): see ``NutSpec``); grasp the handle across it, turn the nut so its hole
+  goes over the peg, lower it;
 - ``LiftBar`` (defined here): a 6 x 15 x 3 cm bar at a uniform yaw; only its 6 cm side fits the Panda's 7.8 cm
   opening;
-- ``PickPlaceBar`` (defined here): a 3 x 12 x 3 cm bar into a tray 5 cm wide, both at uniform yaws.
+- ``PickPlaceBar`` (defined here): a 3 x 12 x 3 cm bar into a tray 9 cm wide, both at uniform yaws.
 
 Grip-site frame (``RobosuiteTask.ee_R``): +z is the approach axis (down in a top-down grasp), +x the axis the fingers
 close along. A top-down grasp closing along heading psi is ``top_down(psi)`` = Rz(psi) Rx(180 deg) (scipy xyz Euler
@@ -195,8 +196,12 @@ def place_stages(carry, carry_enter, lower, retreat_height: float) -> list[Stage
 
 class NutSpec(TaskSpec):
     """robosuite's NutAssemblySquare / NutAssemblyRound (single nut). robosuite draws the nut's yaw uniformly in
-    [0, 2 pi) (``UniformRandomSampler(rotation=None)``: ``_sample_quat`` -> (cos a/2, 0, 0, sin a/2), w x y z) and
-    its centre at table + (x in [-0.115, -0.11], y in [0.11, 0.225] square / [-0.225, -0.11] round). Its handle
+    [0, 2 pi) (``UniformRandomSampler(rotation=None)``: ``_sample_quat`` -> (cos a/2, 0, 0, sin a/2), w x y z);
+    mov3d draws it uniformly in ``YAW_RANGE`` instead (a deviation, docs/simulators.md: over [0, 2 pi) the expert's
+    least-turn choice of the two ways to hold the handle switches at two yaws, and with it the place heading jumps
+    by 180 deg, a target no policy learns from 50 demonstrations; inside ``YAW_RANGE`` the place heading is one,
+    the grasp heading yaw - 90 deg turns with the nut over 180 deg). Its centre is robosuite's, at table + (x in
+    [-0.115, -0.11], y in [0.11, 0.225] square / [-0.225, -0.11] round). Its handle
     (site ``<Nut>_handle_site``, 5.4 / 6 cm along the nut's x from its centre, 3.2 cm wide along the nut's y) is
     grasped GRASP_OUT further out, the fingers closing along the nut's y. The peg (body ``peg1``: square, 3.2 cm,
     at (0.23, 0.10); ``peg2``: round, r = 2 cm, at (0.23, -0.10); top at z = 0.95) passes the nut's hole (square
@@ -222,6 +227,10 @@ class NutSpec(TaskSpec):
     #: the fingers (their collision meshes are 2.1 cm wide) grasp the handle this far (m) out from its site, clear of
     #: the nut's ring (at the site they graze its outer wall and can jam on it)
     GRASP_OUT = 0.012
+    #: the nut's yaw (rad), drawn uniformly: 115-295 deg, the one branch of ``plan_headings`` (the fingers at yaw -
+    #: 90 deg, the place heading 90 deg) with >= 18 deg to the yaws where it switches (about 95 and 313 deg for the
+    #: Panda's start heading 90 +- 5 deg; tests/test_robosuite.py sweeps them)
+    YAW_RANGE = (np.deg2rad(115.0), np.deg2rad(295.0))
 
     def __init__(self, nut: str, peg: str):
         self.env_name = "NutAssemblySquare" if nut == "SquareNut" else "NutAssemblyRound"
@@ -241,8 +250,10 @@ class NutSpec(TaskSpec):
     def prepare(self, env):
         # robosuite places the nut's centre z_offset + 5 cm (its bottom_site) above the table and lets it fall:
         # place it resting (1 mm above) instead
+        # and its yaw inside YAW_RANGE (robosuite's sampler draws uniformly between a rotation pair's ends)
         for s in env.placement_initializer.samplers.values():
             s.z_offset = -0.05 + 0.01 + 0.001
+            s.rotation, s.rotation_axis = tuple(float(x) for x in self.YAW_RANGE), "z"
 
     def stages(self):
         def handle(task):  # the grasp point: the handle site moved GRASP_OUT outward along the handle
@@ -323,8 +334,9 @@ class LiftBarSpec(TaskSpec):
 
 
 class PickPlaceBarSpec(TaskSpec):
-    """PickPlaceBar (defined here): a 3 x 12 x 3 cm bar and a tray (inner 5 x 15 cm, walls 2 cm above its
-    floor), each at its own uniform yaw. The bar fits the tray only with its long axis within ~9 deg of the tray's.
+    """PickPlaceBar (defined here): a 3 x 12 x 3 cm bar and a tray (inner 9 x 15 cm, walls 2 cm above its
+    floor), each at its own uniform yaw. The bar fits the tray only with its long axis within ~31 deg of the tray's
+    (centred; 12 sin t + 3 cos t <= 9 cm), ~20 deg 1 cm off the tray's axis.
 
     Stages (keyframes *): pregrasp* (above the bar, fingers across it) - descend - close* - lift* (z = 1.0) -
     carry* (bar above the tray's centre at z = 1.0, its long axis turned onto the tray's, nearest of the two ways)
