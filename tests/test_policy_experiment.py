@@ -613,12 +613,18 @@ def test_results_report_each_condition_s_held_out_keyframe_errors(tmp_path):
     runs = tmp_path / "runs"
     for s, (t, r) in enumerate(((0.05, 12.0), (0.07, 20.0), (0.06, 16.0))):
         (runs / f"A-s{s}").mkdir(parents=True)
+        by_kf = [{"task": "t1", "keyframe": k, "samples": 9, "translation_error_m": t * (k + 1),
+                  "gripper_accuracy": 1.0, "rotation_error_deg": r + 100 * k, "rotation_error_deg_median": r + 150 * k}
+                 for k in range(2)]
         (runs / f"A-s{s}" / "metrics.json").write_text(json.dumps(
             {"steps": 10, "offline": {"translation_error_m": t, "rotation_error_deg": r, "gripper_accuracy": 1.0,
-                                      "samples": 18}}))
+                                      "samples": 18, "by_keyframe": by_kf}}))
     _eval_json(tmp_path / "A", [("A", s, {"t1": 10, "t2": 12}) for s in range(3)], runs=runs)
     text = write_results([tmp_path / "A"], tmp_path / "out")[0].read_text()
     assert "| A | 18 | 6.0 (5.0–7.0) | 16.0 (12.0–20.0) | 100 (100–100) |" in text
+    # per task and keyframe: keyframe 1's errors (the wrong way round: median 150 deg more) apart from keyframe 0's
+    assert "| A | t1 | 0 | 9 | 6.0 (5.0–7.0) | 16.0 (12.0–20.0) | 16.0 (12.0–20.0) | 100 (100–100) |" in text
+    assert "| A | t1 | 1 | 9 | 12.0 (10.0–14.0) | 116.0 (112.0–120.0) | 166.0 (162.0–170.0) | 100 (100–100) |" in text
 
 
 def test_each_policy_is_paired_with_its_control_twin_by_episode_with_an_exact_mcnemar_test(tmp_path):

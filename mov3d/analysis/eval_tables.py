@@ -224,6 +224,7 @@ def tables(ref: dict, conds: dict[str, Condition],
             ev = f"{np.mean(c.eval_s):.2f}" if c.eval_s else "–"
             lines.append(f"| {name} | {ft_text} | {ev} |")
     lines += offline_table(conds)
+    lines += keyframe_table(conds)
     prs = []
     for (na, a), (nb, b) in combinations(learned.items(), 2):
         if (untagged(na) != na or untagged(nb) != nb) and untagged(na) != untagged(nb):
@@ -328,6 +329,39 @@ def offline_table(conds: dict[str, Condition]) -> list[str]:
         n = sorted({int(o.get("samples", 0)) for o in c.offline.values()})
         out.append(f"| {name} | {', '.join(map(str, n))} | {cell(c, 'translation_error_m', 100, '.1f')} | "
                    f"{cell(c, 'rotation_error_deg', 1, '.1f')} | {cell(c, 'gripper_accuracy', 100, '.0f')} |")
+    return out
+
+
+def keyframe_table(conds: dict[str, Condition]) -> list[str]:
+    """Per condition, task and keyframe index, its finetunes' held-out errors (RUN/metrics.json
+    ``offline.by_keyframe``), mean (min–max) over training seeds: which stage of a task a policy misses (the keyframe
+    stages in order: docs/simulators.md). The rotation column gives the mean and the median over the keyframes: a
+    median near 180 deg is a target taken the wrong way round. No lines when no run records them."""
+    groups: dict[tuple[str, str, int], list[dict]] = {}
+    for name, c in conds.items():
+        if c.setting != CLEAN:
+            continue
+        for o in c.offline.values():
+            for r in o.get("by_keyframe", []):
+                groups.setdefault((name, r["task"], int(r["keyframe"])), []).append(r)
+    if not groups:
+        return []
+
+    def cell(rs: list[dict], key: str, scale: float, fmt: str) -> str:
+        v = [scale * float(r[key]) for r in rs if r.get(key) is not None]
+        if not v:
+            return "–"
+        return f"{np.mean(v):{fmt}}" if len(v) == 1 else f"{np.mean(v):{fmt}} ({min(v):{fmt}}–{max(v):{fmt}})"
+
+    out = ["", "### Held-out keyframes by task and keyframe (RUN/metrics.json offline.by_keyframe), mean (min–max) "
+           "over training seeds", "", "| condition | task | keyframe | samples | translation error (cm) | "
+           "rotation error (deg) | rotation error, median (deg) | gripper accuracy (%) |",
+           "|---|---|---|---|---|---|---|---|"]
+    for (name, task, k), rs in groups.items():
+        n = ", ".join(map(str, sorted({int(r["samples"]) for r in rs})))
+        out.append(f"| {name} | {task} | {k} | {n} | {cell(rs, 'translation_error_m', 100, '.1f')} | "
+                   f"{cell(rs, 'rotation_error_deg', 1, '.1f')} | {cell(rs, 'rotation_error_deg_median', 1, '.1f')} | "
+                   f"{cell(rs, 'gripper_accuracy', 100, '.0f')} |")
     return out
 
 
