@@ -310,6 +310,11 @@ def control_twins(records: list[EpisodeOutcomes]) -> tuple[list[str], list[dict]
     return lines, rows
 
 
+def _mean_range(v: list[float], fmt: str) -> str:
+    """A table cell over training seeds: "mean (min–max)", or "–" without values."""
+    return f"{np.mean(v):{fmt}} ({min(v):{fmt}}–{max(v):{fmt}})" if v else "–"
+
+
 def offline_table(conds: dict[str, Condition]) -> list[str]:
     """Per condition, its finetunes' metrics on their held-out keyframes (RUN/metrics.json), mean (min–max) over
     training seeds: the translation error (cm), the rotation error (degrees, with a rotation head) and the gripper's
@@ -319,8 +324,7 @@ def offline_table(conds: dict[str, Condition]) -> list[str]:
         return []
 
     def cell(c: Condition, key: str, scale: float, fmt: str) -> str:
-        v = [scale * float(o[key]) for o in c.offline.values() if o.get(key) is not None]
-        return f"{np.mean(v):{fmt}} ({min(v):{fmt}}–{max(v):{fmt}})" if v else "–"
+        return _mean_range([scale * float(o[key]) for o in c.offline.values() if o.get(key) is not None], fmt)
 
     out = ["", "### Held-out keyframes (each finetune's RUN/metrics.json: its held-out episodes), mean (min–max) over "
            "training seeds", "", "| condition | samples | translation error (cm) | rotation error (deg) | "
@@ -347,11 +351,9 @@ def keyframe_table(conds: dict[str, Condition]) -> list[str]:
     if not groups:
         return []
 
-    def cell(rs: list[dict], key: str, scale: float, fmt: str) -> str:
+    def cell(rs: list[dict], key: str, scale: float, fmt: str) -> str:  # one seed: its value alone
         v = [scale * float(r[key]) for r in rs if r.get(key) is not None]
-        if not v:
-            return "–"
-        return f"{np.mean(v):{fmt}}" if len(v) == 1 else f"{np.mean(v):{fmt}} ({min(v):{fmt}}–{max(v):{fmt}})"
+        return f"{v[0]:{fmt}}" if len(v) == 1 else _mean_range(v, fmt)
 
     out = ["", "### Held-out keyframes by task and keyframe (RUN/metrics.json offline.by_keyframe), mean (min–max) "
            "over training seeds", "", "| condition | task | keyframe | samples | translation error (cm) | "

@@ -334,13 +334,12 @@ def rotation_loss(logits: torch.Tensor, classes: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyConfig,
-                    names: list[str] | None = None) -> dict:
+def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyConfig, names: list[str]) -> dict:
     """On held-out samples: mean translation error (m) of the predicted next keyframe, gripper accuracy and, with
     a rotation head, the mean geodesic angle (degrees) between the predicted classes' centre rotation and the
-    target orientation (the target itself, not its classes: the discretisation's own error counts). With the task
-    ``names`` (``Sample.task`` indexes them) also ``by_keyframe``: the same per task and keyframe index (which
-    stage a policy misses: the tasks' keyframe stages in order, docs/simulators.md)."""
+    target orientation (the target itself, not its classes: the discretisation's own error counts); and
+    ``by_keyframe``: the same per task (``names``, which ``Sample.task`` indexes) and keyframe index (which stage a
+    policy misses: the tasks' keyframe stages in order, docs/simulators.md)."""
     model.eval()
     errs, acc, rot = [], [], []
     for i in range(len(samples)):
@@ -355,8 +354,7 @@ def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyCo
            "samples": len(samples)}
     if rot:
         out["rotation_error_deg"] = float(np.mean(rot))
-    if names is not None:
-        out["by_keyframe"] = by_keyframe(samples, names, errs, acc, rot)
+    out["by_keyframe"] = by_keyframe(samples, names, errs, acc, rot)
     return out
 
 
