@@ -627,6 +627,35 @@ def test_results_report_each_condition_s_held_out_keyframe_errors(tmp_path):
     assert "| A | t1 | 1 | 9 | 12.0 (10.0–14.0) | 116.0 (112.0–120.0) | 166.0 (162.0–170.0) | 100 (100–100) |" in text
 
 
+def test_results_say_where_the_failed_episodes_ended(tmp_path):
+    """The failed episodes' end (results.json goal_offset) pooled over seeds, per condition and task: their number,
+    the grasped among them, the horizontal distance and the height above the goal (median, min–max, cm); successes
+    left out, and a results.json without the record gives no table."""
+    from mov3d.analysis.eval_tables import write_results
+    from mov3d.analysis.outcomes import write_results_json
+    from mov3d.sim.evaluate import TaskResult
+
+    offsets = {0: [[0.03, 0.04, 0.10], [0.0, 0.0, 0.0], [0.0, 0.01, 0.02]],  # episode 1 succeeded: not counted
+               1: [[0.06, 0.08, -0.01], [0.3, 0.4, 0.0], [0.0, 0.0, 0.0]]}
+    outcomes = {0: [0, 1, 0], 1: [0, 0, 1]}
+    idents = [{"label": f"rvt-s{s}", "condition": "rvt", "train_seed": s, "weights_sha256": "ab" * 32} for s in (0, 1)]
+    results = [[TaskResult("t1", "rvt", sum(outcomes[s]), 3, outcomes[s], grasped=[1, 1, 0], goal_offsets=offsets[s])]
+               for s in (0, 1)]
+    write_results_json(tmp_path / "A", idents, results, 0, 0, 3, ["t1"])
+    assert json.loads((tmp_path / "A" / "results.json").read_text())["policies"][1]["tasks"]["t1"]["goal_offset"] == offsets[1]
+    text = write_results([tmp_path / "A"], tmp_path / "out")[0].read_text()
+    # failures: s0 e0 (5 cm, +10), s0 e2 (1 cm, +2, not grasped), s1 e0 (10 cm, -1), s1 e1 (50 cm, 0)
+    assert "| rvt | t1 | 4 | 3 | 7.5 (1.0–50.0) | 1.0 (-1.0–10.0) |" in text
+    from mov3d.analysis.outcomes import FIXED
+
+    fixed = [{**i, "label": i["label"] + FIXED, "condition": "rvt" + FIXED} for i in idents]
+    write_results_json(tmp_path / "F", fixed, results, 0, 0, 3, ["t1"])  # a control twin: its own condition's rows
+    text = write_results([tmp_path / "A", tmp_path / "F"], tmp_path / "outF")[0].read_text()
+    assert f"| rvt{FIXED} | t1 | 4 | 3 | 7.5 (1.0–50.0) |" in text
+    write_results_json(tmp_path / "B", idents[:1], [[TaskResult("t1", "rvt", 1, 3, outcomes[0])]], 0, 0, 3, ["t1"])
+    assert "Where the failed episodes end" not in write_results([tmp_path / "B"], tmp_path / "out2")[0].read_text()
+
+
 def test_each_policy_is_paired_with_its_control_twin_by_episode_with_an_exact_mcnemar_test(tmp_path):
     """mov3d results pairs ``rvt-s<k>`` with ``rvt-s<k> [fixed rotation]`` episode by episode: the discordant
     counts pooled over seeds and tasks, computed here from the outcome arrays, and the exact McNemar p against

@@ -64,6 +64,7 @@ def test_metaworld_behind_the_interface_drives_episodes_as_before(tmp_path):
 
 @pytest.mark.parametrize("name", sorted(SIMULATORS))
 def test_every_simulator_conforms_to_the_interface(name):
+    from mov3d.sim.evaluate import goal_offset
     """Seeded episodes (the same seed, the same scene; another seed, another), calibrated frames in mov3d's camera
     convention, the pose, a controller step that moves the end effector towards a target, the expert, the grasp
     stage."""
@@ -101,6 +102,10 @@ def test_every_simulator_conforms_to_the_interface(name):
         assert not sim.grasped
         r = rollout_expert(sim, EVAL_SEED_OFFSET)
         assert r.success is not None and len(r.actions) == len(r.ee) == len(r.quat) == len(r.grip) <= sim.max_steps
+        off = goal_offset(sim)  # where the episode ended: the object minus the goal, recorded per episode by eval
+        assert len(off) == 3 and np.allclose(off, sim.obj_pos - sim.goal_pos, atol=5e-5)
+        if name == "robosuite":  # the expert's nut sits on the peg: within robosuite's 3 cm of its axis
+            assert np.hypot(off[0], off[1]) < 0.03
     finally:
         sim.close()
 

@@ -257,6 +257,7 @@ def tables(ref: dict, conds: dict[str, Condition],
             lines.append(f"| {na} | {nb} | " + " | ".join(cells) + " |")
     twin_lines, twins = control_twins(list(records))
     lines += twin_lines
+    lines += ending_table(list(records))
     lines += note_unknown_weights(sorted({u for c in conds.values() for u in c.unknown_weights}))
     lines += ["", f"With {ref['episodes']} episodes a single task's interval spans roughly "
               f"±{100 * 1.96 * math.sqrt(0.25 / max(ref['episodes'], 1)):.0f} points; the pooled interval covers "
@@ -308,6 +309,37 @@ def control_twins(records: list[EpisodeOutcomes]) -> tuple[list[str], list[dict]
                      f"{sum(x['twin_successes'] for x in mine)} | {b} | {c} | {100 * (b - c) / n:+.1f} | "
                      f"{p_text(mcnemar(b, c), 3)} |")
     return lines, rows
+
+
+def ending_table(records: list[EpisodeOutcomes]) -> list[str]:
+    """Where the failed episodes ended (results.json ``goal_offset``: the task object minus the task's goal at the
+    episode's end), per condition and task, pooled over training seeds: the failures, how many reached the grasp
+    stage, and the object's horizontal distance from the goal and its height above it, median (min–max), cm — a
+    nut on the peg's top is near it and high, one dropped in the carry far and low. No lines without a record."""
+    groups: dict[tuple[str, str], list[tuple]] = {}
+    for r in records:
+        if r.goal_offset is None:
+            continue
+        setting = "" if r.perturbation == CLEAN else f" [{r.perturbation}]"
+        tag = next((t for t in CONTROL_TAGS if r.policy.endswith(t)), "")  # rvt-s0 [fixed rotation]: rvt [fixed rotation]
+        g = groups.setdefault((condition_of(r.policy.removesuffix(tag)) + tag + setting, r.task), [])
+        grasped = r.grasped if r.grasped is not None else [None] * len(r.outcomes)
+        g += [(off, gr) for ok, off, gr in zip(r.outcomes, r.goal_offset, grasped) if not ok]
+    if not groups:
+        return []
+
+    def median_range(v: list[float]) -> str:
+        return f"{np.median(v):.1f} ({min(v):.1f}–{max(v):.1f})" if v else "–"
+
+    out = ["", "### Where the failed episodes end (results.json goal_offset: the object minus the goal), pooled over "
+           "training seeds", "", "| condition | task | failed episodes | grasped among them | horizontal distance "
+           "(cm), median (min–max) | height above the goal (cm), median (min–max) |", "|---|---|---|---|---|---|"]
+    for (cond, task), g in groups.items():
+        gr = [x for _, x in g if x is not None]
+        out.append(f"| {cond} | {task} | {len(g)} | {sum(gr) if gr else '–'} | "
+                   f"{median_range([100 * float(np.hypot(o[0], o[1])) for o, _ in g])} | "
+                   f"{median_range([100 * float(o[2]) for o, _ in g])} |")
+    return out
 
 
 def _mean_range(v: list[float], fmt: str) -> str:

@@ -94,7 +94,9 @@ def write_results_json(out: Path, identities: list[dict], results: list[list], s
                                     "perturbation": setting,
                                     "tasks": {r.task: {"successes": r.successes, "episodes": r.episodes,
                                                        "outcomes": list(r.outcomes),
-                                                       **({"grasped": list(r.grasped)} if getattr(r, "grasped", None) else {})}
+                                                       **({"grasped": list(r.grasped)} if getattr(r, "grasped", None) else {}),
+                                                       **({"goal_offset": list(r.goal_offsets)}
+                                                          if getattr(r, "goal_offsets", None) else {})}
                                               for r in rs if getattr(r, "applicable", True)}})  # n/a tasks left out
     path = Path(out) / "results.json"
     atomic_write_bytes(path, (json.dumps(doc, indent=1, default=str) + "\n").encode())
@@ -219,6 +221,7 @@ class EpisodeOutcomes:
     spec: str | None = None  # the evaluated run folder (or control)
     source: str = ""  # the results.json it came from
     grasped: list | None = None  # per episode, the grasp stage reached (evaluations that record it)
+    goal_offset: list | None = None  # per episode, [3] m: the object minus the goal at its end (evaluations that record it)
 
     @property
     def episodes(self) -> np.ndarray:
@@ -245,7 +248,8 @@ def read_outcomes(paths: list[Path]) -> list[EpisodeOutcomes]:
                 seen[key] = path
                 out.append(EpisodeOutcomes(label, setting, task, int(doc["seed"]), int(doc["first_episode"]),
                                            [int(x) for x in v["outcomes"]], p.get("weights_sha256"), p.get("spec"),
-                                           str(path), [int(x) for x in v["grasped"]] if "grasped" in v else None))
+                                           str(path), [int(x) for x in v["grasped"]] if "grasped" in v else None,
+                                           [[float(c) for c in x] for x in v["goal_offset"]] if "goal_offset" in v else None))
     return out
 
 

@@ -19,7 +19,9 @@ A simulator task (``Simulator``) is one task of one simulator with seeded episod
 - ``expert()``: the scripted expert, an ``Expert`` whose ``action()`` is its next action at the current state
   (closed loop) and whose ``keyframes`` are the steps it declares as its waypoints (None: keyframes are found on the
   trajectory by the project's rule, ``mov3d.demos.keyframes``);
-- ``grasped``: the episode's grasp stage (the object held and lifted at some step), kept by ``step``.
+- ``grasped``: the episode's grasp stage (the object held and lifted at some step), kept by ``step``;
+- ``obj_pos``, ``goal_pos``: the task object's position and where the task takes it (m, world): an episode's end
+  is recorded as their difference (``mov3d eval``'s ``goal_offset``), where a failure stopped.
 
 ``policy_cloud`` is the one function that turns a simulator's frames into a policy's input: every camera
 back-projected into one world cloud, cropped to the workspace bounds — then ``Policy.act_on_cloud`` (or
@@ -101,6 +103,12 @@ class Simulator(Protocol):
 
     @property
     def ee_quat(self) -> np.ndarray: ...  # [4] x y z w
+
+    @property
+    def obj_pos(self) -> np.ndarray: ...  # [3] m
+
+    @property
+    def goal_pos(self) -> np.ndarray: ...  # [3] m
 
     def step(self, action: np.ndarray) -> bool: ...
 

@@ -32,6 +32,7 @@ class TaskResult:
     perturbation: str = CLEAN  # the setting: none, a factor of mov3d.sim.perturb, or all
     applicable: bool = True  # False: the factor has nothing to change in this task (reported as n/a)
     grasped: list = field(default_factory=list)  # 1 / 0 per episode: the grasp stage reached (tasks that report it)
+    goal_offsets: list = field(default_factory=list)  # [3] per episode: obj_pos - goal_pos at its end (m, 0.1 mm)
 
     @property
     def rate(self) -> float:
@@ -128,6 +129,7 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
                 r.episodes += 1
                 r.outcomes.append(int(ok))
                 r.grasped.append(int(env.grasped))  # the grasp stage (held and lifted; 0 where nothing lifts)
+                r.goal_offsets.append(goal_offset(env))
                 if progress is not None:
                     progress.update(1)
             results.append(r)
@@ -135,6 +137,13 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
             if envs is None:
                 env.close()
     return results
+
+
+def goal_offset(env) -> list[float]:
+    """Where an episode ended: the task object's position minus the task's goal (``obj_pos - goal_pos``, [3] m,
+    rounded to 0.1 mm so results.json is byte-stable): a failure's stage reads off it (the nut beside the peg, on
+    its top, or never carried)."""
+    return [round(float(x), 4) for x in np.asarray(env.obj_pos, np.float64) - np.asarray(env.goal_pos, np.float64)]
 
 
 def write_video(path: Path, frames: list[np.ndarray], fps: int = 2) -> None:
