@@ -388,13 +388,13 @@ exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval
 # NutAssemblySquare 0 of 25 for RVT alone and GeoLink) raised it to 4,000.
 # The 4,000-step pilot (EXPS/pilot-steps4000/) left NutAssemblySquare and PickPlaceBar at 0 (grasped, never placed):
 # their placements were revised (the nut's yaw in half a turn, the tray 9 cm wide: docs/simulators.md); the pilot
-# ran again on the revised tasks (EXPS/pilot-revised/: NutAssemblySquare still 0 of 25 for RVT alone): GeoLink's run
-# and the nut's failure stage next, then the budget or the task (docs/results.md).
+# ran again on the revised tasks (EXPS/pilot-revised/: NutAssemblySquare 0 of 25 for RVT alone and GeoLink, its grasps
+# slipping before the carry: results.md's goal_offset table) and raised it to 8,000 (docs/results.md).
 EXPS          ?= experiments/robosuite
 EXPS_TASKS    ?= NutAssemblySquare,LiftBar,PickPlaceBar
 EXPS_DEMOS    ?= 50
 EXPS_SEEDS    ?= 0 1 2
-EXPS_STEPS    ?= 4000
+EXPS_STEPS    ?= 8000
 EXPS_EPISODES ?= 25
 EXPS_CKPT_EVERY ?= 100
 EXPS_CONDS     = rvt geolink
