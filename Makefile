@@ -421,6 +421,8 @@ $(EXPS)/eval/controls/results.json: | install-robosuite
 	$(exp_rs_eval) --policy expert,keyframe-expert --out $(EXPS)/eval/controls
 $(EXPS)/eval-fixed/controls/results.json: | install-robosuite
 	$(exp_rs_eval) --fixed-rotation --policy keyframe-expert --out $(EXPS)/eval-fixed/controls
+$(EXPS)/eval/heatmap-%/results.json: | install-robosuite  # the replay's ceiling at a policy's heatmap resolution
+	$(exp_rs_eval) --policy keyframe-expert:heatmap=$* --out $(EXPS)/eval/heatmap-$*
 exp-robosuite-pilot: $(EXPS)/eval/rvt-s0/results.json $(EXPS)/eval-fixed/rvt-s0/results.json | install-robosuite
 	cat $(EXPS)/eval/rvt-s0/results.md $(EXPS)/eval-fixed/rvt-s0/results.md
 exp-robosuite: $(foreach r,$(EXPS_RUNS),$(EXPS)/eval/$(r)/results.json $(EXPS)/eval-fixed/$(r)/results.json) \

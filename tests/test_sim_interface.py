@@ -130,6 +130,33 @@ def test_a_policy_spec_is_parsed_once():
         parse_policy("keyframe-expert:bends")
     with pytest.raises(Mov3dError, match="name the demonstrations folder"):
         parse_policy("open-loop:")
+    hm = parse_policy("keyframe-expert:heatmap=56")
+    assert hm.kind == "keyframe-expert" and hm.heatmap == 56 and hm.rule is None and hm.control
+    assert hm.name == "keyframe-expert:heatmap=56"  # a control of its own in the tables
+    with pytest.raises(Mov3dError, match="heatmap size in pixels"):
+        parse_policy("keyframe-expert:heatmap=fine")
+
+
+def test_the_heatmap_decoded_replay_moves_each_target_to_what_the_heatmaps_express():
+    """keyframe-expert:heatmap=N: a target decoded from its own training heatmaps lands within half a heatmap pixel
+    of it per axis (56 px over robosuite's 0.70 m cube: 0.63 cm) and, at 224 px, four times closer; generic points
+    do move (the quantisation the control measures), orientation and gripper are kept."""
+    from mov3d.sim.episodes import Target
+    from mov3d.sim.policies import heatmap_decoded
+    from mov3d.sim.robosuite_tasks import WORKSPACE_BOUNDS
+
+    b = np.asarray(WORKSPACE_BOUNDS).reshape(2, 3)
+    rng = np.random.default_rng(0)
+    q = np.array([0.0, 1.0, 0.0, 0.0])
+    plan = [Target(b[0] + (b[1] - b[0]) * (0.1 + 0.8 * rng.random(3)), q, bool(i % 2)) for i in range(12)]
+    pixel = (b[1] - b[0]).max() / 56  # the views' cube (the bounds' largest side) over 56 px
+    err = {n: np.array([d.position - t.position for d, t in zip(heatmap_decoded(plan, WORKSPACE_BOUNDS, n), plan)])
+           for n in (56, 224)}
+    assert np.abs(err[56]).max() <= 0.5 * pixel + 1e-3
+    assert np.abs(err[56]).mean() > 0.1 * pixel  # not a pass-through: the pixel grid moves generic targets
+    assert np.abs(err[224]).max() <= 0.5 * pixel / 4 + 1e-3 and np.abs(err[224]).mean() < np.abs(err[56]).mean() / 2
+    decoded = heatmap_decoded(plan, WORKSPACE_BOUNDS, 56)
+    assert all(np.array_equal(d.quaternion, q) and d.gripper_open == t.gripper_open for d, t in zip(decoded, plan))
 
 
 def test_a_simulator_left_open_exits_without_a_traceback():

@@ -6,6 +6,10 @@ runs (``PolicySpec.runner``):
   trajectory by the keyframe rule RULE, as ``demos generate`` finds them) replayed once from the same reset through
   ``execute_keyframe``, the controller a learned policy's predictions go through. Where this fails, the task's motion
   lies between keyframes and the controller, not the policy, decides the outcome;
+- ``keyframe-expert:heatmap=N``: the same replay with every target position as a policy with N-pixel translation
+  heatmaps decodes it when its heatmaps are the training targets themselves (``heatmap_decoded``): the ceiling the
+  heatmaps' resolution puts on a perfectly trained policy (``policy.heatmap_size``; the simulator's workspace and the
+  paper's five views, as the policy renders them);
 - ``noop``: a zero action for the whole episode;
 - ``open-loop:DEMOS``: the task's average demonstration in DEMOS, executed blind (``mean_keyframe_plan``);
 - a run folder: a learned policy, acting keyframe by keyframe through ``mov3d.policy.load(RUN)``: observe the
@@ -19,7 +23,7 @@ orientation (the control that says whether the orientation matters).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +42,7 @@ class PolicySpec:
     text: str  # as given
     kind: str
     rule: str | None = None  # keyframe-expert's keyframe rule
+    heatmap: int | None = None  # keyframe-expert's targets decoded through N-pixel heatmaps (None: as recorded)
     demos: Path | None = None  # open-loop's demonstrations
     run: Path | None = None  # a learned policy's run folder
 
@@ -50,8 +55,8 @@ class PolicySpec:
     def name(self) -> str:
         """The control's name in tables (``keyframe-expert:via`` keeps its rule: it is another control); a run's
         text."""
-        if self.kind == "keyframe-expert" and self.rule:
-            return f"keyframe-expert:{self.rule}"
+        if self.kind == "keyframe-expert" and (self.rule or self.heatmap):
+            return self.text
         return self.kind if self.control else self.text
 
     def runner(self, sim, task: str, policy=None, plan: list | None = None, camera: str | None = None,
@@ -64,7 +69,7 @@ class PolicySpec:
         if self.kind == "expert":
             return lambda e: run_expert(sim, e)
         if self.kind == "keyframe-expert":
-            return lambda e: run_keyframe_expert(sim, e, self.rule, fixed_rotation)
+            return lambda e: run_keyframe_expert(sim, e, self.rule, fixed_rotation, self.heatmap)
         if self.kind == "noop":
             return lambda e: run_noop(sim, e)
         if self.kind == "open-loop":
@@ -86,13 +91,19 @@ class PolicySpec:
 
 
 def parse_policy(text: str) -> PolicySpec:
-    """``expert``, ``keyframe-expert[:RULE]``, ``noop``, ``open-loop:DEMOS`` or a run folder -> ``PolicySpec``. An
-    unknown keyframe rule or an empty DEMOS is one clear error."""
+    """``expert``, ``keyframe-expert[:RULE]``, ``keyframe-expert:heatmap=N``, ``noop``, ``open-loop:DEMOS`` or a run
+    folder -> ``PolicySpec``. An unknown keyframe rule, a heatmap size that is not a positive integer or an empty
+    DEMOS is one clear error."""
     text = str(text).strip()
     if text in ("expert", "noop"):
         return PolicySpec(text, text)
     if text == "keyframe-expert" or text.startswith("keyframe-expert:"):
         rule = text.partition(":")[2] or None
+        if rule is not None and rule.startswith("heatmap="):
+            size = rule.removeprefix("heatmap=")
+            if not size.isdigit() or int(size) < 1:
+                raise Mov3dError(f"--policy {text}: keyframe-expert:heatmap=N takes a heatmap size in pixels (56, 224)")
+            return PolicySpec(text, "keyframe-expert", heatmap=int(size))
         if rule is not None:
             from mov3d.demos.keyframes import rule_options
 
@@ -123,15 +134,41 @@ def run_expert(sim, episode: int) -> bool:
     return False
 
 
-def run_keyframe_expert(sim, episode: int, rule: str | None = None, fixed_rotation: bool = False) -> bool:
-    """The demonstrated keyframes of this episode, executed once (module docstring). Not a bound: a learned policy
-    re-decides after each keyframe and may retry."""
+def run_keyframe_expert(sim, episode: int, rule: str | None = None, fixed_rotation: bool = False,
+                        heatmap: int | None = None) -> bool:
+    """The demonstrated keyframes of this episode, executed once (module docstring); ``heatmap``: their positions
+    as N-pixel heatmaps decode them (``heatmap_decoded``). Not a bound: a learned policy re-decides after each
+    keyframe and may retry."""
     r = rollout_expert(sim, EVAL_SEED_OFFSET + episode)
     if r.success is None:
         return False
     plan = rollout_plan(r, rollout_keyframes(r, rule))
+    if heatmap is not None:
+        plan = heatmap_decoded(plan, sim.default_bounds(), heatmap)
     sim.reset(EVAL_SEED_OFFSET + episode)
     return execute_plan(sim, fix_rotation(plan, sim.ee_quat) if fixed_rotation else plan)
+
+
+def heatmap_decoded(plan: list[Target], bounds, size: int) -> list[Target]:
+    """Every target's position as a policy with ``size``-pixel heatmaps over ``bounds`` decodes it when it predicts
+    the training target exactly: each view's heatmap the Gaussian around the position's projection that the finetune
+    trains towards (``rvt.heatmap_targets``), decoded by the policy's own ``rvt.predict_point``, in the paper's five
+    views of the workspace cube. The position moves to the point the heatmaps' pixel grid can express (for a
+    policy's 56 px over robosuite's 0.70 m cube: within half a pixel, 0.63 cm, per axis); orientation and
+    gripper kept."""
+    import torch
+
+    from mov3d.policy.rvt import heatmap_targets, predict_point
+    from mov3d.policy.views import render_policy_views
+
+    empty = np.zeros((0, 3), np.float32)
+    cameras = render_policy_views(empty, empty.astype(np.uint8), bounds, blank=True)[2]  # they depend on bounds only
+    out = []
+    for t in plan:
+        p = torch.as_tensor(np.asarray(t.position, np.float32))[None]  # [1, 3]
+        logits = torch.log(heatmap_targets(p, cameras, size)[0].clamp_min(1e-30))  # [V, size, size]
+        out.append(replace(t, position=predict_point(logits, cameras, bounds).numpy().astype(np.float64)))
+    return out
 
 
 def run_noop(sim, episode: int) -> bool:
