@@ -389,7 +389,8 @@ exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval
 # The 4,000-step pilot (EXPS/pilot-steps4000/) left NutAssemblySquare and PickPlaceBar at 0 (grasped, never placed):
 # their placements were revised (the nut's yaw in half a turn, the tray 9 cm wide: docs/simulators.md); the pilot
 # ran again on the revised tasks (EXPS/pilot-revised/: NutAssemblySquare 0 of 25 for RVT alone and GeoLink, its grasps
-# slipping before the carry: results.md's goal_offset table) and raised it to 8,000 (docs/results.md).
+# slipping before the carry: results.md's goal_offset table; the replay decoded through 56 px heatmaps, EXPS/eval/
+# heatmap-56, places 17 of 25 nuts) and raised it to 8,000, with 224 px heatmaps (docs/results.md).
 EXPS          ?= experiments/robosuite
 EXPS_TASKS    ?= NutAssemblySquare,LiftBar,PickPlaceBar
 EXPS_DEMOS    ?= 50
