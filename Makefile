@@ -427,6 +427,7 @@ $(EXPS)/eval/heatmap-%/results.json: | install-robosuite  # the replay's ceiling
 exp-robosuite-pilot: $(EXPS)/eval/rvt-s0/results.json $(EXPS)/eval-fixed/rvt-s0/results.json | install-robosuite
 	cat $(EXPS)/eval/rvt-s0/results.md $(EXPS)/eval-fixed/rvt-s0/results.md
 exp-robosuite: $(foreach r,$(EXPS_RUNS),$(EXPS)/eval/$(r)/results.json $(EXPS)/eval-fixed/$(r)/results.json) \
-               $(EXPS)/eval/controls/results.json $(EXPS)/eval-fixed/controls/results.json | install-robosuite
+               $(EXPS)/eval/controls/results.json $(EXPS)/eval-fixed/controls/results.json \
+               $(EXPS)/eval/heatmap-224/results.json | install-robosuite
 	$(BIN)/mov3d results $(foreach r,$(EXPS_RUNS),$(EXPS)/eval/$(r) $(EXPS)/eval-fixed/$(r)) \
-	    $(EXPS)/eval/controls $(EXPS)/eval-fixed/controls --out $(EXPS)/results
+	    $(EXPS)/eval/controls $(EXPS)/eval-fixed/controls $(EXPS)/eval/heatmap-224 --out $(EXPS)/results
