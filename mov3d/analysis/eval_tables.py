@@ -321,15 +321,11 @@ def ending_table(records: list[EpisodeOutcomes]) -> list[str]:
         if r.goal_offset is None:
             continue
         setting = "" if r.perturbation == CLEAN else f" [{r.perturbation}]"
-        tag = next((t for t in CONTROL_TAGS if r.policy.endswith(t)), "")  # rvt-s0 [fixed rotation]: rvt [fixed rotation]
-        g = groups.setdefault((condition_of(r.policy.removesuffix(tag)) + tag + setting, r.task), [])
+        g = groups.setdefault((condition_of(r.policy) + setting, r.task), [])
         grasped = r.grasped if r.grasped is not None else [None] * len(r.outcomes)
         g += [(off, gr) for ok, off, gr in zip(r.outcomes, r.goal_offset, grasped) if not ok]
     if not groups:
         return []
-
-    def median_range(v: list[float]) -> str:
-        return f"{np.median(v):.1f} ({min(v):.1f}–{max(v):.1f})" if v else "–"
 
     out = ["", "### Where the failed episodes end (results.json goal_offset: the object minus the goal), pooled over "
            "training seeds", "", "| condition | task | failed episodes | grasped among them | horizontal distance "
@@ -337,14 +333,14 @@ def ending_table(records: list[EpisodeOutcomes]) -> list[str]:
     for (cond, task), g in groups.items():
         gr = [x for _, x in g if x is not None]
         out.append(f"| {cond} | {task} | {len(g)} | {sum(gr) if gr else '–'} | "
-                   f"{median_range([100 * float(np.hypot(o[0], o[1])) for o, _ in g])} | "
-                   f"{median_range([100 * float(o[2]) for o, _ in g])} |")
+                   f"{_mean_range([100 * float(np.hypot(o[0], o[1])) for o, _ in g], '.1f', np.median)} | "
+                   f"{_mean_range([100 * float(o[2]) for o, _ in g], '.1f', np.median)} |")
     return out
 
 
-def _mean_range(v: list[float], fmt: str) -> str:
-    """A table cell over training seeds: "mean (min–max)", or "–" without values."""
-    return f"{np.mean(v):{fmt}} ({min(v):{fmt}}–{max(v):{fmt}})" if v else "–"
+def _mean_range(v: list[float], fmt: str, centre=np.mean) -> str:
+    """A table cell: "mean (min–max)" (``centre``: np.median for "median (min–max)"), or "–" without values."""
+    return f"{centre(v):{fmt}} ({min(v):{fmt}}–{max(v):{fmt}})" if v else "–"
 
 
 def offline_table(conds: dict[str, Condition]) -> list[str]:

@@ -45,8 +45,10 @@ def untagged(name: str) -> str:
         name = name.replace(t, "")
     return name
 def condition_of(label: str) -> str:
-    """The condition of a policy labelled ``<condition>-s<seed>`` (the whole label where there is no suffix)."""
-    return SEED_SUFFIX.sub("", label)
+    """The condition of a policy labelled ``<condition>-s<seed>`` (the whole label where there is no suffix), its
+    control tag kept: ``rvt-s0 [fixed rotation]`` -> ``rvt [fixed rotation]``."""
+    tag = next((t for t in CONTROL_TAGS if label.endswith(t)), "")
+    return SEED_SUFFIX.sub("", label.removesuffix(tag)) + tag
 
 
 def train_seed_of(label: str) -> str:
