@@ -391,6 +391,11 @@ exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval
 # ran again on the revised tasks (EXPS/pilot-revised/: NutAssemblySquare 0 of 25 for RVT alone and GeoLink, its grasps
 # slipping before the carry: results.md's goal_offset table; the replay decoded through 56 px heatmaps, EXPS/eval/
 # heatmap-56, places 17 of 25 nuts) and raised it to 8,000, with 224 px heatmaps (docs/results.md).
+# An 8,000-step finetune outlasts a working session: an unfinished run's checkpoint is force-added
+# (`git add -f EXPS/runs/RUN/checkpoints/last.safetensors`, 13-17 MB) so a fresh clone resumes it, and removed once its
+# evaluations are committed. The demonstrations are not committed (359 MB): a clone regenerates them (about 15 min),
+# the same episodes in the bytes of its CPU's renderer (docs/simulators.md, "Rendering and the CPU"; a resumed run
+# records each sitting's fingerprint and warns where it changed).
 EXPS          ?= experiments/robosuite
 EXPS_TASKS    ?= NutAssemblySquare,LiftBar,PickPlaceBar
 EXPS_DEMOS    ?= 50

@@ -225,6 +225,51 @@ def test_policy_and_checkpoints_are_safetensors_json_resume_is_exact_and_old_for
         run_finetune(demos, old, rec, "none", max_steps=2, resume=True)
 
 
+def test_a_resumed_run_records_each_sitting_warns_on_other_demo_bytes_and_refuses_other_episodes(tmp_path):
+    """A run resumed on regenerated demonstrations whose pixels differ (a software renderer on another CPU) goes on
+    with a warning and keeps both fingerprints; on other episodes it is refused; its CPU seconds are its sittings'."""
+    from PIL import Image
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save_file
+
+    from mov3d.analysis.outcomes import finetune_cpu_seconds
+    from mov3d.train.finetune import run_finetune
+
+    demos = _synthetic_demos(tmp_path / "demos")
+    rec, run = _tiny_recipe(), tmp_path / "a"
+    first = run_finetune(demos, run, rec, "none", max_steps=2)
+    assert first.warnings == []
+    png = sorted(demos.rglob("*_rgb/0.png"))[0]
+    img = np.asarray(Image.open(png)).copy()
+    img[0, 0] ^= 1  # one pixel's lowest bit: the same episode, other bytes
+    Image.fromarray(img).save(png)
+    second = run_finetune(demos, run, rec, "none", max_steps=3, resume=True)
+    assert len(second.warnings) == 1 and "same demonstration episodes in other bytes" in second.warnings[0]
+    assert any(line.startswith("warning: resuming at step 2") for line in second.lines())
+    m = json.loads((run / "metrics.json").read_text())
+    sit = m["sittings"]
+    assert [s["steps"] for s in sit] == [[0, 2], [2, 3]]
+    assert sit[0]["demos_sha256"] != sit[1]["demos_sha256"] == json.loads((run / "policy.json").read_text())["demos"]["sha256"]
+    assert sit[0]["demos_seeds_sha256"] == sit[1]["demos_seeds_sha256"] and all(s["cpu_s"] > 0 for s in sit)
+    assert finetune_cpu_seconds(m) == pytest.approx(sit[0]["cpu_s"] + sit[1]["cpu_s"])
+    assert run_finetune(demos, run, rec, "none", max_steps=4, resume=True).warnings == []  # the same bytes again
+
+    other = _synthetic_demos(tmp_path / "other", episodes=2)  # one episode fewer: another dataset
+    with pytest.raises(Mov3dError, match="trained on other demonstration episodes"):
+        run_finetune(other, run, rec, "none", max_steps=5, resume=True)
+
+    ck = run / "checkpoints" / "last.safetensors"  # a checkpoint from before sittings were recorded
+    with safe_open(str(ck), "pt") as f:
+        doc = json.loads(f.metadata()["mov3d"])
+    doc.pop("sittings")
+    save_file(load_file(str(ck)), str(ck), metadata={"mov3d": json.dumps(doc)})
+    old = run_finetune(demos, run, rec, "none", max_steps=5, resume=True)
+    assert "records no demonstrations fingerprint" in old.warnings[0]
+    m = json.loads((run / "metrics.json").read_text())
+    assert [s["steps"] for s in m["sittings"]] == [[0, 4], [4, 5]] and m["sittings"][0]["recorded"] is False
+    assert finetune_cpu_seconds(m) == pytest.approx(m["sittings"][1]["cpu_s"] * 5)  # the known rate, every step
+
+
 def test_no_pickle_loading_in_the_policy_the_finetune_or_the_simulator():
     files = [*(ROOT / "mov3d" / "policy").glob("*.py"), ROOT / "mov3d" / "train" / "finetune.py",
              ROOT / "mov3d" / "train" / "checkpoint.py", *(ROOT / "mov3d" / "sim").glob("*.py")]

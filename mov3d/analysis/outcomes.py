@@ -123,8 +123,17 @@ def run_metrics(run: Path) -> dict:
 
 
 def finetune_cpu_seconds(m: dict) -> float | None:
-    """CPU seconds of a finetune's training loop, from its metrics.json ``m``: the last sitting's CPU seconds per
-    step times the run's steps (a resumed run records only its last sitting); None where it records none."""
+    """CPU seconds of a finetune's training loop, from its metrics.json ``m``: the sum over its sittings
+    (``sittings``: a start and each resume) where every one is recorded; else the recorded sittings' CPU seconds
+    per step times the run's steps (a run resumed from a checkpoint older than that record), or, in a run older
+    still, the last sitting's (``train_time_this_sitting``); None where it records none."""
+    sittings = m.get("sittings") or []
+    known = [s for s in sittings if s.get("recorded", True) and "cpu_s" in s]
+    if sittings and len(known) == len(sittings):
+        return float(sum(s["cpu_s"] for s in known))
+    steps = sum(s["steps"][1] - s["steps"][0] for s in known)
+    if steps:
+        return float(sum(s["cpu_s"] for s in known)) / steps * int(m["steps"])
     t = m.get("train_time_this_sitting") or {}
     if not t.get("steps"):
         return None

@@ -17,7 +17,8 @@ the rotation code runs: the same draws, the same weights as before the rotation 
     RUN/policy.safetensors + policy.json   weights (encoder included); config, tasks, provenance and the
                                            demonstrations' seeds (mov3d.policy.io; nothing is pickled)
     RUN/checkpoints/last.safetensors       + optimiser and step, for --resume (mov3d.train.checkpoint)
-    RUN/tb/, RUN/metrics.json              losses, offline metrics, CPU seconds
+    RUN/tb/, RUN/metrics.json              losses, offline metrics, CPU seconds; ``sittings``: what each start or
+                                           resume trained on, where and at what cost (``sitting_record``)
 
 The encoder is finetuned jointly with the policy (``policy.encoder_mode = "finetune"``, the paper's recipe) at
 ``finetune.encoder_lr_mult`` times the policy's learning rate, or kept frozen (``"frozen"``). Keyframe targets
@@ -198,10 +199,11 @@ class FinetuneSummary:
     offline: dict = field(default_factory=dict)
     run_dir: str = ""
     failures: list = field(default_factory=list)  # demonstration episodes that did not read (RUN/failures.parquet)
+    warnings: list = field(default_factory=list)  # what a resume found (check_resumed_demos)
 
     def lines(self) -> list[str]:
         """What ``mov3d train finetune`` prints at the end."""
-        run, out = Path(self.run_dir), []
+        run, out = Path(self.run_dir), [f"warning: {w}" for w in self.warnings]
         if self.failures:
             f = self.failures[0]
             out.append(f"{len(self.failures)} demonstration episode(s) skipped (rows in {run / 'failures.parquet'}), "
@@ -257,13 +259,18 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     stop = min(total, int(max_steps)) if max_steps else total
     warmup = int(fc["warmup_steps"])
     step = 0
+    earlier: list[dict] = []  # the run's sittings before this one (its checkpoint's "sittings")
+    warnings: list[str] = []
     if resume:
-        step = int(read_checkpoint(out, model, opt, CHECKPOINT_KIND)["step"])
+        doc = read_checkpoint(out, model, opt, CHECKPOINT_KIND)
+        step = int(doc["step"])
+        earlier = list(doc.get("sittings") or ([{"steps": [0, step], "recorded": False}] if step else []))
+        warnings = check_resumed_demos(earlier, demos_info, step)
     out.mkdir(parents=True, exist_ok=True)
     from torch.utils.tensorboard import SummaryWriter
 
     writer = SummaryWriter(str(out / "tb"), purge_step=step if resume else None)
-    summary = FinetuneSummary(start_step=step, run_dir=str(out), failures=failures)
+    summary = FinetuneSummary(start_step=step, run_dir=str(out), failures=failures, warnings=warnings)
     from mov3d.store.manifest import FAILURES_SCHEMA, write_manifest
 
     write_manifest(out / "failures.parquet", sorted(failures, key=lambda r: r["path"]), FAILURES_SCHEMA)
@@ -275,6 +282,11 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     model.train()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     commit = git_commit()  # the code this sitting runs: HEAD can move while it trains
+    start = step
+
+    def sittings() -> list[dict]:  # every sitting so far, this one included: what the checkpoint carries on
+        return earlier + [sitting_record(start, step, wall0, cpu0, demos_info, commit)]
+
     while step < stop:
         rng = np.random.default_rng([int(fc["seed"]), step])
         idx = rng.choice(len(train), size=min(batch, len(train)), replace=len(train) < batch)
@@ -307,7 +319,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
             progress.update(1)
             progress.set_postfix_str(f"loss={lv:.3f}")
         if step % int(fc["ckpt_every"]) == 0 or step == stop:
-            write_checkpoint(out, model, opt, step, CHECKPOINT_KIND)
+            write_checkpoint(out, model, opt, step, CHECKPOINT_KIND, extra={"sittings": sittings()})
     summary.steps = step
     train_time = {"wall_s": round(time.perf_counter() - wall0, 1), "cpu_s": round(time.process_time() - cpu0, 1),
                   "steps": step - summary.start_step, "torch_threads": torch.get_num_threads()}
@@ -322,9 +334,52 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
                                                          "tasks": tasks, "encoder": enc_info,
                                                          "provenance": {"git_commit": commit, "versions": versions(),
                                                                         "machine": machine()},
-                                                         "train_time_this_sitting": train_time}, indent=2,
+                                                         "train_time_this_sitting": train_time,
+                                                         "sittings": sittings()}, indent=2,
                                                         default=str).encode())
     return summary
+
+
+def sitting_record(start: int, step: int, wall0: float, cpu0: float, demos_info: dict, commit: str | None) -> dict:
+    """One sitting of a run (a start or a resume, to the step it reached): its steps [from, to], wall and CPU
+    seconds, the demonstrations it trained on (``demos_info``'s sha256 and a digest of its episodes' seeds), the
+    machine and the code. A run's checkpoint carries every sitting's, so metrics.json can say what each part of a
+    resumed run was trained on, where and at what cost."""
+    from mov3d.store.hashing import sha256_text
+
+    return {"steps": [int(start), int(step)], "wall_s": round(time.perf_counter() - wall0, 3),
+            "cpu_s": round(time.process_time() - cpu0, 3), "demos_sha256": demos_info["sha256"],
+            "demos_seeds_sha256": sha256_text(json.dumps(demos_info["seeds"], sort_keys=True)),
+            "machine": machine(), "git_commit": commit}
+
+
+def check_resumed_demos(earlier: list[dict], demos_info: dict, step: int) -> list[str]:
+    """Compare the demonstrations a run resumes on with those of its last recorded sitting: other episodes (their
+    seeds differ) are refused — the run would be a mix of two datasets; the same episodes in other bytes (a software
+    renderer's pixels differ between CPUs: docs/simulators.md, "Rendering and the CPU") continue, with a warning
+    that the summary repeats and metrics.json's ``sittings`` keep. Returns the warnings."""
+    from mov3d.store.hashing import sha256_text
+
+    last = next((s for s in reversed(earlier) if s.get("demos_sha256")), None)
+    if last is None:
+        if step:
+            msg = (f"resuming at step {step} from a checkpoint that records no demonstrations fingerprint (written "
+                   f"before mov3d recorded one): not compared with {demos_info['sha256'][:12]}…")
+            log.warning(msg)
+            return [msg]
+        return []
+    seeds = sha256_text(json.dumps(demos_info["seeds"], sort_keys=True))
+    if last.get("demos_seeds_sha256") not in (None, seeds):
+        raise Mov3dError(f"--resume: steps {last['steps'][0]}–{last['steps'][1]} of this run were trained on other "
+                         f"demonstration episodes (their seeds differ from {demos_info['path']}'s): pass the "
+                         f"demonstrations it was trained on, --rebuild to start again, or --out for a new run")
+    if last["demos_sha256"] != demos_info["sha256"]:
+        msg = (f"resuming at step {step} on the same demonstration episodes in other bytes (sha256 "
+               f"{last['demos_sha256'][:12]}… for steps {last['steps'][0]}–{last['steps'][1]}, "
+               f"{demos_info['sha256'][:12]}… now; regenerated on another machine? metrics.json's sittings keep both)")
+        log.warning(msg)
+        return [msg]
+    return []
 
 
 def rotation_loss(logits: torch.Tensor, classes: torch.Tensor) -> torch.Tensor:
