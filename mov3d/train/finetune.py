@@ -345,12 +345,17 @@ def sitting_record(start: int, step: int, wall0: float, cpu0: float, demos_info:
     seconds, the demonstrations it trained on (``demos_info``'s sha256 and a digest of its episodes' seeds), the
     machine and the code. A run's checkpoint carries every sitting's, so metrics.json can say what each part of a
     resumed run was trained on, where and at what cost."""
-    from mov3d.store.hashing import sha256_text
-
     return {"steps": [int(start), int(step)], "wall_s": round(time.perf_counter() - wall0, 3),
             "cpu_s": round(time.process_time() - cpu0, 3), "demos_sha256": demos_info["sha256"],
-            "demos_seeds_sha256": sha256_text(json.dumps(demos_info["seeds"], sort_keys=True)),
+            "demos_seeds_sha256": seeds_digest(demos_info),
             "machine": machine(), "git_commit": commit}
+
+
+def seeds_digest(demos_info: dict) -> str:
+    """The sha256 of the demonstrations' episodes, by their seeds (``demo_seeds``): which episodes, not their bytes."""
+    from mov3d.store.hashing import sha256_text
+
+    return sha256_text(json.dumps(demos_info["seeds"], sort_keys=True))
 
 
 def check_resumed_demos(earlier: list[dict], demos_info: dict, step: int) -> list[str]:
@@ -358,8 +363,6 @@ def check_resumed_demos(earlier: list[dict], demos_info: dict, step: int) -> lis
     seeds differ) are refused — the run would be a mix of two datasets; the same episodes in other bytes (a software
     renderer's pixels differ between CPUs: docs/simulators.md, "Rendering and the CPU") continue, with a warning
     that the summary repeats and metrics.json's ``sittings`` keep. Returns the warnings."""
-    from mov3d.store.hashing import sha256_text
-
     last = next((s for s in reversed(earlier) if s.get("demos_sha256")), None)
     if last is None:
         if step:
@@ -368,8 +371,7 @@ def check_resumed_demos(earlier: list[dict], demos_info: dict, step: int) -> lis
             log.warning(msg)
             return [msg]
         return []
-    seeds = sha256_text(json.dumps(demos_info["seeds"], sort_keys=True))
-    if last.get("demos_seeds_sha256") not in (None, seeds):
+    if last.get("demos_seeds_sha256") not in (None, seeds_digest(demos_info)):
         raise Mov3dError(f"--resume: steps {last['steps'][0]}–{last['steps'][1]} of this run were trained on other "
                          f"demonstration episodes (their seeds differ from {demos_info['path']}'s): pass the "
                          f"demonstrations it was trained on, --rebuild to start again, or --out for a new run")
