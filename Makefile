@@ -390,10 +390,11 @@ exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval
 # their placements were revised (the nut's yaw in half a turn, the tray 9 cm wide: docs/simulators.md); the pilot
 # ran again on the revised tasks (EXPS/pilot-revised/: NutAssemblySquare 0 of 25 for RVT alone and GeoLink, its grasps
 # slipping before the carry: results.md's goal_offset table; the replay decoded through 56 px heatmaps, EXPS/eval/
-# heatmap-56, places 17 of 25 nuts) and raised it to 8,000, with 224 px heatmaps (docs/results.md).
-# An 8,000-step finetune outlasts a working session: an unfinished run's checkpoint is force-added
-# (`git add -f EXPS/runs/RUN/checkpoints/last.safetensors`, 13-17 MB) so a fresh clone resumes it, and removed once its
-# evaluations are committed. The demonstrations are not committed (359 MB): a clone regenerates them (about 15 min),
+# heatmap-56, places 17 of 25 nuts) and raised it to 8,000, with 224 px heatmaps (docs/results.md). There RVT alone's
+# seed 0 (EXPS/eval/rvt-s0) placed 5, 20 and 4 of 25: every task inside (0, 100 %), the pilot rule met.
+# An 8,000-step finetune outlasts a working session: `make exp-robosuite-keep` stages what a fresh clone needs to go on
+# (an unfinished run's checkpoint, 13-17 MB; a finished run's weights while an evaluation of them is missing; every
+# run's small files) and unstages the weights of runs whose evaluations are done. The demonstrations are not committed (359 MB): a clone regenerates them (about 15 min),
 # the same episodes in the bytes of its CPU's renderer (docs/simulators.md, "Rendering and the CPU"; a resumed run
 # records each sitting's fingerprint and warns where it changed).
 EXPS          ?= experiments/robosuite
@@ -409,7 +410,7 @@ exp_rs_encoder_geolink = $(EXP)/runs/pt-geolink/encoder.safetensors
 EXPS_RUNS      = $(foreach s,$(EXPS_SEEDS),$(foreach c,$(EXPS_CONDS),$(c)-s$(s)))
 exp_rs_eval    = $(BIN)/mov3d eval --sim robosuite --tasks $(EXPS_TASKS) --episodes $(EXPS_EPISODES) --seed 0 --no-baselines
 .PRECIOUS: $(EXPS)/runs/%/metrics.json $(EXPS)/eval/%/results.json $(EXPS)/eval-fixed/%/results.json $(EXPS)/.stamps/%
-.PHONY: exp-robosuite exp-robosuite-pilot
+.PHONY: exp-robosuite exp-robosuite-pilot exp-robosuite-keep
 
 $(EXPS)/.stamps/demos: | install-robosuite
 	$(BIN)/mov3d demos generate --sim robosuite --tasks $(EXPS_TASKS) --episodes $(EXPS_DEMOS) --seed 0 --out $(EXPS)/demos
@@ -429,6 +430,13 @@ $(EXPS)/eval-fixed/controls/results.json: | install-robosuite
 	$(exp_rs_eval) --fixed-rotation --policy keyframe-expert --out $(EXPS)/eval-fixed/controls
 $(EXPS)/eval/heatmap-%/results.json: | install-robosuite  # the replay's ceiling at a policy's heatmap resolution
 	$(exp_rs_eval) --policy keyframe-expert:heatmap=$* --out $(EXPS)/eval/heatmap-$*
+exp-robosuite-keep:
+	@for r in $(EXPS_RUNS); do d=$(EXPS)/runs/$$r; [ -d $$d ] || continue; \
+	  git add $$d; ck=$$d/checkpoints/last.safetensors; w=$$d/policy.safetensors; \
+	  if [ ! -f $$d/metrics.json ]; then if [ -f $$ck ]; then git add -f $$ck; echo "$$r: unfinished, its checkpoint staged"; fi; \
+	  elif [ ! -f $(EXPS)/eval/$$r/results.json ] || [ ! -f $(EXPS)/eval-fixed/$$r/results.json ]; then \
+	    git add -f $$w; git rm -q --cached --ignore-unmatch $$ck; echo "$$r: finished, its weights staged for its evaluations"; \
+	  else git rm -q --cached --ignore-unmatch $$ck $$w; echo "$$r: evaluated, its weights not kept"; fi; done
 exp-robosuite-pilot: $(EXPS)/eval/rvt-s0/results.json $(EXPS)/eval-fixed/rvt-s0/results.json | install-robosuite
 	cat $(EXPS)/eval/rvt-s0/results.md $(EXPS)/eval-fixed/rvt-s0/results.md
 exp-robosuite: $(foreach r,$(EXPS_RUNS),$(EXPS)/eval/$(r)/results.json $(EXPS)/eval-fixed/$(r)/results.json) \
