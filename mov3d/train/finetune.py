@@ -18,7 +18,7 @@ the rotation code runs: the same draws, the same weights as before the rotation 
                                            demonstrations' seeds (mov3d.policy.io; nothing is pickled)
     RUN/checkpoints/last.safetensors       + optimiser and step, for --resume (mov3d.train.checkpoint)
     RUN/tb/, RUN/metrics.json              losses, offline metrics, CPU seconds; ``sittings``: what each start or
-                                           resume trained on, where and at what cost (``sitting_record``)
+                                           resume trained on, where and at what cost (``sitting_inputs``)
 
 The encoder is finetuned jointly with the policy (``policy.encoder_mode = "finetune"``, the paper's recipe) at
 ``finetune.encoder_lr_mult`` times the policy's learning rate, or kept frozen (``"frozen"``). Keyframe targets
@@ -282,10 +282,11 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     model.train()
     wall0, cpu0 = time.perf_counter(), time.process_time()
     commit = git_commit()  # the code this sitting runs: HEAD can move while it trains
-    start = step
+    start, this = step, sitting_inputs(demos_info, commit)  # what this sitting trains on and where: fixed while it runs
 
     def sittings() -> list[dict]:  # every sitting so far, this one included: what the checkpoint carries on
-        return earlier + [sitting_record(start, step, wall0, cpu0, demos_info, commit)]
+        return earlier + [{"steps": [int(start), int(step)], "wall_s": round(time.perf_counter() - wall0, 3),
+                           "cpu_s": round(time.process_time() - cpu0, 3), **this}]
 
     while step < stop:
         rng = np.random.default_rng([int(fc["seed"]), step])
@@ -340,14 +341,12 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     return summary
 
 
-def sitting_record(start: int, step: int, wall0: float, cpu0: float, demos_info: dict, commit: str | None) -> dict:
-    """One sitting of a run (a start or a resume, to the step it reached): its steps [from, to], wall and CPU
-    seconds, the demonstrations it trained on (``demos_info``'s sha256 and a digest of its episodes' seeds), the
-    machine and the code. A run's checkpoint carries every sitting's, so metrics.json can say what each part of a
-    resumed run was trained on, where and at what cost."""
-    return {"steps": [int(start), int(step)], "wall_s": round(time.perf_counter() - wall0, 3),
-            "cpu_s": round(time.process_time() - cpu0, 3), "demos_sha256": demos_info["sha256"],
-            "demos_seeds_sha256": seeds_digest(demos_info),
+def sitting_inputs(demos_info: dict, commit: str | None) -> dict:
+    """What one sitting of a run (a start or a resume) trains on and where: the demonstrations (``demos_info``'s
+    sha256 and a digest of its episodes' seeds), the machine and the code. With the sitting's steps [from, to] and its
+    wall and CPU seconds it is the sitting's record; a run's checkpoint carries every sitting's, so metrics.json can
+    say what each part of a resumed run was trained on, where and at what cost."""
+    return {"demos_sha256": demos_info["sha256"], "demos_seeds_sha256": seeds_digest(demos_info),
             "machine": machine(), "git_commit": commit}
 
 
