@@ -394,9 +394,10 @@ exp-robot: $(foreach r,$(EXPR_RUNS),$(EXPR)/eval/$(r)/results.json) $(EXPR)/eval
 # seed 0 (EXPS/eval/rvt-s0) placed 5, 20 and 4 of 25: every task inside (0, 100 %), the pilot rule met.
 # An 8,000-step finetune outlasts a working session: `make exp-robosuite-keep` stages what a fresh clone needs to go on
 # (an unfinished run's checkpoint, 13-17 MB; a finished run's weights while an evaluation of them is missing; every
-# run's small files) and unstages the weights of runs whose evaluations are done. The demonstrations are not
-# committed (359 MB): a clone regenerates them (8 min on an AVX-512 machine, 15 on the AVX2 one before), the same episodes in the bytes of its CPU's renderer (docs/simulators.md, "Rendering and the CPU"; a resumed run
-# records each sitting's fingerprint and warns where it changed).
+# run's small files) and unstages the weights of runs whose evaluations are done. The demonstrations are not committed
+# (359 MB): a clone regenerates them (8 min on an AVX-512 machine, 15 on the AVX2 one before), the same episodes in the
+# bytes of its CPU's renderer (docs/simulators.md, "Rendering and the CPU"; a resumed run records each sitting's
+# fingerprint and warns where it changed).
 EXPS          ?= experiments/robosuite
 EXPS_TASKS    ?= NutAssemblySquare,LiftBar,PickPlaceBar
 EXPS_DEMOS    ?= 50
