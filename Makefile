@@ -417,7 +417,11 @@ $(EXPS)/.stamps/demos: | install-robosuite
 	$(BIN)/mov3d demos generate --sim robosuite --tasks $(EXPS_TASKS) --episodes $(EXPS_DEMOS) --seed 0 --out $(EXPS)/demos
 	$(BIN)/mov3d demos info $(EXPS)/demos
 	mkdir -p $(@D) && touch $@
-$(EXPS)/runs/%/metrics.json: | install-robosuite $(EXPS)/.stamps/demos  # pt-geolink's encoder: committed
+# A finished run (its metrics.json committed) needs no demonstrations: they are a prerequisite only of a run still to
+# train, so `make exp-robosuite` on a clone holding every run rewrites the tables without regenerating 359 MB of them.
+.SECONDEXPANSION:
+unless_built = $(if $(wildcard $(1)),,$(2))
+$(EXPS)/runs/%/metrics.json: | install-robosuite $$(call unless_built,$$@,$(EXPS)/.stamps/demos)  # pt-geolink's encoder: committed
 	$(BIN)/mov3d train finetune --config finetune_robosuite --demos $(EXPS)/demos --out $(EXPS)/runs/$* \
 	    --encoder $(exp_rs_encoder_$(firstword $(subst -s, ,$*))) --set finetune.seed=$(lastword $(subst -s, ,$*)) \
 	    --set finetune.steps=$(EXPS_STEPS) --set finetune.ckpt_every=$(EXPS_CKPT_EVERY) $(call exp_resume,$(EXPS)/runs/$*)
