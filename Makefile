@@ -23,19 +23,19 @@ $(BIN)/.mov3d-installed: pyproject.toml
 	# one core; compileall does the same on every core (a file that does not compile is left to import time, as
 	# pip leaves it)
 	$(BIN)/python -m pip install --quiet --no-compile torch==2.13.0
-	$(BIN)/python -m pip install --quiet --no-compile -e '.[robot]'
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[robot,lerobot]'
 	$(compile_site)
 	touch $@
 
 # robosuite (`--sim robosuite`): its other needs from the extra, robosuite itself without its dependencies (it pins
 # mink==0.0.5, the GR1 humanoid's IK, which needs numpy < 2: mov3d.sim.robosuite)
 $(BIN)/.mov3d-robosuite-installed: $(BIN)/.mov3d-installed
-	$(BIN)/python -m pip install --quiet --no-compile -e '.[robot,robosuite]'
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[robot,lerobot,robosuite]'
 	$(BIN)/python -m pip install --quiet --no-compile --no-deps robosuite==1.5.2
 	touch $@
 
 $(BIN)/.mov3d-test-installed: $(BIN)/.mov3d-installed  # robosuite's too, in the same pip run
-	$(BIN)/python -m pip install --quiet --no-compile -e '.[test,ray,robot,robosuite]'
+	$(BIN)/python -m pip install --quiet --no-compile -e '.[test,ray,robot,lerobot,robosuite]'
 	$(BIN)/python -m pip install --quiet --no-compile --no-deps robosuite==1.5.2
 	$(compile_site)
 	touch $(BIN)/.mov3d-robosuite-installed $@
@@ -73,6 +73,32 @@ test-slow: install-test
 	$(BIN)/python -m pytest -q -m 'slow and not gpu'
 
 test-all: test test-slow
+
+# LeRobot 0.6.1 in a venv of its own (.venv-lerobot): it needs Python >= 3.12 and torch < 2.12, mov3d's venv has
+# Python 3.11 and torch 2.13. pip takes lerobot's torch 2.11 from the registry (a CUDA build, ~5 GB, ~4 min; it runs
+# on the CPU); torchcodec is removed (its library does not load here, and LeRobot falls back to PyAV). Built once:
+# `make test-lerobot` (mov3d's LeRobotDatasets loaded by lerobot: tests/lerobot_check.py), `make lerobot-fixtures`
+# (the datasets of lerobot's own writer the tests read: tests/lerobot_fixtures.py), the peers of docs/results.md.
+LEROBOT_VENV  ?= .venv-lerobot
+LEROBOT_PY    ?= $(shell command -v python3.12 2>/dev/null || ls -d $$(pyenv root 2>/dev/null || echo $$HOME/.pyenv)/versions/3.12*/bin/python3.12 2>/dev/null | tail -1)
+LEROBOT_BIN   := $(LEROBOT_VENV)/bin
+$(LEROBOT_BIN)/.lerobot-installed:
+	@test -n "$(LEROBOT_PY)" || { echo "error: lerobot 0.6.1 needs Python >= 3.12: install one (pyenv install 3.12) or pass LEROBOT_PY=/path/to/python3.12" >&2; exit 1; }
+	$(LEROBOT_PY) -m venv $(LEROBOT_VENV)
+	$(LEROBOT_BIN)/python -m pip install --quiet 'lerobot[dataset,training]==0.6.1' scipy
+	$(LEROBOT_BIN)/python -m pip uninstall --quiet -y torchcodec
+	touch $@
+.PHONY: lerobot test-lerobot lerobot-fixtures
+lerobot: $(LEROBOT_BIN)/.lerobot-installed
+lerobot-fixtures: $(LEROBOT_BIN)/.lerobot-installed
+	$(LEROBOT_BIN)/python tests/lerobot_fixtures.py tests/data/lerobot
+test-lerobot: install-robosuite $(LEROBOT_BIN)/.lerobot-installed
+	rm -rf $(WORK)/lerobot-check
+	$(BIN)/mov3d demos generate --sim robosuite --tasks LiftBar --episodes 2 --out $(WORK)/lerobot-check/D \
+	    --as-lerobot $(WORK)/lerobot-check/L
+	$(BIN)/mov3d demos generate --sim metaworld --tasks reach-v3 --episodes 2 --out $(WORK)/lerobot-check/MD \
+	    --as-lerobot $(WORK)/lerobot-check/ML
+	$(LEROBOT_BIN)/python tests/lerobot_check.py $(WORK)/lerobot-check/L $(WORK)/lerobot-check/ML
 
 docs: install
 	$(BIN)/python -m mov3d.docs_cli > docs/cli.md

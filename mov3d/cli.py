@@ -240,6 +240,7 @@ def demos_generate(
     seed: Annotated[Optional[int], typer.Option("--seed", help="Seed of the episode sequence [default: 0].", show_default=False)] = None,
     as_bags: Annotated[Optional[Path], typer.Option("--as-bags", help="Also write every episode as a ROS 2 MCAP bag, as a robot records it (30 Hz camera on realsense2_camera's topics, /tf_static, /tf, /joint_states), in AS_BAGS/<task>/episode<N>.", show_default=False)] = None,
     bag_camera: Annotated[Optional[str], typer.Option("--bag-camera", help="The Meta-World camera the bags record [default: corner].", show_default=False)] = None,
+    as_lerobot: Annotated[Optional[Path], typer.Option("--as-lerobot", help="Also write every control step of every episode into one LeRobotDataset v3.0 in AS_LEROBOT: per camera its RGB video and depth (is_depth_map), observation.state (end-effector pose, gripper opening, joints), the simulator's action, fps = the control rate; calibration in meta/info.json (docs/robot.md, 'LeRobot datasets').", show_default=False)] = None,
     keyframes: term.KeyframesOpt = None,
 ) -> None:
     """Run a simulator's scripted experts, keep successful episodes, store keyframes (RLBench-like layout)."""
@@ -248,7 +249,7 @@ def demos_generate(
     out = out or WorkDir.at(work).root / "demos"
     with term.bar("demos", "episode") as bar:
         term.show(generate_demos(term.split(tasks), episodes, out, seed=seed, as_bags=as_bags, bag_camera=bag_camera,
-                                 keyframes=keyframes, sim=sim, progress=bar).lines(out))
+                                 keyframes=keyframes, sim=sim, as_lerobot=as_lerobot, progress=bar).lines(out))
 
 
 @demos_cli.command("scenes")
@@ -326,18 +327,27 @@ def demos_import(
     max_skew: term.MaxSkewOpt = None,
     depth_scale: term.DepthScaleOpt = None,
     keyframes: term.KeyframesOpt = None,
+    camera: Annotated[Optional[str], typer.Option("--camera", help="LeRobotDataset: the camera to import (observation.images.NAME, with its NAME_depth) [default: the first camera with depth].", show_default=False)] = None,
+    state: Annotated[Optional[str], typer.Option("--state", help="LeRobotDataset: the vector feature holding the end effector's pose [default: observation.state].", show_default=False)] = None,
+    pose: Annotated[Optional[str], typer.Option("--pose", help="LeRobotDataset: how the state holds the pose: mov3d (elements ee_x .. ee_qw), pos-quat (x y z qx qy qz qw), pos-quat-wxyz, pos-axisangle (LIBERO), pos-euler, matrix (4x4 row-major) [default: mov3d when the state names them].", show_default=False)] = None,
+    pose_at: Annotated[Optional[int], typer.Option("--pose-at", min=0, help="LeRobotDataset: the state element the pose starts at [default: 0].", show_default=False)] = None,
+    euler: Annotated[Optional[str], typer.Option("--euler", help="LeRobotDataset, --pose pos-euler: the axis order, scipy's (lower case extrinsic, upper case intrinsic) [default: xyz].", show_default=False)] = None,
+    gripper: Annotated[Optional[str], typer.Option("--gripper", help="LeRobotDataset: the gripper's reading, a state element's name or FEATURE:INDEX (e.g. action:6) [default: the state's gripper_opening].", show_default=False)] = None,
+    intrinsics: Annotated[Optional[str], typer.Option("--intrinsics", help="LeRobotDataset without calibration: the colour camera's 'fx fy cx cy' (pixel centres at integers, as camera_info) or a camera_info YAML.", show_default=False)] = None,
 ) -> None:
     """Import a robot's RGB-D recordings (realsense2_camera's topics, tf, the gripper) as demonstration episodes in
-    the base frame, keyframes by the project's rule; a recording that does not read is a failure row."""
-    from mov3d.demos.ros import import_recordings
+    the base frame, keyframes by the project's rule; a recording that does not read is a failure row. A LeRobotDataset
+    (a folder with meta/info.json) is read as one episode per LeRobot episode (docs/robot.md, 'LeRobot datasets')."""
+    from mov3d.demos.sources import import_demonstrations
 
-    opts = term.import_options(color_topic=color_topic, depth_topic=depth_topic, info_topic=info_topic,
-                               base_frame=base_frame, calibration=calibration, depth_scale=depth_scale, max_skew=max_skew,
-                               ee_frame=ee_frame, gripper_joint=gripper_joint, gripper_topic=gripper_topic,
-                               gripper_threshold=gripper_threshold, gripper_closes_increasing=gripper_closes_increasing,
-                               joint_states_topic=joint_states_topic, keyframes=keyframes)
-    with term.bar("import", "message") as bar:
-        term.show(import_recordings(recordings, out, task, description, opts, progress=bar).lines())
+    given = dict(color_topic=color_topic, depth_topic=depth_topic, info_topic=info_topic, base_frame=base_frame,
+                 calibration=calibration, depth_scale=depth_scale, max_skew=max_skew, ee_frame=ee_frame,
+                 gripper_joint=gripper_joint, gripper_topic=gripper_topic, gripper_threshold=gripper_threshold,
+                 gripper_closes_increasing=gripper_closes_increasing or None, joint_states_topic=joint_states_topic,
+                 keyframes=keyframes, camera=camera, state=state, pose=pose, pose_at=pose_at, euler=euler,
+                 gripper=gripper, intrinsics=intrinsics)
+    with term.bar("import", "item") as bar:
+        term.show(import_demonstrations(recordings, out, task, description, given, progress=bar).lines())
 
 
 @cli.command("predict")

@@ -74,6 +74,7 @@ class ImportSummary:
     dropped: dict = field(default_factory=dict)  # reason -> frames dropped, summed over the imported recordings
     drop_labels: dict = field(default_factory=dict)  # reason -> what the summary calls it, in the order shown
     notes: dict = field(default_factory=dict)  # episode number -> note
+    header: str = ""  # a first line: what was read (the LeRobot import: the camera, the pose, the gripper)
 
     @property
     def episodes(self) -> int:
@@ -86,7 +87,8 @@ class ImportSummary:
     def lines(self) -> list[str]:
         """Per imported recording its episode, frames and keyframes; the recordings skipped as already imported;
         the dropped frames; the recordings that failed; the totals."""
-        out = [f"episode{n}: {rec}: {frames} frames, {keys} keyframes" + (f"; {self.notes[n]}" if self.notes.get(n)
+        out = [self.header] if self.header else []
+        out += [f"episode{n}: {rec}: {frames} frames, {keys} keyframes" + (f"; {self.notes[n]}" if self.notes.get(n)
                                                                           else "")
                for rec, n, frames, keys in self.imported]
         if self.skipped:

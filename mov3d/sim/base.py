@@ -10,6 +10,8 @@ A simulator task (``Simulator``) is one task of one simulator with seeded episod
   axes — the camera looks along its -z axis, y up — and a pixel's centre at +0.5), metric depth kept within
   (``near``, ``far``);
 - ``ee_pos``, ``ee_quat``: the end effector's pose in the world (= the robot's base) frame, quaternion x y z w;
+  ``gripper_opening`` (m between the fingers), ``joint_positions`` (the arm's, rad) and ``control_hz``: what a
+  dense recording of the episode holds (``demos generate --as-lerobot``);
 - ``step(action)`` -> success at that step, in the simulator's own action space; ``move_action(target_pos,
   target_quat, gripper_open)`` one controller step towards a 6-DoF target with the gripper held, and
   ``hold_action(gripper_open)`` one step holding still while the gripper opens or closes: the controller a
@@ -93,6 +95,8 @@ class Simulator(Protocol):
     rotates: bool
     control: Control
     grasped: bool
+    action_names: tuple  # the action vector's elements (``step``'s input)
+    robot_type: str  # the arm: "sawyer", "panda"
 
     def reset(self, episode_seed: int) -> None: ...
 
@@ -103,6 +107,15 @@ class Simulator(Protocol):
 
     @property
     def ee_quat(self) -> np.ndarray: ...  # [4] x y z w
+
+    @property
+    def control_hz(self) -> float: ...  # control steps per second
+
+    @property
+    def gripper_opening(self) -> float: ...  # m between the fingers
+
+    @property
+    def joint_positions(self) -> np.ndarray | None: ...  # [J] rad, the arm's joints (None: not known)
 
     @property
     def obj_pos(self) -> np.ndarray: ...  # [3] m

@@ -33,6 +33,7 @@ import numpy as np
 
 from mov3d.demos.format import Episode, Frame, write_episode
 from mov3d.demos.keyframes import rule_options
+from mov3d.demos.transforms import camera_to_ros
 from mov3d.sim.base import DEMO_SEEDS, camera_dicts
 from mov3d.sim.episodes import rollout_expert, rollout_keyframes
 
@@ -95,11 +96,84 @@ def write_bag(sim, episode_seed: int, actions, grip, folder: Path, camera: int =
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def frame_from(sim, step: int, gripper_open: float) -> Frame:
-    """The simulator's current state as a stored frame: every camera, the end effector's pose (x y z, qx qy qz qw)."""
-    cams = camera_dicts(sim.observe(), sim.near, sim.far)
+def frame_from(sim, step: int, gripper_open: float, frames=None) -> Frame:
+    """The simulator's current state as a stored frame: every camera, the end effector's pose (x y z, qx qy qz qw).
+    ``frames``: the cameras already observed at this state (None: observe them)."""
+    cams = camera_dicts(sim.observe() if frames is None else frames, sim.near, sim.far)
     pose = np.r_[sim.ee_pos, sim.ee_quat]
     return Frame(cams, pose, gripper_open, step)
+
+
+# -- --as-lerobot: every control step into a LeRobotDataset (mov3d.demos.lerobot) --------------------------------
+
+def lerobot_writer(sim, root: Path, seed: int):
+    """The LeRobotDataset ``root`` for ``sim``'s cameras (calibrated from one observation after a reset: the scene
+    cameras are fixed), its state (``layout.state_names``: pose, gripper opening, the arm's joints) and action."""
+    from mov3d.demos.lerobot.layout import CameraSpec, state_names
+    from mov3d.demos.lerobot.writer import LeRobotWriter
+
+    sim.reset(DEMO_SEEDS[0])
+    specs = []
+    for f in sim.observe():
+        K_ros, T_base_optical = camera_to_ros(f.intrinsics, f.extrinsics)
+        specs.append(CameraSpec(f.name, f.depth.shape[0], f.depth.shape[1], K_ros, T_base_optical))
+    joints = sim.joint_positions
+    return LeRobotWriter(root, int(round(sim.control_hz)), specs, state_names(0 if joints is None else len(joints)),
+                         list(sim.action_names), robot_type=sim.robot_type, frame=f"{sim.sim_name} world",
+                         sidecar={"sim": sim.sim_name, "seed": int(seed), "cameras_near_far": [sim.near, sim.far],
+                                  "gripper": {"feature": "action", "element": "gripper", "closes_increasing": True}})
+
+
+def lerobot_frame(sim, frames, writer) -> tuple[dict, dict, np.ndarray]:
+    """The observation of one LeRobot frame: per camera RGB and depth (0 outside the cameras' near/far: no
+    reading), and ``observation.state``. Refuses a camera whose calibration is not the dataset's."""
+    from mov3d.demos.lerobot.layout import camera_key
+
+    rgb, depth = {}, {}
+    for f in frames:
+        info = writer.features[camera_key(f.name)]["info"]
+        _, T = camera_to_ros(f.intrinsics, f.extrinsics)
+        if not np.allclose(T, info["camera.extrinsics"], atol=1e-9):
+            from mov3d.errors import Mov3dError
+
+            raise Mov3dError(f"--as-lerobot: camera {f.name} of {sim.name} is not where the dataset's calibration says "
+                             f"(one calibration per camera per dataset): write this task to another folder")
+        rgb[f.name] = f.rgb
+        depth[f.name] = np.where((f.depth > sim.near) & (f.depth < sim.far), f.depth, 0.0).astype(np.float32)
+    joints = sim.joint_positions
+    state = np.r_[sim.ee_pos, sim.ee_quat, sim.gripper_opening, [] if joints is None else joints]
+    return rgb, depth, state
+
+
+def replay_episode(env, episode_seed: int, r, keys: list, lerobot=None) -> list[Frame]:
+    """Replay rollout ``r`` from ``env.reset(episode_seed)`` -> the native episode's frames (the initial state, then
+    the state after each keyframe step); with ``lerobot`` (an ``EpisodeWriter`` and its dataset), also every state
+    as a LeRobot frame: frame k the state after step k-1 (frame 0: after reset) with the action commanded at it,
+    the last (after the last step) with the simulator's hold action (nothing was commanded there)."""
+    env.reset(episode_seed)
+    obs = env.observe()
+    frames = [frame_from(env, -1, 1.0, obs)]
+    T = len(r.actions)
+    if lerobot is not None:
+        ep, writer = lerobot
+        ep.add(*lerobot_frame(env, obs, writer), r.actions[0])
+    for t, a in enumerate(r.actions):
+        env.step(a)
+        if t in keys or lerobot is not None:
+            obs = env.observe()
+        if t in keys:
+            frames.append(frame_from(env, t, r.grip[t], obs))
+        if lerobot is not None:
+            nxt = r.actions[t + 1] if t + 1 < T else env.hold_action(bool(r.grip[t] > 0.5))
+            ep.add(*lerobot_frame(env, obs, writer), nxt)
+    return frames
+
+
+def lerobot_meta(sim: str, seed: int, episode_seed: int, r, keys: list) -> dict:
+    """The sidecar's entry of one episode: its seeds and the frames of its keyframes (step t is frame t + 1)."""
+    return {"sim": sim, "seed": int(seed), "episode_seed": int(episode_seed),
+            "keyframe_frames": [int(k) + 1 for k in keys],
+            "success_frame": None if r.success is None else int(r.success) + 1}
 
 
 @dataclass
@@ -111,12 +185,18 @@ class GenerateSummary:
     bags: int = 0  # --as-bags: bags written by this run
     bags_dir: Path | None = None
     rule_ignored: bool = False  # --keyframes was given for experts that declare their own waypoints (warned once)
+    lerobot_dir: Path | None = None  # --as-lerobot
+    lerobot_episodes: int = 0  # LeRobot episodes written by this run
+    lerobot_totals: dict = field(default_factory=dict)  # the dataset's episodes, frames, tasks
 
     def lines(self, out: Path) -> list[str]:
         """What ``mov3d demos generate`` prints: episodes and keyframes per task, what was skipped, bags written."""
         return ([f"{t}: {n} episodes, {self.keyframes[t]:.1f} keyframes each" for t, n in self.episodes.items()]
                 + [f"{self.skipped} already present, {self.discarded} unsuccessful expert runs discarded; demos in {out}"]
                 + ([f"{self.bags} ROS 2 bags written in {self.bags_dir}"] if self.bags_dir is not None else [])
+                + ([f"LeRobotDataset {self.lerobot_dir}: {self.lerobot_episodes} episodes written by this run; "
+                    f"{self.lerobot_totals.get('episodes', 0)} episodes, {self.lerobot_totals.get('frames', 0)} frames "
+                    f"in all"] if self.lerobot_dir is not None else [])
                 + (["warning: --keyframes was ignored: these experts declare their waypoints as the keyframes"]
                    if self.rule_ignored else []))
 
@@ -124,13 +204,15 @@ class GenerateSummary:
 def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, seed: int | None = None, cameras=None,
                    size: int = 224, progress=None, as_bags: Path | None = None,
                    bag_camera: str | None = None, keyframes: str | None = None,
-                   sim: str = "metaworld") -> GenerateSummary:
+                   sim: str = "metaworld", as_lerobot: Path | None = None) -> GenerateSummary:
     """``episodes`` successful expert episodes of every task in ``tasks`` of simulator ``sim`` under ``out``
     (resumable: complete episode folders are kept). None for ``tasks``, ``episodes``, ``seed``: the recipe's
     ``demonstrations.*`` (``tasks``: the simulator's default tasks, ``mov3d.sim.default_tasks``).
     ``as_bags``: also write each episode as a ROS 2 bag under ``as_bags`` (module docstring), seen by
     ``bag_camera`` (None: the first camera). ``keyframes``: the keyframe rule (``mov3d.demos.keyframes.KEYFRAME_RULES``;
-    None: the recipe's ``demonstrations.keyframes``, ``pause``); an episode records the rule it was keyed by."""
+    None: the recipe's ``demonstrations.keyframes``, ``pause``); an episode records the rule it was keyed by.
+    ``as_lerobot``: also write every control step of every episode into the LeRobotDataset ``as_lerobot``
+    (module docstring)."""
     from mov3d.config import base_default
     from mov3d.sim import default_cameras, default_tasks, make_task
 
@@ -146,15 +228,19 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
 
         raise Mov3dError(f"--episodes {episodes}: at most {(DEMO_SEEDS[1] - DEMO_SEEDS[0]) // SEEDS_PER_EPISODE} per task "
                          f"(demonstration seeds stay in [{DEMO_SEEDS[0]:,}, {DEMO_SEEDS[1]:,}), disjoint from evaluation's)")
-    s = GenerateSummary(bags_dir=None if as_bags is None else Path(as_bags))
+    s = GenerateSummary(bags_dir=None if as_bags is None else Path(as_bags),
+                        lerobot_dir=None if as_lerobot is None else Path(as_lerobot))
     cameras = tuple(cameras or default_cameras(sim))
     bag_cam = bag_camera or cameras[0]
     if progress is not None:
         progress.set_total(len(tasks) * episodes)
+    writer = None
     for task in tasks:
         env = make_task(sim, task, seed, cameras, size)
         try:
             bag_sim = None if as_bags is None else _bag_sim(env, bag_cam)  # renders the bag camera only
+            if as_lerobot is not None and writer is None:
+                writer = lerobot_writer(env, Path(as_lerobot), seed)
         except Exception:
             env.close()
             raise
@@ -162,13 +248,23 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
         while kept < episodes:
             folder = episode_dir(out, task, kept)
             if (folder / "meta.json").exists():
-                if as_bags is not None and not bag_dir(as_bags, task, kept).exists():
+                missing_bag = as_bags is not None and not bag_dir(as_bags, task, kept).exists()
+                missing_lerobot = writer is not None and not writer.has(task, kept)
+                if missing_bag or missing_lerobot:
                     import json
 
-                    episode_seed = json.loads((folder / "meta.json").read_text())["episode_seed"]
+                    meta = json.loads((folder / "meta.json").read_text())
+                    episode_seed = meta["episode_seed"]
                     r = rollout_expert(env, episode_seed)  # deterministic: the stored episode
-                    write_bag(bag_sim, episode_seed, r.actions, r.grip, bag_dir(as_bags, task, kept))
-                    s.bags += 1
+                    if missing_bag:
+                        write_bag(bag_sim, episode_seed, r.actions, r.grip, bag_dir(as_bags, task, kept))
+                        s.bags += 1
+                    if missing_lerobot:
+                        keys = list(meta["keyframe_steps"])
+                        with writer.episode(task, kept, len(r.actions) + 1, describe(env, task),
+                                            lerobot_meta(sim, seed, episode_seed, r, keys)) as ep:
+                            replay_episode(env, episode_seed, r, keys, (ep, writer))
+                        s.lerobot_episodes += 1
                 kept += 1
                 s.skipped += 1
                 if progress is not None:
@@ -190,12 +286,13 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
                 s.rule_ignored = True
                 log.warning("--keyframes %s does not apply to --sim %s: its experts declare their waypoints, which are "
                             "the keyframes (meta.json keyframe_rule: expert-waypoints)", keyframes, sim)
-            env.reset(episode_seed)
-            frames = [frame_from(env, -1, 1.0)]
-            for t, a in enumerate(r.actions):
-                env.step(a)
-                if t in keys:
-                    frames.append(frame_from(env, t, r.grip[t]))
+            if writer is not None and not writer.has(task, kept):
+                with writer.episode(task, kept, len(r.actions) + 1, describe(env, task),
+                                    lerobot_meta(sim, seed, episode_seed, r, keys)) as ep:
+                    frames = replay_episode(env, episode_seed, r, keys, (ep, writer))
+                s.lerobot_episodes += 1
+            else:
+                frames = replay_episode(env, episode_seed, r, keys)
             rule_meta = ({"keyframe_rule": "expert-waypoints"} if r.keyframes is not None else
                          {} if keyframes == "pause" else {"keyframe_rule": keyframes})
             write_episode(folder, Episode(task, frames, list(range(1, len(frames))), describe(env, task),
@@ -213,6 +310,8 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
         env.close()
         s.episodes[task] = kept
         s.keyframes[task] = float(np.mean(nkeys)) if nkeys else 0.0
+    if writer is not None:
+        s.lerobot_totals = writer.finalize()
     return s
 
 

@@ -112,6 +112,9 @@ class MetaWorldTask:
 
             return sorted(metaworld.MT50().train_classes)
 
+    action_names = ("dx", "dy", "dz", "gripper")  # Meta-World's action: position delta, gripper (+1 closes)
+    robot_type = "sawyer"
+
     def __init__(self, name: str, seed: int = 0, cameras=DEFAULT_CAMERAS, size: int = 224, perturbation=None):
         """``perturbation``: a ``mov3d.sim.perturb.Perturbation`` applied after every reset (None: the clean
         scene, Meta-World's own model)."""
@@ -229,6 +232,22 @@ class MetaWorldTask:
     @property
     def ee_pos(self) -> np.ndarray:
         return np.asarray(self.env.unwrapped.tcp_center, np.float64).copy()
+
+    @property
+    def control_hz(self) -> float:
+        """Control steps per second: 1 / Meta-World's ``dt`` (frame_skip 5 x 2.5 ms = 80 Hz)."""
+        return 1.0 / float(self.env.unwrapped.dt)
+
+    @property
+    def gripper_opening(self) -> float:
+        """The distance between the Sawyer's two finger pads (m)."""
+        d = self.env.unwrapped.data
+        return float(np.linalg.norm(d.body("rightpad").xpos - d.body("leftpad").xpos))
+
+    @property
+    def joint_positions(self) -> np.ndarray:
+        """The Sawyer arm's seven joints ``right_j0`` .. ``right_j6`` (rad)."""
+        return np.asarray(self.env.unwrapped.data.qpos[:7], np.float64).copy()
 
     @property
     def ee_quat(self) -> np.ndarray:

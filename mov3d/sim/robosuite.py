@@ -96,6 +96,8 @@ class RobosuiteTask:
     control = Control(reach_tol=POS_TOL, turn_tol=float(np.rad2deg(ROT_TOL)), max_moves=MAX_MOVES,
                       grip_steps=GRIP_STEPS, approach_height=0.06)
     default_cameras = DEFAULT_CAMERAS
+    action_names = ("dx", "dy", "dz", "drx", "dry", "drz", "gripper")  # OSC_POSE deltas (base frame), gripper +1 closes
+    robot_type = "panda"
 
     @staticmethod
     def default_tasks(purpose: str = "demonstrations") -> list[str]:
@@ -141,6 +143,8 @@ class RobosuiteTask:
         # as well as one between the pads; robosuite's default _check_grasp counts the pads only)
         self._fingers = [g["left_finger"], g["right_finger"]]
         self._q7_adr = robot._ref_joint_pos_indexes[6]
+        self._arm_adr = list(robot._ref_joint_pos_indexes)
+        self._grip_adr = list(robot._ref_gripper_joint_pos_indexes["right"])
         self._q7_start = 0.0
         self.steps, self.grasped, self._obj_z0, self.start_R = 0, False, None, np.eye(3)
         self._hold = None  # (pos [3], quat [4]): the last move_action target, held by hold_action
@@ -204,6 +208,21 @@ class RobosuiteTask:
     def ee_pos(self) -> np.ndarray:
         """The grip site's position [3] (world, m)."""
         return np.array(self.data.site_xpos[self._site], np.float64)
+
+    @property
+    def control_hz(self) -> float:
+        return float(CONTROL_FREQ)
+
+    @property
+    def gripper_opening(self) -> float:
+        """The Panda's finger opening (m): finger_joint1 - finger_joint2 (each finger's travel, 0.04 m open)."""
+        q = self.data.qpos[self._grip_adr]
+        return float(q[0] - q[1])
+
+    @property
+    def joint_positions(self) -> np.ndarray:
+        """The Panda arm's seven joints (rad)."""
+        return np.asarray(self.data.qpos[self._arm_adr], np.float64).copy()
 
     @property
     def ee_R(self) -> np.ndarray:
