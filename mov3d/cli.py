@@ -241,15 +241,20 @@ def demos_generate(
     as_bags: Annotated[Optional[Path], typer.Option("--as-bags", help="Also write every episode as a ROS 2 MCAP bag, as a robot records it (30 Hz camera on realsense2_camera's topics, /tf_static, /tf, /joint_states), in AS_BAGS/<task>/episode<N>.", show_default=False)] = None,
     bag_camera: Annotated[Optional[str], typer.Option("--bag-camera", help="The Meta-World camera the bags record [default: corner].", show_default=False)] = None,
     as_lerobot: Annotated[Optional[Path], typer.Option("--as-lerobot", help="Also write every control step of every episode into one LeRobotDataset v3.0 in AS_LEROBOT: per camera its RGB video and depth (is_depth_map), observation.state (end-effector pose, gripper opening, joints), the simulator's action, fps = the control rate; calibration in meta/info.json (docs/robot.md, 'LeRobot datasets').", show_default=False)] = None,
+    lerobot_cameras: Annotated[Optional[str], typer.Option("--lerobot-cameras", help="--as-lerobot: these cameras only, comma-separated [default: every camera of the episodes].", show_default=False)] = None,
+    lerobot_size: Annotated[Optional[int], typer.Option("--lerobot-size", min=8, help="--as-lerobot: images resized to SIZE x SIZE (area; depth nearest), intrinsics scaled [default: as rendered].", show_default=False)] = None,
+    lerobot_depth: Annotated[bool, typer.Option("--lerobot-depth/--no-lerobot-depth", help="--as-lerobot: write each camera's depth (LeRobot's ACT and Diffusion Policy take RGB only).")] = True,
     keyframes: term.KeyframesOpt = None,
 ) -> None:
     """Run a simulator's scripted experts, keep successful episodes, store keyframes (RLBench-like layout)."""
-    from mov3d.sim.generate import generate_demos
+    from mov3d.sim.generate import LeRobotExport, generate_demos
 
     out = out or WorkDir.at(work).root / "demos"
+    export = LeRobotExport(tuple(term.split(lerobot_cameras)) if lerobot_cameras else None, lerobot_size, lerobot_depth)
     with term.bar("demos", "episode") as bar:
         term.show(generate_demos(term.split(tasks), episodes, out, seed=seed, as_bags=as_bags, bag_camera=bag_camera,
-                                 keyframes=keyframes, sim=sim, as_lerobot=as_lerobot, progress=bar).lines(out))
+                                 keyframes=keyframes, sim=sim, as_lerobot=as_lerobot, lerobot_export=export,
+                                 progress=bar).lines(out))
 
 
 @demos_cli.command("scenes")

@@ -269,3 +269,31 @@ def test_round_trip_generate_as_lerobot_then_import(tmp_path, sim, task):
         assert abs(len(ep_b.keyframes) - len(ep_d.keyframes)) <= 1
         if sim == "metaworld":
             assert ep_b.meta["keyframe_steps"] == ep_d.meta["keyframe_steps"]
+
+
+def test_export_of_a_camera_subset_resized_without_depth(tmp_path):
+    """--lerobot-cameras / --lerobot-size / --no-lerobot-depth: the peers' dataset. The intrinsics scale with the
+    image (a point's pixel in the resized image is its pixel in the full one, scaled), depth features are gone."""
+    from mov3d.demos.transforms import camera_to_ros
+    from mov3d.sim.generate import LeRobotExport, generate_demos
+
+    export = LeRobotExport(("corner2",), 32, False)
+    generate_demos(["reach-v3"], 1, tmp_path / "D", seed=0, as_lerobot=tmp_path / "L", size=64, lerobot_export=export)
+    info = json.loads((tmp_path / "L/meta/info.json").read_text())
+    cams = [k for k in info["features"] if k.startswith("observation.images.")]
+    assert cams == ["observation.images.corner2"] and info["features"][cams[0]]["shape"] == [32, 32, 3]
+    ep = read_episode(next(episode_folders(tmp_path / "D")))
+    K_full, T_full = camera_to_ros(ep.frames[0].cameras["corner2"]["intrinsics"], ep.frames[0].cameras["corner2"]["extrinsics"])
+    K_small = np.array(info["features"][cams[0]]["info"]["camera.intrinsics"])
+    np.testing.assert_allclose(info["features"][cams[0]]["info"]["camera.extrinsics"], T_full, atol=1e-9)
+    p = np.array([0.3, 0.2, 1.5])  # a point in the optical frame
+    uv_full, uv_small = (K_full @ p)[:2] / p[2], (K_small @ p)[:2] / p[2]
+    np.testing.assert_allclose((uv_small + 0.5), (uv_full + 0.5) * 32 / 64, atol=1e-9)  # pixel edges scale
+    src = open_dataset(tmp_path / "L")
+    img = src.frames(src.episodes[0], cams[0], [0])[0]
+    full = ep.frames[0].cameras["corner2"]["rgb"].astype(float)
+    area = full.reshape(32, 2, 32, 2, 3).mean(axis=(1, 3))
+    assert img.shape == (32, 32, 3) and np.abs(img - area).mean() < 8.0  # area resize, then AV1
+    with pytest.raises(Exception, match="--lerobot-cameras nosuch"):
+        generate_demos(["reach-v3"], 1, tmp_path / "D", seed=0, as_lerobot=tmp_path / "L2", size=64,
+                       lerobot_export=LeRobotExport(("nosuch",)))

@@ -106,31 +106,76 @@ def frame_from(sim, step: int, gripper_open: float, frames=None) -> Frame:
 
 # -- --as-lerobot: every control step into a LeRobotDataset (mov3d.demos.lerobot) --------------------------------
 
-def lerobot_writer(sim, root: Path, seed: int):
+@dataclass(frozen=True)
+class LeRobotExport:
+    """What ``--as-lerobot`` writes of each frame: ``cameras`` (None: every camera of the episodes), each at ``size``
+    pixels (None: as rendered; else resized by area, the intrinsics scaled with it), with its depth or not."""
+
+    cameras: tuple | None = None
+    size: int | None = None
+    depth: bool = True
+
+    def scale_K(self, K_ros: np.ndarray, height: int, width: int) -> np.ndarray:
+        """camera_info K of the image resized to ``size``: f' = s f, c' = s (c + 0.5) - 0.5 (pixel centres at
+        integers)."""
+        if self.size is None:
+            return K_ros
+        sx, sy = self.size / width, self.size / height
+        return np.array([[K_ros[0, 0] * sx, 0.0, sx * (K_ros[0, 2] + 0.5) - 0.5],
+                         [0.0, K_ros[1, 1] * sy, sy * (K_ros[1, 2] + 0.5) - 0.5], [0.0, 0.0, 1.0]])
+
+    def image(self, a: np.ndarray) -> np.ndarray:
+        if self.size is None or a.shape[:2] == (self.size, self.size):
+            return a
+        import cv2
+
+        return cv2.resize(a, (self.size, self.size), interpolation=cv2.INTER_AREA)
+
+    def depth_image(self, d: np.ndarray) -> np.ndarray:
+        """Depth resized by nearest neighbour (an average would invent depths across edges and no-reading holes)."""
+        if self.size is None or d.shape[:2] == (self.size, self.size):
+            return d
+        import cv2
+
+        return cv2.resize(d, (self.size, self.size), interpolation=cv2.INTER_NEAREST)
+
+
+def lerobot_writer(sim, root: Path, seed: int, export: LeRobotExport = LeRobotExport()):
     """The LeRobotDataset ``root`` for ``sim``'s cameras (calibrated from one observation after a reset: the scene
     cameras are fixed), its state (``layout.state_names``: pose, gripper opening, the arm's joints) and action."""
     from mov3d.demos.lerobot.layout import CameraSpec, state_names
     from mov3d.demos.lerobot.writer import LeRobotWriter
+    from mov3d.errors import Mov3dError
 
     sim.reset(DEMO_SEEDS[0])
+    frames = {f.name: f for f in sim.observe()}
+    names = list(frames) if export.cameras is None else list(export.cameras)
+    unknown = [c for c in names if c not in frames]
+    if unknown:
+        raise Mov3dError(f"--lerobot-cameras {','.join(unknown)}: the episodes' cameras are {', '.join(frames)}")
     specs = []
-    for f in sim.observe():
+    for name in names:
+        f = frames[name]
         K_ros, T_base_optical = camera_to_ros(f.intrinsics, f.extrinsics)
-        specs.append(CameraSpec(f.name, f.depth.shape[0], f.depth.shape[1], K_ros, T_base_optical))
+        h, w = (f.depth.shape if export.size is None else (export.size, export.size))
+        specs.append(CameraSpec(name, h, w, export.scale_K(K_ros, *f.depth.shape), T_base_optical))
     joints = sim.joint_positions
     return LeRobotWriter(root, int(round(sim.control_hz)), specs, state_names(0 if joints is None else len(joints)),
                          list(sim.action_names), robot_type=sim.robot_type, frame=f"{sim.sim_name} world",
                          sidecar={"sim": sim.sim_name, "seed": int(seed), "cameras_near_far": [sim.near, sim.far],
-                                  "gripper": {"feature": "action", "element": "gripper", "closes_increasing": True}})
+                                  "gripper": {"feature": "action", "element": "gripper", "closes_increasing": True}},
+                         depth=export.depth)
 
 
-def lerobot_frame(sim, frames, writer) -> tuple[dict, dict, np.ndarray]:
+def lerobot_frame(sim, frames, writer, export: LeRobotExport = LeRobotExport()) -> tuple[dict, dict, np.ndarray]:
     """The observation of one LeRobot frame: per camera RGB and depth (0 outside the cameras' near/far: no
     reading), and ``observation.state``. Refuses a camera whose calibration is not the dataset's."""
     from mov3d.demos.lerobot.layout import camera_key
 
     rgb, depth = {}, {}
     for f in frames:
+        if camera_key(f.name) not in writer.features:
+            continue
         info = writer.features[camera_key(f.name)]["info"]
         _, T = camera_to_ros(f.intrinsics, f.extrinsics)
         if not np.allclose(T, info["camera.extrinsics"], atol=1e-9):
@@ -138,14 +183,17 @@ def lerobot_frame(sim, frames, writer) -> tuple[dict, dict, np.ndarray]:
 
             raise Mov3dError(f"--as-lerobot: camera {f.name} of {sim.name} is not where the dataset's calibration says "
                              f"(one calibration per camera per dataset): write this task to another folder")
-        rgb[f.name] = f.rgb
-        depth[f.name] = np.where((f.depth > sim.near) & (f.depth < sim.far), f.depth, 0.0).astype(np.float32)
+        rgb[f.name] = export.image(f.rgb)
+        if export.depth:
+            d = np.where((f.depth > sim.near) & (f.depth < sim.far), f.depth, 0.0).astype(np.float32)
+            depth[f.name] = export.depth_image(d)
     joints = sim.joint_positions
     state = np.r_[sim.ee_pos, sim.ee_quat, sim.gripper_opening, [] if joints is None else joints]
     return rgb, depth, state
 
 
-def replay_episode(env, episode_seed: int, r, keys: list, lerobot=None) -> list[Frame]:
+def replay_episode(env, episode_seed: int, r, keys: list, lerobot=None,
+                   export: LeRobotExport = LeRobotExport()) -> list[Frame]:
     """Replay rollout ``r`` from ``env.reset(episode_seed)`` -> the native episode's frames (the initial state, then
     the state after each keyframe step); with ``lerobot`` (an ``EpisodeWriter`` and its dataset), also every state
     as a LeRobot frame: frame k the state after step k-1 (frame 0: after reset) with the action commanded at it,
@@ -156,7 +204,7 @@ def replay_episode(env, episode_seed: int, r, keys: list, lerobot=None) -> list[
     T = len(r.actions)
     if lerobot is not None:
         ep, writer = lerobot
-        ep.add(*lerobot_frame(env, obs, writer), r.actions[0])
+        ep.add(*lerobot_frame(env, obs, writer, export), r.actions[0])
     for t, a in enumerate(r.actions):
         env.step(a)
         if t in keys or lerobot is not None:
@@ -165,7 +213,7 @@ def replay_episode(env, episode_seed: int, r, keys: list, lerobot=None) -> list[
             frames.append(frame_from(env, t, r.grip[t], obs))
         if lerobot is not None:
             nxt = r.actions[t + 1] if t + 1 < T else env.hold_action(bool(r.grip[t] > 0.5))
-            ep.add(*lerobot_frame(env, obs, writer), nxt)
+            ep.add(*lerobot_frame(env, obs, writer, export), nxt)
     return frames
 
 
@@ -204,7 +252,8 @@ class GenerateSummary:
 def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, seed: int | None = None, cameras=None,
                    size: int = 224, progress=None, as_bags: Path | None = None,
                    bag_camera: str | None = None, keyframes: str | None = None,
-                   sim: str = "metaworld", as_lerobot: Path | None = None) -> GenerateSummary:
+                   sim: str = "metaworld", as_lerobot: Path | None = None,
+                   lerobot_export: LeRobotExport = LeRobotExport()) -> GenerateSummary:
     """``episodes`` successful expert episodes of every task in ``tasks`` of simulator ``sim`` under ``out``
     (resumable: complete episode folders are kept). None for ``tasks``, ``episodes``, ``seed``: the recipe's
     ``demonstrations.*`` (``tasks``: the simulator's default tasks, ``mov3d.sim.default_tasks``).
@@ -212,7 +261,7 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
     ``bag_camera`` (None: the first camera). ``keyframes``: the keyframe rule (``mov3d.demos.keyframes.KEYFRAME_RULES``;
     None: the recipe's ``demonstrations.keyframes``, ``pause``); an episode records the rule it was keyed by.
     ``as_lerobot``: also write every control step of every episode into the LeRobotDataset ``as_lerobot``
-    (module docstring)."""
+    (module docstring), of ``lerobot_export``'s cameras, size and depth."""
     from mov3d.config import base_default
     from mov3d.sim import default_cameras, default_tasks, make_task
 
@@ -240,7 +289,7 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
         try:
             bag_sim = None if as_bags is None else _bag_sim(env, bag_cam)  # renders the bag camera only
             if as_lerobot is not None and writer is None:
-                writer = lerobot_writer(env, Path(as_lerobot), seed)
+                writer = lerobot_writer(env, Path(as_lerobot), seed, lerobot_export)
         except Exception:
             env.close()
             raise
@@ -263,7 +312,7 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
                         keys = list(meta["keyframe_steps"])
                         with writer.episode(task, kept, len(r.actions) + 1, describe(env, task),
                                             lerobot_meta(sim, seed, episode_seed, r, keys)) as ep:
-                            replay_episode(env, episode_seed, r, keys, (ep, writer))
+                            replay_episode(env, episode_seed, r, keys, (ep, writer), lerobot_export)
                         s.lerobot_episodes += 1
                 kept += 1
                 s.skipped += 1
@@ -289,7 +338,7 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
             if writer is not None and not writer.has(task, kept):
                 with writer.episode(task, kept, len(r.actions) + 1, describe(env, task),
                                     lerobot_meta(sim, seed, episode_seed, r, keys)) as ep:
-                    frames = replay_episode(env, episode_seed, r, keys, (ep, writer))
+                    frames = replay_episode(env, episode_seed, r, keys, (ep, writer), lerobot_export)
                 s.lerobot_episodes += 1
             else:
                 frames = replay_episode(env, episode_seed, r, keys)

@@ -80,12 +80,13 @@ class LeRobotWriter:
 
     def __init__(self, root: Path, fps: int, cameras: list[CameraSpec], state_names: list[str],
                  action_names: list[str], robot_type: str | None = None, frame: str = "base",
-                 sidecar: dict | None = None, coding: DepthCoding = DepthCoding()):
+                 sidecar: dict | None = None, coding: DepthCoding = DepthCoding(), depth: bool = True):
         self.root, self.fps, self.cameras, self.coding = Path(root), int(fps), list(cameras), coding
-        self.robot_type, self.frame = robot_type, frame
+        self.robot_type, self.frame, self.depth = robot_type, frame, bool(depth)
         features: dict = {}
         for c in self.cameras:
-            features.update(camera_features(c.name, c.height, c.width, self.fps, c.K, c.T_base_camera, frame, coding))
+            f = camera_features(c.name, c.height, c.width, self.fps, c.K, c.T_base_camera, frame, coding)
+            features.update(f if depth else {camera_key(c.name): f[camera_key(c.name)]})
         features[STATE] = vector_feature(state_names)
         features[ACTION] = vector_feature(action_names)
         features.update(index_features())
@@ -168,7 +169,7 @@ class LeRobotWriter:
             row = {"episode_index": e, "tasks": [r.description], "length": n, "data/chunk_index": r.chunk,
                    "data/file_index": r.file, "dataset_from_index": offset, "dataset_to_index": offset + n}
             for c in self.cameras:
-                for key in (camera_key(c.name), depth_key(c.name)):
+                for key in (camera_key(c.name), depth_key(c.name)) if self.depth else (camera_key(c.name),):
                     row.update({f"videos/{key}/chunk_index": r.chunk, f"videos/{key}/file_index": r.file,
                                 f"videos/{key}/from_timestamp": 0.0, f"videos/{key}/to_timestamp": n / self.fps})
             for key, fs in s.items():
@@ -247,7 +248,7 @@ class EpisodeWriter:
         self.videos: dict[str, VideoWriter] = {}
         self.depth_keys = {depth_key(c.name) for c in ds.cameras}
         for c in ds.cameras:
-            for key, coding in ((camera_key(c.name), None), (depth_key(c.name), ds.coding)):
+            for key, coding in ((camera_key(c.name), None), (depth_key(c.name), ds.coding))[:2 if ds.depth else 1]:
                 path = ds.root / VIDEO_PATH.format(video_key=key, chunk_index=chunk, file_index=n)
                 self.videos[key] = VideoWriter(path, ds.fps, c.width, c.height, coding)
 
@@ -269,10 +270,13 @@ class EpisodeWriter:
             raise ValueError(f"episode declared {self.length} frames; frame {t} added")
         for c in self.ds.cameras:
             self.videos[camera_key(c.name)].write(rgb[c.name])
-            self.videos[depth_key(c.name)].write(depth[c.name])
             if t in self.sampled:
                 self.samples.setdefault(camera_key(c.name), []).append(np.asarray(rgb[c.name])[::2, ::2])
-                self.samples.setdefault(depth_key(c.name), []).append(np.asarray(depth[c.name], np.float32)[::2, ::2, None])
+            if self.ds.depth:
+                self.videos[depth_key(c.name)].write(depth[c.name])
+                if t in self.sampled:
+                    self.samples.setdefault(depth_key(c.name), []).append(
+                        np.asarray(depth[c.name], np.float32)[::2, ::2, None])
         self.states.append(np.asarray(state, np.float32))
         self.actions.append(np.asarray(action, np.float32))
 
