@@ -85,7 +85,7 @@ LEROBOT_BIN   := $(LEROBOT_VENV)/bin
 $(LEROBOT_BIN)/.lerobot-installed:
 	@test -n "$(LEROBOT_PY)" || { echo "error: lerobot 0.6.1 needs Python >= 3.12: install one (pyenv install 3.12) or pass LEROBOT_PY=/path/to/python3.12" >&2; exit 1; }
 	$(LEROBOT_PY) -m venv $(LEROBOT_VENV)
-	$(LEROBOT_BIN)/python -m pip install --quiet 'lerobot[dataset,training]==0.6.1' scipy
+	$(LEROBOT_BIN)/python -m pip install --quiet 'lerobot[dataset,training,diffusion]==0.6.1' scipy
 	$(LEROBOT_BIN)/python -m pip uninstall --quiet -y torchcodec
 	touch $@
 .PHONY: lerobot test-lerobot lerobot-fixtures
@@ -99,6 +99,18 @@ test-lerobot: install-robosuite $(LEROBOT_BIN)/.lerobot-installed
 	$(BIN)/mov3d demos generate --sim metaworld --tasks reach-v3 --episodes 2 --out $(WORK)/lerobot-check/MD \
 	    --as-lerobot $(WORK)/lerobot-check/ML
 	$(LEROBOT_BIN)/python tests/lerobot_check.py $(WORK)/lerobot-check/L $(WORK)/lerobot-check/ML
+	# the lerobot policy kind end to end: LeRobot's ACT trained 2 steps by lerobot-train on an RGB-only export, then
+	# evaluated by mov3d eval through its worker (its results.json entry names the policy, its weights and its cost)
+	$(BIN)/mov3d demos generate --sim robosuite --tasks LiftBar --episodes 2 --out $(WORK)/lerobot-check/D \
+	    --as-lerobot $(WORK)/lerobot-check/L32 --lerobot-cameras agentview --lerobot-size 32 --no-lerobot-depth
+	$(BIN)/mov3d train lerobot --dataset $(WORK)/lerobot-check/L32 --out $(WORK)/lerobot-check/act --policy act \
+	    --steps 2 --save-freq 2 --log-freq 1
+	$(BIN)/mov3d eval --sim robosuite --tasks LiftBar --policy lerobot:$(WORK)/lerobot-check/act --episodes 1 \
+	    --first-episode 25 --no-baselines --out $(WORK)/lerobot-check/eval
+	$(BIN)/python -c 'import json, sys; p = json.load(open(sys.argv[1]))["policies"][0]; \
+	    assert p["lerobot_policy"] == "act" and len(p["weights_sha256"]) == 64 and p["train_cpu_s"] > 0 \
+	    and p["horizon_steps"]["LiftBar"] > 0, p; print("lerobot policy kind: trained, evaluated, recorded")' \
+	    $(WORK)/lerobot-check/eval/results.json
 
 docs: install
 	$(BIN)/python -m mov3d.docs_cli > docs/cli.md

@@ -229,6 +229,28 @@ def train_finetune(
         term.show(run_finetune(p.demos, p.run, p.recipe, encoder, resume=p.resume, progress=bar, max_steps=max_steps).lines())
 
 
+@train_cli.command("lerobot")
+@guarded
+def train_lerobot_cmd(
+    dataset: Annotated[Path, typer.Option("--dataset", help="A LeRobotDataset (demos generate --as-lerobot; RGB only for ACT and Diffusion Policy: --no-lerobot-depth).")],
+    out: Annotated[Path, typer.Option("--out", help="The run folder (lerobot-train's output_dir); an existing one with a checkpoint resumes.")],
+    policy: Annotated[str, typer.Option("--policy", help="LeRobot's policy type: act, diffusion, ...")] = "act",
+    steps: Annotated[int, typer.Option("--steps", min=1, help="Training steps.")] = 1000,
+    seed: Annotated[int, typer.Option("--seed", help="The training seed.")] = 0,
+    batch_size: Annotated[int, typer.Option("--batch-size", min=1, help="Samples per step (lerobot-train's default).")] = 8,
+    save_freq: Annotated[int, typer.Option("--save-freq", min=1, help="A checkpoint every this many steps (a resume starts from the last).")] = 500,
+    log_freq: Annotated[int, typer.Option("--log-freq", min=1, help="The training loss logged (and recorded in the learning curve) every this many steps.")] = 50,
+    option: Annotated[Optional[list[str]], typer.Option("--option", help="A further lerobot-train argument, --key=value (repeatable; recorded).", show_default=False)] = None,
+) -> None:
+    """Train a LeRobot policy with LeRobot's own trainer (lerobot-train, in LeRobot's venv: make lerobot) on one
+    thread, recording its CPU seconds, seed and learning curve in RUN/mov3d-train.json; rerun to continue."""
+    from mov3d.train.lerobot import train_lerobot
+
+    with term.bar(f"lerobot {policy}", "step", batch=batch_size) as bar:
+        term.show(train_lerobot(dataset, out, policy, steps, seed, batch_size, save_freq, log_freq, option,
+                                progress=bar).lines())
+
+
 @demos_cli.command("generate")
 @guarded
 def demos_generate(

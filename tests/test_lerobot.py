@@ -297,3 +297,73 @@ def test_export_of_a_camera_subset_resized_without_depth(tmp_path):
     with pytest.raises(Exception, match="--lerobot-cameras nosuch"):
         generate_demos(["reach-v3"], 1, tmp_path / "D", seed=0, as_lerobot=tmp_path / "L2", size=64,
                        lerobot_export=LeRobotExport(("nosuch",)))
+
+
+# -- the lerobot policy kind (its worker runs in LeRobot's venv: make test-lerobot trains and evaluates one) --------
+
+def test_worker_messages_round_trip_without_pickle():
+    import io as _io
+
+    from mov3d.policy.lerobot_worker import read_message, write_message
+
+    buf = _io.BytesIO()
+    arrays = {"observation.images.cam": np.arange(24, dtype=np.uint8).reshape(2, 4, 3),
+              "observation.state": np.linspace(0, 1, 10).astype(np.float32)}
+    write_message(buf, {"op": "act", "task": "pick it"}, arrays)
+    write_message(buf, {"op": "close"})
+    buf.seek(0)
+    header, got = read_message(buf)
+    assert header["op"] == "act" and header["task"] == "pick it" and list(got) == list(arrays)
+    for k in arrays:
+        assert got[k].dtype == arrays[k].dtype and (got[k] == arrays[k]).all()
+    assert read_message(buf)[0]["op"] == "close" and read_message(buf)[0] is None
+    bad = _io.BytesIO()
+    np.save(bad, np.array([{"a": 1}], dtype=object), allow_pickle=True)  # an object array: refused on read
+    framed = _io.BytesIO()
+    head = json.dumps({"op": "act", "arrays": [["x", len(bad.getvalue())]]}).encode()
+    framed.write(len(head).to_bytes(4, "big") + head + bad.getvalue())
+    framed.seek(0)
+    with pytest.raises(ValueError):
+        read_message(framed)
+
+
+def _fake_lerobot_run(root: Path, dataset: Path, state: bool = True) -> Path:
+    """What lerobot-train writes, as far as mov3d reads it: checkpoints/last/pretrained_model/{config.json,
+    train_config.json, model.safetensors}."""
+    pm = root / "checkpoints" / "last" / "pretrained_model"
+    pm.mkdir(parents=True)
+    inputs = {"observation.images.cam": {"type": "VISUAL", "shape": [3, 32, 32]}}
+    if state:
+        inputs["observation.state"] = {"type": "STATE", "shape": [10]}
+    (pm / "config.json").write_text(json.dumps({"type": "act", "input_features": inputs,
+                                                "output_features": {"action": {"type": "ACTION", "shape": [4]}}}))
+    (pm / "train_config.json").write_text(json.dumps({"dataset": {"root": str(dataset)}}))
+    (pm / "model.safetensors").write_bytes(b"weights")
+    (root / "mov3d-train.json").write_text(json.dumps({"train_seed": 2, "train_cpu_s": 123.0, "steps": 5}))
+    return root
+
+
+def test_lerobot_policy_reads_what_it_was_trained_on(tmp_path):
+    from mov3d.errors import Mov3dError
+    from mov3d.policy.lerobot import LeRobotPolicy, pretrained_dir
+    from mov3d.sim.base import CameraFrame
+    from mov3d.sim.policies import parse_policy
+
+    tiny_dataset(tmp_path / "ds")
+    run = _fake_lerobot_run(tmp_path / "run", tmp_path / "ds")
+    p = LeRobotPolicy(run)
+    assert p.control == "dense" and p.cameras == ("cam",) and p.size == 32 and p.type == "act"
+    assert p.tasks == ("pick", "place") and p.task_text("place") == "place it" and p.run == run
+    assert p.meta["demos"]["seeds"] == {"pick": [[None, 0], [None, 1]], "place": [[None, 0]]}
+    assert pretrained_dir(run / "checkpoints" / "last") == pretrained_dir(run) == p.pretrained
+    frame = CameraFrame("cam", np.full((64, 64, 3), 7, np.uint8), np.ones((64, 64), np.float32), np.eye(3), np.eye(4))
+    obs = p.observation([frame], np.arange(10))
+    assert obs["observation.images.cam"].shape == (32, 32, 3) and obs["observation.state"].dtype == np.float32
+    with pytest.raises(Mov3dError, match="renders"):
+        p.observation([CameraFrame("other", frame.rgb, frame.depth, np.eye(3), np.eye(4))], np.arange(10))
+    assert parse_policy(f"lerobot:{run}").kind == "lerobot" and not parse_policy(f"lerobot:{run}").control
+    with pytest.raises(Mov3dError, match="no LeRobot policy"):
+        LeRobotPolicy(tmp_path)
+    (run / "checkpoints/last/pretrained_model/train_config.json").write_text(json.dumps({"dataset": {"root": "/nowhere"}}))
+    with pytest.raises(Mov3dError, match="does not name a dataset"):
+        LeRobotPolicy(run)

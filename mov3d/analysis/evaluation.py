@@ -32,8 +32,27 @@ def newest_policy(work) -> Path | None:
     return latest_run(Path(work.root) / "runs", "finetune", META)
 
 
+def horizon_steps(sim: str, tasks: list[str]) -> dict:
+    """Per task, the control steps an episode may take (``max_steps``: the keyframe runner's budget, and the dense
+    runner's horizon)."""
+    from mov3d.sim import make_task
+
+    out = {}
+    for t in tasks:
+        env = make_task(sim, t, 0, cameras=(), size=8)
+        try:
+            out[t] = int(env.max_steps)
+        finally:
+            env.close()
+    return out
+
+
 def trained_tasks(run: Path) -> list[str]:
     """The tasks a finetune run folder was trained on (its metrics.json), or ``[]``."""
+    if str(run).startswith("lerobot:"):
+        from mov3d.policy.lerobot import load
+
+        return list(load(Path(str(run).split(":", 1)[1])).tasks)
     try:
         return list(json.loads((Path(run) / "metrics.json").read_text()).get("tasks", []))
     except (FileNotFoundError, NotADirectoryError, json.JSONDecodeError):
@@ -113,7 +132,8 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     specs = [parse_policy(p) for p in policies]  # parsed once: every later step reads the PolicySpec
     learned = [s for s in specs if not s.control]
     if tasks is None:
-        tasks = (trained_tasks(learned[0].run) if learned else []) or default_tasks(sim, "eval")
+        tasks = (trained_tasks(learned[0].text if learned[0].kind == "lerobot" else learned[0].run) if learned
+                 else []) or default_tasks(sim, "eval")
     if baselines:
         specs += [parse_policy(b) for b in BASELINES if b not in [s.text for s in specs]]
     results, timing, figure_policy, idents = {}, {}, None, []
@@ -135,9 +155,16 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
             t0, results[label] = time.perf_counter(), []
             policy = None
             if not spec.control:
-                from mov3d.policy import load
+                from mov3d.sim.evaluate import load_spec
 
-                policy = load(spec.run)  # once for every setting
+                policy = load_spec(spec)  # once for every setting
+                if spec.kind == "lerobot":
+                    given = [o for o, v in (("--camera", camera), ("--fixed-rotation", fixed_rotation),
+                                            ("--blank", blank), ("--server", server)) if v]
+                    if given:
+                        raise Mov3dError(f"{', '.join(given)}: a lerobot policy acts every step on its own cameras "
+                                         f"({', '.join(policy.cameras)}); these options change keyframe policies only")
+                    ident = {**ident, "horizon_steps": horizon_steps(sim, tasks)}
             for setting in settings:
                 results[label] += evaluate(spec, tasks, episodes, seed, blank=blank and not spec.control,
                                            progress=progress, video=video, video_dir=out / "videos", perturbation=setting,
@@ -147,6 +174,8 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
                                            envs=envs)
             if served is not None:
                 served.close()
+            if hasattr(policy, "close"):
+                policy.close()
             n = sum(r.episodes for r in results[label])
             timing[label] = (time.perf_counter() - t0) / max(n, 1)
             idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})

@@ -68,8 +68,20 @@ def policy_identity(spec: PolicySpec | str, blank: bool, fixed_rotation: bool = 
         tag = FIXED if fixed_rotation else ""
         return {"label": spec.name + tag, "condition": spec.name + tag, "train_seed": None, "spec": spec.text,
                 "blank": False, **fixed}
-    from mov3d.policy.io import policy_paths
     from mov3d.store.hashing import sha256_file
+
+    if spec.kind == "lerobot":
+        from mov3d.policy.lerobot import load
+
+        p = load(spec.run)
+        rec = p.record
+        name = p.run.name
+        tag = FIXED if fixed_rotation else ""
+        return {"label": name + tag, "condition": condition_of(name) + tag,
+                "train_seed": rec.get("train_seed"), "spec": spec.text, "blank": False,
+                "lerobot_policy": p.type, "train_cpu_s": rec.get("train_cpu_s"), "train_steps": rec.get("steps"),
+                "cameras": list(p.cameras), "image_size": p.size, "weights_sha256": sha256_file(p.weights), **fixed}
+    from mov3d.policy.io import policy_paths
 
     weights, meta_path = policy_paths(spec.run)
     meta = json.loads(meta_path.read_text())

@@ -155,6 +155,14 @@ def policy_cloud(sim: Simulator, bounds=None, frames: list[CameraFrame] | None =
     return frames_to_cloud(camera_dicts(frames, sim.near, sim.far), sim.default_bounds() if bounds is None else bounds)
 
 
+def robot_state(sim: Simulator) -> np.ndarray:
+    """The robot's state as a dense recording holds it (``observation.state`` of ``demos generate --as-lerobot``,
+    what a LeRobot policy acts on; ``mov3d.demos.lerobot.layout.state_names``): the end effector's position and
+    quaternion (x y z w), the gripper's opening, the arm's joints -> [8 + J] float64."""
+    joints = sim.joint_positions
+    return np.r_[sim.ee_pos, sim.ee_quat, sim.gripper_opening, [] if joints is None else joints]
+
+
 def rotation_error_deg(q: np.ndarray, r: np.ndarray) -> float:
     """The angle (degrees) of the rotation between unit quaternions q and r (x y z w): 2 acos |q . r|."""
     d = abs(float(np.dot(np.asarray(q, np.float64), np.asarray(r, np.float64))))

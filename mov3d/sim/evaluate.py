@@ -82,9 +82,7 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
                        f"the demonstrations in {spec.demos} contain")
     elif not spec.control:
         if policy is None:
-            from mov3d.policy import load
-
-            policy = load(spec.run)  # the deployment object: both decision paths act through it
+            policy = load_spec(spec)  # the deployment object: both decision paths act through it
         check_disjoint(policy.meta.get("demos", {}).get("seeds", {}), tasks, seed, first_episode, episodes,
                        f"the policy {spec.text} was trained on")
         name = spec.text + (" (blank images)" if blank else "")
@@ -97,7 +95,8 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
     for task in tasks:
         if not spec.control and task not in policy.tasks:
             raise Mov3dError(f"the policy was not trained on {task} (tasks: {', '.join(policy.tasks)})")
-        cameras = (camera,) if deployed else default_cameras(sim)
+        cameras = (camera,) if deployed else tuple(getattr(policy, "cameras", None) or default_cameras(sim)) \
+            if spec.kind == "lerobot" else default_cameras(sim)
         key = (task, perturbation, cameras)
         if envs is not None and key in envs:
             env = envs[key]
@@ -137,6 +136,18 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
             if envs is None:
                 env.close()
     return results
+
+
+def load_spec(spec: PolicySpec):
+    """The learned policy a ``--policy`` entry names, ready to act: ``mov3d.policy.load(RUN)`` for mov3d's runs,
+    ``mov3d.policy.lerobot.load(RUN)`` for ``lerobot:RUN``."""
+    if spec.kind == "lerobot":
+        from mov3d.policy.lerobot import load as load_lerobot
+
+        return load_lerobot(spec.run)
+    from mov3d.policy import load
+
+    return load(spec.run)
 
 
 def goal_offset(env) -> list[float]:

@@ -34,7 +34,7 @@ import numpy as np
 from mov3d.demos.format import Episode, Frame, write_episode
 from mov3d.demos.keyframes import rule_options
 from mov3d.demos.transforms import camera_to_ros
-from mov3d.sim.base import DEMO_SEEDS, camera_dicts
+from mov3d.sim.base import DEMO_SEEDS, camera_dicts, robot_state
 from mov3d.sim.episodes import rollout_expert, rollout_keyframes
 
 log = logging.getLogger(__name__)
@@ -125,19 +125,14 @@ class LeRobotExport:
                          [0.0, K_ros[1, 1] * sy, sy * (K_ros[1, 2] + 0.5) - 0.5], [0.0, 0.0, 1.0]])
 
     def image(self, a: np.ndarray) -> np.ndarray:
-        if self.size is None or a.shape[:2] == (self.size, self.size):
-            return a
-        import cv2
+        from mov3d.demos.lerobot.layout import resize_rgb
 
-        return cv2.resize(a, (self.size, self.size), interpolation=cv2.INTER_AREA)
+        return resize_rgb(a, self.size)
 
     def depth_image(self, d: np.ndarray) -> np.ndarray:
-        """Depth resized by nearest neighbour (an average would invent depths across edges and no-reading holes)."""
-        if self.size is None or d.shape[:2] == (self.size, self.size):
-            return d
-        import cv2
+        from mov3d.demos.lerobot.layout import resize_depth
 
-        return cv2.resize(d, (self.size, self.size), interpolation=cv2.INTER_NEAREST)
+        return resize_depth(d, self.size)
 
 
 def lerobot_writer(sim, root: Path, seed: int, export: LeRobotExport = LeRobotExport()):
@@ -187,9 +182,7 @@ def lerobot_frame(sim, frames, writer, export: LeRobotExport = LeRobotExport()) 
         if export.depth:
             d = np.where((f.depth > sim.near) & (f.depth < sim.far), f.depth, 0.0).astype(np.float32)
             depth[f.name] = export.depth_image(d)
-    joints = sim.joint_positions
-    state = np.r_[sim.ee_pos, sim.ee_quat, sim.gripper_opening, [] if joints is None else joints]
-    return rgb, depth, state
+    return rgb, depth, robot_state(sim)
 
 
 def replay_episode(env, episode_seed: int, r, keys: list, lerobot=None,

@@ -12,6 +12,8 @@ runs (``PolicySpec.runner``):
   paper's five views, as the policy renders them);
 - ``noop``: a zero action for the whole episode;
 - ``open-loop:DEMOS``: the task's average demonstration in DEMOS, executed blind (``mean_keyframe_plan``);
+- ``lerobot:RUN``: a policy LeRobot trained (``lerobot-train``'s output folder), acting at every control step on
+  the observation it was trained on (``run_dense``; ``mov3d.policy.lerobot``);
 - a run folder: a learned policy, acting keyframe by keyframe through ``mov3d.policy.load(RUN)``: observe the
   cameras -> the simulator's cloud (``sim.base.policy_cloud``) -> ``Policy.act_on_cloud`` -> ``execute_keyframe``; or,
   with a camera named (``mov3d eval --camera``), through ``Policy.act`` on that camera's frame as a camera driver
@@ -44,12 +46,12 @@ class PolicySpec:
     rule: str | None = None  # keyframe-expert's keyframe rule
     heatmap: int | None = None  # keyframe-expert's targets decoded through N-pixel heatmaps (None: as recorded)
     demos: Path | None = None  # open-loop's demonstrations
-    run: Path | None = None  # a learned policy's run folder
+    run: Path | None = None  # a learned policy's run folder (mov3d's, or lerobot-train's for ``lerobot``)
 
     @property
     def control(self) -> bool:
         """A fixed control (no policy folder)."""
-        return self.kind != "run"
+        return self.kind not in ("run", "lerobot")
 
     @property
     def name(self) -> str:
@@ -74,6 +76,8 @@ class PolicySpec:
             return lambda e: run_noop(sim, e)
         if self.kind == "open-loop":
             return lambda e: run_open_loop(sim, e, plan, fixed_rotation)
+        if self.kind == "lerobot":
+            return lambda e: run_dense(sim, e, policy, task)
         if max_decisions is None:
             from mov3d.config import base_default
 
@@ -109,6 +113,11 @@ def parse_policy(text: str) -> PolicySpec:
 
             rule_options(rule)  # an unknown rule: one line naming the rules
         return PolicySpec(text, "keyframe-expert", rule=rule)
+    if text.startswith("lerobot:"):
+        run = text.split(":", 1)[1]
+        if not run:
+            raise Mov3dError("--policy lerobot:RUN: name the lerobot-train output folder (or a checkpoint of it)")
+        return PolicySpec(text, "lerobot", run=Path(run))
     if text.startswith("open-loop:"):
         demos = text.split(":", 1)[1]
         if not demos:
@@ -169,6 +178,20 @@ def heatmap_decoded(plan: list[Target], bounds, size: int) -> list[Target]:
         logits = torch.log(heatmap_targets(p, cameras, size)[0].clamp_min(1e-30))  # [V, size, size]
         out.append(replace(t, position=predict_point(logits, cameras, bounds).numpy().astype(np.float64)))
     return out
+
+
+def run_dense(sim, episode: int, policy, task: str) -> bool:
+    """A policy that acts at every control step (``policy.control == "dense"``: a LeRobot policy): from the reset,
+    each step its observation (the simulator's cameras and ``robot_state``) -> ``policy.act_dense`` -> ``sim.step``,
+    for at most ``sim.max_steps`` steps — the step budget of the keyframe runner; True at the first success."""
+    from mov3d.sim.base import robot_state
+
+    sim.reset(EVAL_SEED_OFFSET + episode)
+    policy.reset()
+    for _ in range(sim.max_steps):
+        if sim.step(policy.act_dense(sim.observe(), robot_state(sim), task)):
+            return True
+    return False
 
 
 def run_noop(sim, episode: int) -> bool:

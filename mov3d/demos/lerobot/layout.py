@@ -83,6 +83,25 @@ class CameraSpec:
     T_base_camera: np.ndarray  # [4, 4] optical frame (x right, y down, z forward) -> the dataset's frame
 
 
+def resize_rgb(image: np.ndarray, size: int | None) -> np.ndarray:
+    """An RGB image resized to ``size`` x ``size`` by area (None, or already that size: as it is): what
+    ``--lerobot-size`` writes and what a LeRobot policy trained on it is given."""
+    if size is None or image.shape[:2] == (size, size):
+        return image
+    import cv2
+
+    return cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
+
+
+def resize_depth(depth: np.ndarray, size: int | None) -> np.ndarray:
+    """Depth resized by nearest neighbour (an average would invent depths across edges and no-reading holes)."""
+    if size is None or depth.shape[:2] == (size, size):
+        return depth
+    import cv2
+
+    return cv2.resize(depth, (size, size), interpolation=cv2.INTER_NEAREST)
+
+
 def camera_key(camera: str) -> str:
     return IMAGES_PREFIX + camera
 
