@@ -96,12 +96,12 @@ def main() -> None:
         from mov3d.policy.rvt import predict_point
 
         with torch.no_grad():
-            o = model(x_rgb, x_dep, task[:1], pol.views)
+            o = model.predict(x_rgb, x_dep, task[:1], pol.views)
             predict_point(o["heatmap"][0], cams, pol.bounds)
 
     def train_step():
         model.train()
-        o = model(b_rgb, b_dep, task, pol.views)
+        o = model.predict(b_rgb, b_dep, task, pol.views)
         loss = (heatmap_loss(o["heatmap"], hm_target) + F.cross_entropy(o["gripper"], grip)
                 + F.cross_entropy(o["rotation"].flatten(0, 1), rot.flatten()))
         model.zero_grad(set_to_none=True)

@@ -61,7 +61,7 @@ for _ in range(int(sys.argv[3])):
 prof.disable()
 total, split = 0.0, {"cloud": 0.0, "render": 0.0, "network": 0.0, "decode": 0.0}
 parts = {("policy/deploy.py", "cloud"): "cloud", ("render/__init__.py", "render_views"): "render",
-         ("policy/rvt.py", "forward"): "network", ("policy/deploy.py", "decode"): "decode"}
+         ("policy/rvt.py", "predict"): "network", ("policy/rvt.py", "decode"): "decode"}
 for (path, _, name), (_, _, _, cum, _) in pstats.Stats(prof).stats.items():
     path = path.replace("\\", "/")
     for (tail, fn), part in parts.items():

@@ -27,7 +27,7 @@ m = MultiviewPolicy(PolicyConfig.from_recipe(load_recipe("finetune_metaworld_cpu
 g = torch.Generator().manual_seed(1)
 rgb = torch.randint(0, 255, (8, 5, 3, 224, 224), generator=g, dtype=torch.uint8)
 dep = torch.randint(0, 65535, (8, 5, 224, 224), generator=g).int()
-o = m(rgb, dep, torch.zeros(8, dtype=torch.long), m.cfg.views)
+o = m.predict(rgb, dep, torch.zeros(8, dtype=torch.long), m.cfg.views)
 loss = o["heatmap"].logsumexp((-1, -2)).mean() + o["gripper"].sum()
 loss.backward()
 h = hashlib.sha256()

@@ -40,7 +40,7 @@ def training_step(sets: list[str], encoder: str, batch: int = 8):
     task = torch.zeros(batch, dtype=torch.long)
 
     def step() -> None:
-        out = model(rgb, depth, task, list(cfg.views))
+        out = model.predict(rgb, depth, task, list(cfg.views))
         (out["heatmap"].logsumexp((-1, -2)).mean() + out["gripper"].sum()).backward()
 
     step()  # warm-up

@@ -138,7 +138,7 @@ def test_policy_forward_backward_any_number_of_views(v):
     task = torch.tensor([0, 1])
     head = []
     hook = m.heat.register_forward_hook(lambda mod, inp, out: head.append(out.detach()))
-    o = m(rgb, dep, task, views)
+    o = m.predict(rgb, dep, task, views)
     hook.remove()
     heat, grip = o["heatmap"], o["gripper"]
     assert heat.shape == (2, v, 56, 56) and grip.shape == (2, 2) and "rotation" not in o
@@ -149,11 +149,11 @@ def test_policy_forward_backward_any_number_of_views(v):
     assert torch.equal(heat.detach().reshape(2, v, 14, 4, 14, 4).permute(0, 1, 2, 4, 3, 5), h)
 
     with torch.no_grad():
-        alone = m(rgb[1:], dep[1:], task[1:], views)  # sample 1 without sample 0
+        alone = m.predict(rgb[1:], dep[1:], task[1:], views)  # sample 1 without sample 0
         perm = list(range(v))[::-1]
-        permuted = m(rgb[:, perm], dep[:, perm], task, tuple(views[i] for i in perm))
-        renamed = m(rgb, dep, task, tuple(views[i] for i in perm))
-        other_task = m(rgb, dep, task.flip(0), views)
+        permuted = m.predict(rgb[:, perm], dep[:, perm], task, tuple(views[i] for i in perm))
+        renamed = m.predict(rgb, dep, task, tuple(views[i] for i in perm))
+        other_task = m.predict(rgb, dep, task.flip(0), views)
     close = dict(atol=1e-4, rtol=1e-4)
     torch.testing.assert_close(alone["heatmap"][0], heat[1].detach(), **close)
     torch.testing.assert_close(alone["gripper"][0], grip[1].detach(), **close)
@@ -210,7 +210,7 @@ def test_policy_with_geolink_encoder_fuses_and_freezes():
     for mode in ("frozen", "finetune"):
         enc = Encoder(GeoLinkConfig(img_size=112, embed_dim=32, depth=1, num_heads=2))
         m = MultiviewPolicy(PolicyConfig(dim=32, heads=2, tasks=("a",), encoder_mode=mode), enc)
-        o = m(torch.randint(0, 255, (1, 5, 3, 224, 224), dtype=torch.uint8), torch.zeros(1, 5, 224, 224, dtype=torch.int32),
+        o = m.predict(torch.randint(0, 255, (1, 5, 3, 224, 224), dtype=torch.uint8), torch.zeros(1, 5, 224, 224, dtype=torch.int32),
               torch.tensor([0]), ("top", "front", "back", "left", "right"))
         o["heatmap"].sum().backward()
         assert m.fuse.weight.grad.abs().sum() > 0

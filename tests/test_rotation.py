@@ -124,7 +124,7 @@ def test_rot_bins_is_a_recipe_key_and_old_policy_files_load_without_it():
     assert PolicyConfig.from_dict({**d, "rot_bins": 8}).rot_bins == 8
     torch.manual_seed(0)
     m = MultiviewPolicy(PolicyConfig(views=("top", "front"), dim=32, heads=2, tasks=("a",), rot_bins=8))
-    o = m(torch.zeros(2, 2, 3, 224, 224, dtype=torch.uint8), torch.zeros(2, 2, 224, 224, dtype=torch.int32),
+    o = m.predict(torch.zeros(2, 2, 3, 224, 224, dtype=torch.uint8), torch.zeros(2, 2, 224, 224, dtype=torch.int32),
           torch.tensor([0, 0]), ("top", "front"))
     assert o["rotation"].shape == (2, 3, 8)
 
@@ -155,7 +155,8 @@ def _write_demos(root, n_episodes=3, size=32):
 def test_finetune_with_rotation_bins_trains_the_head_and_reports_the_rotation_error(tmp_path):
     from mov3d.config import load_recipe
     from mov3d.policy.io import load_policy
-    from mov3d.train.finetune import load_samples, make_batch, run_finetune
+    from mov3d.policy.kinds import make_policy
+    from mov3d.train.finetune import load_samples, run_finetune
 
     down = _write_demos(tmp_path / "demos")
     rec = load_recipe("finetune_tiny", ["policy.img_size=32", "policy.dim=32", "policy.heads=2",
@@ -163,11 +164,8 @@ def test_finetune_with_rotation_bins_trains_the_head_and_reports_the_rotation_er
                                         "finetune.batch_size=2", "finetune.warmup_steps=1", "finetune.ckpt_every=100"])
     names, train, val = load_samples(tmp_path / "demos", None, rec["policy"]["bounds"], 1, rotation=True)
     np.testing.assert_allclose(train[0].quaternion, down[1])
-    from mov3d.policy.rvt import PolicyConfig
-
-    cfg = PolicyConfig.from_recipe(rec, names)
     aug = {"translate_frac": 0.125, "yaw_deg": 45.0}
-    b = make_batch(train, [0, 1], cfg, np.random.default_rng([0, 0]), aug)
+    b = make_policy(rec, names).make_batch(train, [0, 1], np.random.default_rng([0, 0]), aug)
     yaw = geodesic_deg(b.quaternion, np.stack([train[0].quaternion, train[1].quaternion]))
     assert (yaw > 0).all() and (yaw <= 45.0 + 1e-9).all()  # the yaw turned the target orientation
     np.testing.assert_array_equal(b.rotation.numpy(), quat_to_bins(b.quaternion, 8))

@@ -20,12 +20,12 @@ conversion:
 
 1. ``transforms.camera_from_ros`` -> mov3d camera dicts; ``views.frames_to_cloud`` -> the coloured cloud in the
    base frame, cropped to the policy's workspace ``bounds``;
-2. ``views.render_policy_views`` -> the policy's orthographic views (with the [render] settings of the recipe
-   the policy was trained with, recorded in policy.json);
-3. the network under ``torch.no_grad`` in eval mode; position = ``rvt.predict_point`` (the point inside ``bounds``
-   whose projections score highest over the views); gripper open = class 1 of the gripper head; orientation =
-   the centre of each Euler axis' highest class (``rotation.bins_to_quat``), identity (0, 0, 0, 1) when the
-   policy predicts none (``rot_bins`` = 0).
+2. the policy's orthographic views (``inputs.cloud_views`` with the run's ``ViewSettings``: the [render]
+   settings of the recipe the policy was trained with, recorded in policy.json);
+3. the policy kind's ``act_on_cloud`` (``mov3d.policy.kinds``): for ``rvt``, the network under ``torch.no_grad``
+   in eval mode, position = ``rvt.predict_point`` (the point inside ``bounds`` whose projections score highest over
+   the views), gripper open = class 1 of the gripper head, orientation = the centre of each Euler axis' highest
+   class (``rotation.bins_to_quat``), identity (0, 0, 0, 1) when the policy predicts none.
 
 Deterministic: the same inputs give the identical Action (no sampling, no dropout in eval mode; the same
 threads and device). Nothing here imports the trainer, the simulator or a recipe file.
@@ -42,13 +42,10 @@ import torch
 from mov3d.client.action import Action, check_frames  # what act takes and gives, shared with `mov3d serve`'s client
 from mov3d.demos.transforms import camera_from_ros
 from mov3d.errors import Mov3dError
-from mov3d.policy.rotation import bins_to_quat
-from mov3d.policy.rvt import MultiviewPolicy, predict_point
-from mov3d.policy.views import RENDER_KEYS, frames_to_cloud, render_policy_views
+from mov3d.policy.inputs import ViewSettings
+from mov3d.policy.views import RENDER_KEYS, frames_to_cloud
 
 log = logging.getLogger(__name__)
-
-IDENTITY = (0.0, 0.0, 0.0, 1.0)  # x y z w
 
 
 class Policy:
@@ -56,20 +53,22 @@ class Policy:
     order of its task table; ``bounds``: its workspace (x0, y0, z0, x1, y1, z1) m in the base frame; ``views``:
     the virtual views it renders."""
 
-    def __init__(self, model: MultiviewPolicy, render: dict | None = None, device: str | torch.device = "cpu"):
-        """``render``: the recipe [render] table the policy was trained with (``RENDER_KEYS``); None: base.toml's."""
+    control = "keyframe"  # one decision per keyframe, driven through the simulator's controller
+
+    def __init__(self, model, render: dict | None = None, device: str | torch.device = "cpu"):
+        """``model``: a policy kind's model (``mov3d.policy.kinds``); ``render``: the recipe [render] table the policy
+        was trained with (``RENDER_KEYS``); None: base.toml's."""
         self.device = torch.device(device)
         self.model = model.to(self.device).eval()
         self.cfg = model.cfg
         self.tasks = tuple(self.cfg.tasks)
         self.bounds = tuple(float(v) for v in self.cfg.bounds)
         self.views = tuple(self.cfg.views)
-        self.render = {k: render[k] for k in RENDER_KEYS} if render is not None else None
+        self.settings = ViewSettings.of_config(self.cfg, render)
         self.meta = getattr(model, "meta", {})
 
     def __repr__(self) -> str:
-        return (f"Policy(tasks={self.tasks}, views={self.views}, bounds={self.bounds}, rot_bins={self.cfg.rot_bins}, "
-                f"device={self.device})")
+        return f"Policy({self.model.kind}, tasks={self.tasks}, views={self.views}, bounds={self.bounds}, device={self.device})"
 
     # ------------------------------------------------------------------------------------------- inputs
 
@@ -120,31 +119,11 @@ class Policy:
         if len(xyz) == 0 and not blank:
             log.warning("no depth reading lies inside the policy's bounds %s: check camera_to_base "
                         "(T_base_optical) and policy.bounds; acting on empty views", self.bounds)
-        cfg = self.cfg
-        views_rgb, views_depth, cams = render_policy_views(xyz, rgb, self.bounds, self.views, cfg.img_size,
-                                                           blank=blank, render=self.render)
-        if views_out is not None:
-            views_out.append(np.concatenate(list(views_rgb), axis=1))
-        if self.model.training:  # someone switched it back (fine-tuning it in place): eval()'s walk only then
-            self.model.eval()
-        with torch.no_grad():
-            o = self.model(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]).to(self.device),
-                           torch.from_numpy(views_depth.astype(np.int32)[None]).to(self.device),
-                           torch.tensor([ti], device=self.device), self.views)
-        return decode(o, cams, self.bounds, cfg.rot_bins)
+        return self.model.act_on_cloud(xyz, rgb, ti, self.settings, blank=blank, views_out=views_out)
 
-
-def decode(out: dict, cameras, bounds, rot_bins: int, b: int = 0) -> Action:
-    """Sample ``b`` of the network's output -> Action: position = ``rvt.predict_point`` over the views'
-    ``cameras``; gripper open = class 1 of the gripper head; orientation = the centre of each Euler axis'
-    highest class (identity without a rotation head). Used by ``act`` and by the finetune's offline metrics."""
-    position = predict_point(out["heatmap"][b].cpu(), cameras, bounds).numpy()
-    gripper_open = int(out["gripper"][b].argmax()) == 1  # class 1 = open
-    if "rotation" in out and rot_bins:
-        quaternion = bins_to_quat(out["rotation"][b].argmax(-1).cpu().numpy(), rot_bins)
-    else:
-        quaternion = np.array(IDENTITY)
-    return Action(position, quaternion, gripper_open)
+    def info(self) -> dict:
+        """What a client is told of the policy: its tasks, workspace, views, and its kind's own (``model.info``)."""
+        return {"tasks": list(self.tasks), "bounds": list(self.bounds), "views": list(self.views), **self.model.info()}
 
 
 def load(run: str | Path, device: str | torch.device = "cpu") -> Policy:
@@ -156,7 +135,7 @@ def load(run: str | Path, device: str | torch.device = "cpu") -> Policy:
     return from_model(load_policy(Path(run)), device)
 
 
-def from_model(model: MultiviewPolicy, device: str | torch.device = "cpu") -> Policy:
+def from_model(model, device: str | torch.device = "cpu") -> Policy:
     """A loaded (or just trained) model as a ``Policy``, rendering with the [render] settings its policy.json
     records (``model.meta["recipe"]["render"]``; base.toml's when it records none)."""
     render = ((getattr(model, "meta", None) or {}).get("recipe") or {}).get("render") or {}

@@ -3,9 +3,10 @@
 Nothing here unpickles: a policy file cannot run code when it is loaded.
 
     RUN/policy.safetensors              every weight of the policy (its GeoLink encoder included)
-    RUN/policy.json                     kind, schema version, PolicyConfig, the encoder's config and provenance,
-                                        the resolved recipe, the demonstrations (folder, [seed, episode seed]
-                                        of every episode: the layouts the policy has seen)
+    RUN/policy.json                     kind, schema version, the policy kind (``policy_kind``, mov3d.policy.kinds;
+                                        absent: rvt) and its config, the encoder's config and provenance, the
+                                        resolved recipe, the demonstrations (folder, [seed, episode seed] of every
+                                        episode: the layouts the policy has seen)
 
 Training checkpoints (``RUN/checkpoints/last.safetensors``) are the trainer's: ``mov3d.train.checkpoint``.
 ``load_policy`` refuses the old format (``policy.pt``, a pickle) with a message saying how to get a new one.
@@ -18,7 +19,6 @@ from pathlib import Path
 
 from mov3d import SCHEMA_VERSION
 from mov3d.errors import Mov3dError
-from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig
 from mov3d.store.atomic import atomic_write_bytes
 
 POLICY_KIND = "mov3d-policy"
@@ -30,12 +30,12 @@ def _tensors(state: dict) -> dict:
     return {k: v.detach().cpu().contiguous() for k, v in state.items()}
 
 
-def save_policy(run: Path, model: MultiviewPolicy, enc_info: dict, recipe: dict, demos: dict | None = None) -> Path:
+def save_policy(run: Path, model, enc_info: dict, recipe: dict, demos: dict | None = None) -> Path:
     """Write ``run/policy.safetensors`` and ``run/policy.json``; returns the weights' path."""
     from safetensors.torch import save as st_save
 
     run = Path(run)
-    doc = {"kind": POLICY_KIND, "schema_version": SCHEMA_VERSION, "config": model.cfg.to_dict(), "encoder": enc_info,
+    doc = {"kind": POLICY_KIND, "policy_kind": model.kind, "schema_version": SCHEMA_VERSION, "config": model.cfg.to_dict(), "encoder": enc_info,
            "encoder_config": model.encoder.cfg.to_dict() if model.encoder is not None else None,
            "recipe": recipe, "demos": demos or {}}
     atomic_write_bytes(run / META, (json.dumps(doc, indent=2, sort_keys=True, default=str) + "\n").encode())
@@ -57,9 +57,12 @@ def policy_paths(path: Path) -> tuple[Path, Path]:
     return weights, run / META
 
 
-def load_policy(path: Path) -> MultiviewPolicy:
-    """A trained policy (the run folder or its ``policy.safetensors``), in eval mode; ``.meta`` = policy.json."""
+def load_policy(path: Path):
+    """A trained policy's model (the run folder or its ``policy.safetensors``) of the kind its policy.json names, in
+    eval mode; ``.meta`` = policy.json."""
     from safetensors.torch import load_file
+
+    from mov3d.policy.kinds import model_from_dict
 
     weights, meta_path = policy_paths(path)
     meta = json.loads(meta_path.read_text())
@@ -71,7 +74,7 @@ def load_policy(path: Path) -> MultiviewPolicy:
         from mov3d.models.io import Encoder
 
         enc = Encoder(GeoLinkConfig.from_dict(meta["encoder_config"]))
-    model = MultiviewPolicy(PolicyConfig.from_dict(meta["config"]), enc)
+    model = model_from_dict(meta.get("policy_kind"), meta["config"], enc)
     model.load_state_dict(load_file(str(weights)), strict=True)
     model.meta = meta
     return model.eval()

@@ -26,17 +26,22 @@ its bilinearly interpolated log-probability in every view.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from mov3d.client.action import Action
 from mov3d.config import DictConfig, recipe_field
 from mov3d.models.layers import Block, init_weights, sincos_pos_embed_2d
 from mov3d.models.preprocess import normalise
+from mov3d.policy.inputs import Sample, ViewSettings, cloud_views
 from mov3d.render.cameras import VIEW_ROTATIONS
+
+KIND = "rvt"  # this policy kind's name (mov3d.policy.kinds; policy.json's policy_kind)
+IDENTITY = (0.0, 0.0, 0.0, 1.0)  # x y z w: the orientation a policy without a rotation head returns
 
 
 @dataclass
@@ -74,8 +79,34 @@ class PolicyConfig(DictConfig):
         """The config of a resolved recipe's ``[policy]`` table, for the task names ``tasks`` (the task-id table)."""
         return cls(**cls.recipe_values(recipe), tasks=tuple(tasks))
 
+    @property
+    def predicts_rotation(self) -> bool:
+        """The policy has a rotation head: its training samples carry each target's orientation."""
+        return self.rot_bins > 0
+
+
+@dataclass
+class Batch:
+    """A rendered training batch (``MultiviewPolicy.make_batch``)."""
+
+    rgb: torch.Tensor  # [B, V, 3, S, S] uint8
+    depth: torch.Tensor  # [B, V, S, S] int32 (uint16 values)
+    task: torch.Tensor  # [B] long
+    target: torch.Tensor  # [B, 3] float32 m
+    gripper_open: torch.Tensor  # [B] bool
+    cameras: list  # the views' camera dicts (the same for every sample: fixed workspace bounds)
+    quaternion: np.ndarray | None = None  # [B, 4] float64 x y z w (augmented), when the samples carry one
+    rotation: torch.Tensor | None = None  # [B, 3] long: its classes, when cfg.rot_bins > 0
+
 
 class MultiviewPolicy(nn.Module):
+    """The ``rvt`` policy kind's model (module docstring). Its interface (``mov3d.policy.kinds``):
+    ``forward(batch)`` -> its loss terms; ``make_batch`` the training input of samples; ``decide(batch)`` and
+    ``act_on_cloud`` the next keyframe as an ``Action``; ``info()`` what a client is told of it. ``predict`` is the
+    network itself."""
+
+    kind = KIND
+
     def __init__(self, cfg: PolicyConfig, encoder: nn.Module | None = None):
         super().__init__()
         self.cfg = cfg
@@ -116,22 +147,21 @@ class MultiviewPolicy(nn.Module):
     def view_index(self, views) -> Tensor:
         return torch.tensor([self.view_names.index(v) for v in views], device=self.view_embed.weight.device)
 
-    def encoder_features(self, rgb: Tensor, views) -> Tensor:
-        """GeoLink patch features on the policy's token grid: [B, V, G*G, D_enc]."""
+    def encoder_features(self, rgb_u8: Tensor, views) -> Tensor:
+        """GeoLink patch features on the policy's token grid: [B, V, G*G, D_enc], from the views through the
+        encoder's own preprocessing (``Encoder.encode_images``: its one resize, then its normalisation)."""
         enc = self.encoder
-        b, v = rgb.shape[:2]
-        x = rgb if rgb.shape[-1] == enc.cfg.img_size else F.interpolate(
-            rgb.flatten(0, 1), size=enc.cfg.img_size, mode="bilinear", align_corners=False).reshape(b, v, 3, enc.cfg.img_size, enc.cfg.img_size)
+        b, v = rgb_u8.shape[:2]
         with torch.set_grad_enabled(self.cfg.encoder_mode == "finetune" and self.training):
-            f = enc.encode(x, views)["patches"]  # [B, V, g*g, De]
+            f = enc.encode_images(rgb_u8, views)["patches"]  # [B, V, g*g, De]
         g = enc.grid
         if g != self.grid:
             f = F.interpolate(f.reshape(b * v, g, g, -1).permute(0, 3, 1, 2), size=self.grid, mode="bilinear",
                               align_corners=False).permute(0, 2, 3, 1).reshape(b, v, self.grid**2, -1)
         return f
 
-    def forward(self, rgb_u8: Tensor, depth_u16: Tensor, task: Tensor, views) -> dict[str, Tensor]:
-        """rgb [B, V, 3, S, S] uint8, depth [B, V, S, S] uint16, task [B] long ->
+    def predict(self, rgb_u8: Tensor, depth_u16: Tensor, task: Tensor, views) -> dict[str, Tensor]:
+        """The network: rgb [B, V, 3, S, S] uint8, depth [B, V, S, S] uint16, task [B] long ->
         heatmap logits [B, V, H, H], gripper logits [B, 2] (, rotation logits [B, 3, bins])."""
         b, v = rgb_u8.shape[:2]
         rgb = normalise(rgb_u8)
@@ -141,7 +171,7 @@ class MultiviewPolicy(nn.Module):
         t = self.stem(x.flatten(0, 1)).flatten(2).transpose(1, 2) + self.pos  # [B*V, G*G, D]
         t = t + self.view_embed(self.view_index(views)).repeat(b, 1).unsqueeze(1)
         if self.encoder is not None:
-            t = t + self.fuse(self.encoder_features(rgb, views).flatten(0, 1))
+            t = t + self.fuse(self.encoder_features(rgb_u8, views).flatten(0, 1))
         for blk in self.per_view:
             t = blk(t)
         n = t.shape[1]
@@ -160,6 +190,121 @@ class MultiviewPolicy(nn.Module):
             feat = rot_features(task_tok, tokens, heat, self.up) if self.cfg.rot_features == "rvt" else pooled
             out["rotation"] = self.rot(feat).reshape(b, 3, self.cfg.rot_bins)
         return out
+
+    # -- the policy-kind interface (mov3d.policy.kinds) ------------------------------------------------------------
+    def forward(self, batch: Batch) -> dict[str, Tensor]:
+        """A training batch -> the loss terms the trainer sums: ``translation`` (each view's heatmap against the
+        Gaussian around the target's projection, cross-entropy), ``gripper`` (cross-entropy) and, with a rotation
+        head, ``rotation`` (the mean cross-entropy over the three Euler axes' classes)."""
+        cfg = self.cfg
+        o = self.predict(batch.rgb, batch.depth, batch.task, cfg.views)
+        terms = {"translation": heatmap_loss(o["heatmap"], heatmap_targets(batch.target, batch.cameras, cfg.heatmap_size)),
+                 "gripper": F.cross_entropy(o["gripper"], batch.gripper_open.long())}
+        if cfg.rot_bins:
+            terms["rotation"] = rotation_loss(o["rotation"], batch.rotation)
+        return terms
+
+    def settings(self) -> ViewSettings:
+        """The views this policy is given (its config, base.toml's [render]: what training renders)."""
+        return ViewSettings.of_config(self.cfg)
+
+    def make_batch(self, samples: list[Sample], idx, rng, aug: dict | None, blank: bool = False) -> Batch:
+        """The samples ``idx``, augmented (``aug``: translate_frac, yaw_deg; None: as recorded) with draws from
+        ``rng``, rendered into the policy's views (``inputs.cloud_views``)."""
+        from mov3d.errors import Mov3dError
+        from mov3d.policy.rotation import quat_to_bins
+        from mov3d.policy.views import draw_augmentation
+
+        cfg, views = self.cfg, self.settings()
+        rgbs, deps, tgts, grips, tasks, quats = [], [], [], [], [], []
+        cams = None
+        for i in idx:
+            s = samples[i]
+            xyz, tgt, q = s.xyz, s.target, s.quaternion
+            if aug:
+                a = draw_augmentation(cfg.bounds, rng, aug["translate_frac"], aug["yaw_deg"])
+                xyz, tgt = a.points(s.xyz).astype(np.float32), a.points(s.target)
+                q = a.orientation(q) if q is not None else None
+            rgb, dep, cams = cloud_views(xyz, s.rgb, views, blank=blank)
+            rgbs.append(rgb.transpose(0, 3, 1, 2))
+            deps.append(dep.astype(np.int32))
+            tgts.append(tgt)
+            grips.append(s.gripper_open)
+            tasks.append(s.task)
+            quats.append(q)
+        quat = np.stack(quats) if all(q is not None for q in quats) else None
+        if cfg.rot_bins and quat is None:
+            raise Mov3dError("policy.rot_bins > 0 but the samples carry no orientation (load_samples(rotation=True))")
+        rot = torch.from_numpy(quat_to_bins(quat, cfg.rot_bins)) if cfg.rot_bins else None
+        return Batch(torch.from_numpy(np.stack(rgbs)), torch.from_numpy(np.stack(deps)), torch.tensor(tasks),
+                     torch.tensor(np.stack(tgts), dtype=torch.float32), torch.tensor(grips) > 0.5, cams, quat, rot)
+
+    @torch.no_grad()
+    def decide(self, batch: Batch) -> list[Action]:
+        """Each sample's next keyframe (``decode``), as the deployed policy decides it."""
+        o = self.predict(batch.rgb, batch.depth, batch.task, self.cfg.views)
+        return [decode(o, batch.cameras, self.cfg.bounds, self.cfg.rot_bins, b) for b in range(len(batch.task))]
+
+    def act_on_cloud(self, xyz: np.ndarray, rgb: np.ndarray, task_index: int, settings: ViewSettings | None = None,
+                     blank: bool = False, views_out: list | None = None) -> Action:
+        """The next keyframe from a world cloud: its views (``settings``: the run's; None: the config's with
+        base.toml's [render]) -> the network, without gradients, in eval mode -> ``decode``. ``views_out`` gets the
+        rendered views side by side (S, V*S, 3)."""
+        s = settings or self.settings()
+        views_rgb, views_depth, cams = cloud_views(xyz, rgb, s, blank=blank)
+        if views_out is not None:
+            views_out.append(np.concatenate(list(views_rgb), axis=1))
+        if self.training:  # someone switched it back (fine-tuning it in place): eval()'s walk only then
+            self.eval()
+        dev = self.view_embed.weight.device
+        with torch.no_grad():
+            o = self.predict(torch.from_numpy(views_rgb.transpose(0, 3, 1, 2)[None]).to(dev),
+                             torch.from_numpy(views_depth.astype(np.int32)[None]).to(dev),
+                             torch.tensor([task_index], device=dev), s.views)
+        return decode(o, cams, s.bounds, self.cfg.rot_bins)
+
+    def info(self) -> dict:
+        """What a client is told of the policy (``mov3d serve``'s hello): its orientation classes."""
+        return {"rot_bins": int(self.cfg.rot_bins)}
+
+
+def rotation_loss(logits: Tensor, classes: Tensor) -> Tensor:
+    """Cross-entropy of each Euler axis' classes, mean over the batch and the three axes:
+    logits [B, 3, bins], classes [B, 3] long -> scalar."""
+    return F.cross_entropy(logits.flatten(0, 1), classes.flatten())
+
+
+def decode(out: dict, cameras, bounds, rot_bins: int, b: int = 0) -> Action:
+    """Sample ``b`` of the network's output -> Action: position = ``predict_point`` over the views' ``cameras``;
+    gripper open = class 1 of the gripper head; orientation = the centre of each Euler axis' highest class
+    (``rotation.bins_to_quat``; identity without a rotation head)."""
+    from mov3d.policy.rotation import bins_to_quat
+
+    position = predict_point(out["heatmap"][b].cpu(), cameras, bounds).numpy()
+    gripper_open = int(out["gripper"][b].argmax()) == 1  # class 1 = open
+    if "rotation" in out and rot_bins:
+        quaternion = bins_to_quat(out["rotation"][b].argmax(-1).cpu().numpy(), rot_bins)
+    else:
+        quaternion = np.array(IDENTITY)
+    return Action(position, quaternion, gripper_open)
+
+
+def heatmap_ceiling(targets: list, bounds, size: int) -> list:
+    """Keyframe targets (anything with a ``position``) with every position as a policy with ``size``-pixel
+    heatmaps over ``bounds`` decodes it when it predicts the training target exactly: each view's heatmap the
+    Gaussian around the position's projection that the finetune trains towards (``heatmap_targets``), decoded by
+    ``predict_point``, in the paper's five views of the workspace cube — the point the heatmaps' pixel grid can
+    express (for 56 px over robosuite's 0.70 m cube: within half a pixel, 0.63 cm, per axis); the rest kept."""
+    from mov3d.policy.views import render_policy_views
+
+    empty = np.zeros((0, 3), np.float32)
+    cameras = render_policy_views(empty, empty.astype(np.uint8), bounds, blank=True)[2]  # they depend on bounds only
+    out = []
+    for t in targets:
+        p = torch.as_tensor(np.asarray(t.position, np.float32))[None]  # [1, 3]
+        logits = torch.log(heatmap_targets(p, cameras, size)[0].clamp_min(1e-30))  # [V, size, size]
+        out.append(replace(t, position=predict_point(logits, cameras, bounds).numpy().astype(np.float64)))
+    return out
 
 
 def rot_features(task_tok: Tensor, tokens: Tensor, heat: Tensor, up: int) -> Tensor:

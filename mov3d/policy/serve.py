@@ -61,9 +61,9 @@ def policy_metadata(run: Path, policy, max_message_bytes: int = MAX_MESSAGE_BYTE
     from mov3d.policy.io import policy_paths
     from mov3d.store.hashing import sha256_file
 
+    info = policy.info()  # tasks, bounds, views and the kind's own (rvt: rot_bins), in the order the hello had them
     return {"protocol": PROTOCOL, "mov3d_version": __version__, "run": str(Path(run).resolve()),
-            "weights_sha256": sha256_file(policy_paths(Path(run))[0]), "tasks": list(policy.tasks),
-            "bounds": list(policy.bounds), "views": list(policy.views), "rot_bins": int(policy.cfg.rot_bins),
+            "weights_sha256": sha256_file(policy_paths(Path(run))[0]), **info,
             "device": str(policy.device), "max_message_bytes": int(max_message_bytes)}
 
 

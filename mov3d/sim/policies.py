@@ -25,7 +25,7 @@ orientation (the control that says whether the orientation matters).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -160,24 +160,11 @@ def run_keyframe_expert(sim, episode: int, rule: str | None = None, fixed_rotati
 
 def heatmap_decoded(plan: list[Target], bounds, size: int) -> list[Target]:
     """Every target's position as a policy with ``size``-pixel heatmaps over ``bounds`` decodes it when it predicts
-    the training target exactly: each view's heatmap the Gaussian around the position's projection that the finetune
-    trains towards (``rvt.heatmap_targets``), decoded by the policy's own ``rvt.predict_point``, in the paper's five
-    views of the workspace cube. The position moves to the point the heatmaps' pixel grid can express (for a
-    policy's 56 px over robosuite's 0.70 m cube: within half a pixel, 0.63 cm, per axis); orientation and
-    gripper kept."""
-    import torch
+    the training target exactly (the policy kind's ``heatmap_ceiling``: the point the heatmaps' pixel grid can
+    express); orientation and gripper kept."""
+    from mov3d.policy.rvt import heatmap_ceiling
 
-    from mov3d.policy.rvt import heatmap_targets, predict_point
-    from mov3d.policy.views import render_policy_views
-
-    empty = np.zeros((0, 3), np.float32)
-    cameras = render_policy_views(empty, empty.astype(np.uint8), bounds, blank=True)[2]  # they depend on bounds only
-    out = []
-    for t in plan:
-        p = torch.as_tensor(np.asarray(t.position, np.float32))[None]  # [1, 3]
-        logits = torch.log(heatmap_targets(p, cameras, size)[0].clamp_min(1e-30))  # [V, size, size]
-        out.append(replace(t, position=predict_point(logits, cameras, bounds).numpy().astype(np.float64)))
-    return out
+    return heatmap_ceiling(plan, bounds, size)
 
 
 def run_dense(sim, episode: int, policy, task: str) -> bool:

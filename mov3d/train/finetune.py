@@ -1,18 +1,17 @@
-"""``mov3d train finetune``: the multiview policy on demonstrations (mov3d's Meta-World demos or RLBench's).
+"""``mov3d train finetune``: a keyframe policy on demonstrations (mov3d's Meta-World demos or RLBench's).
 
-Samples: for every episode frame but the last, the merged camera cloud of that frame (back-projected RGB-D,
-cropped to the workspace) and, as the target, the next keyframe's gripper position and open/close state (and,
-with ``policy.rot_bins`` > 0, its orientation: ``gripper_pose[3:7]``, x y z w).
-Each step draws a batch with ``numpy.random.default_rng([seed, step])`` — so resuming at step N draws exactly
-what an uninterrupted run would — augments points and targets together (translation, yaw; the yaw turns the
-target orientation too, ``R' = Rz(a) R``), renders the policy views (scene mode) and trains
-
-    loss = heatmap CE + gripper CE (+ rotation CE: the mean over the three Euler axes' ``rot_bins`` classes)
-
-with LAMB (warm-up, cosine: mov3d.train.schedule). Held-out episodes (``val_episodes`` per task) give offline
-metrics: translation error of the predicted keyframe, gripper accuracy (and ``rotation_error_deg``: the
-geodesic angle between the predicted class centres' rotation and the target's). With ``rot_bins`` = 0 none of
-the rotation code runs: the same draws, the same weights as before the rotation head existed.
+Samples (``inputs.Sample``): for every episode frame but the last, the merged camera cloud of that frame
+(back-projected RGB-D, cropped to the workspace) and, as the target, the next keyframe's gripper position and
+open/close state (and, for a policy that predicts rotation — ``cfg.predicts_rotation`` — its orientation:
+``gripper_pose[3:7]``, x y z w). Each step draws a batch with ``numpy.random.default_rng([seed, step])`` — so
+resuming at step N draws exactly what an uninterrupted run would — and the policy kind (``mov3d.policy.kinds``;
+rvt) makes its input of it (``model.make_batch``: points and targets augmented together, translation and yaw, the
+yaw turning the target orientation too, ``R' = Rz(a) R``; the policy's views rendered) and gives its loss terms
+(``model(batch)``; rvt: heatmap CE + gripper CE, + rotation CE over the Euler axes' classes), summed here and
+trained with LAMB (warm-up, cosine: mov3d.train.schedule); each term is logged. Held-out episodes
+(``val_episodes`` per task) give offline metrics from the policy's own decisions (``model.decide``): translation
+error of the predicted keyframe, gripper accuracy (and ``rotation_error_deg``: the geodesic angle between the
+predicted rotation and the target's).
 
     RUN/policy.safetensors + policy.json   weights (encoder included); config, tasks, provenance and the
                                            demonstrations' seeds (mov3d.policy.io; nothing is pickled)
@@ -35,14 +34,13 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 from mov3d.errors import Mov3dError
-from mov3d.policy.deploy import decode
+from mov3d.policy.inputs import Sample
+from mov3d.policy.kinds import make_policy
 from mov3d.policy.lamb import Lamb
-from mov3d.policy.rotation import geodesic_deg, quat_to_bins
-from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatmap_targets
-from mov3d.policy.views import draw_augmentation, frames_to_cloud, render_policy_views
+from mov3d.policy.rotation import geodesic_deg
+from mov3d.policy.views import frames_to_cloud
 from mov3d.store.atomic import atomic_write_bytes
 from mov3d.train.checkpoint import read_checkpoint, write_checkpoint
 from mov3d.train.provenance import git_commit, machine, versions
@@ -51,31 +49,7 @@ from mov3d.train.schedule import lr_at
 log = logging.getLogger(__name__)
 
 CHECKPOINT_KIND = "mov3d-policy-checkpoint"
-
-
-@dataclass
-class Sample:
-    task: int
-    xyz: np.ndarray
-    rgb: np.ndarray
-    target: np.ndarray  # [3]
-    gripper_open: float
-    quaternion: np.ndarray | None = None  # [4] x y z w, the target orientation (rotation training only)
-    keyframe: int = 0  # which of its episode's keyframes the target is (0: the first)
-
-
-@dataclass
-class Batch:
-    """A rendered training batch."""
-
-    rgb: torch.Tensor  # [B, V, 3, S, S] uint8
-    depth: torch.Tensor  # [B, V, S, S] int32 (uint16 values)
-    task: torch.Tensor  # [B] long
-    target: torch.Tensor  # [B, 3] float32 m
-    gripper_open: torch.Tensor  # [B] bool
-    cameras: list  # the views' camera dicts (the same for every sample: fixed workspace bounds)
-    quaternion: np.ndarray | None = None  # [B, 4] float64 x y z w (augmented), when the samples carry one
-    rotation: torch.Tensor | None = None  # [B, 3] long: its classes, when cfg.rot_bins > 0
+LOSS_TAGS = {"translation": "translation_ce", "gripper": "gripper_ce", "rotation": "rotation_ce"}  # TensorBoard's
 
 
 def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int,
@@ -105,7 +79,8 @@ def load_samples(demos: Path, tasks: list[str] | None, bounds, val_episodes: int
                 if rotation and not np.linalg.norm(pose[3:7]) > 1e-6:
                     where = getattr(ep, "folder", None) or name
                     raise Mov3dError(f"{where}: frame {b} has no orientation (gripper_pose[3:7] = "
-                                     f"{pose[3:7].tolist()}): policy.rot_bins > 0 needs x y z w quaternions")
+                                     f"{pose[3:7].tolist()}): a policy that predicts rotation needs x y z w "
+                                     f"quaternions")
                 s = Sample(ti, xyz, rgb, pose[:3].copy(), float(ep.frames[b].gripper_open),
                            pose[3:7].copy() if rotation else None, keyframe=j)
                 (val if k >= len(eps) - n_val else train).append(s)
@@ -127,33 +102,6 @@ def check_targets_in_bounds(by_task: dict[str, list], bounds, tol: float = 1e-3)
             raise Mov3dError(f"{task}: {int(out.sum())} of {len(pts)} keyframe targets lie outside the policy's bounds "
                              f"({box} m; targets span {span} m): the policy could never reach them. For RLBench "
                              f"demonstrations use --config finetune_rlbench (RVT's scene bounds), or set policy.bounds")
-
-
-def make_batch(samples: list[Sample], idx, cfg: PolicyConfig, rng, aug: dict | None, blank: bool = False) -> Batch:
-    """The samples ``idx``, augmented (``aug``: translate_frac, yaw_deg; None: as recorded) with draws from
-    ``rng``, rendered into the policy's views."""
-    rgbs, deps, tgts, grips, tasks, quats = [], [], [], [], [], []
-    cams = None
-    for i in idx:
-        s = samples[i]
-        xyz, tgt, q = s.xyz, s.target, s.quaternion
-        if aug:
-            a = draw_augmentation(cfg.bounds, rng, aug["translate_frac"], aug["yaw_deg"])
-            xyz, tgt = a.points(s.xyz).astype(np.float32), a.points(s.target)
-            q = a.orientation(q) if q is not None else None
-        rgb, dep, cams = render_policy_views(xyz, s.rgb, cfg.bounds, cfg.views, cfg.img_size, blank=blank)
-        rgbs.append(rgb.transpose(0, 3, 1, 2))
-        deps.append(dep.astype(np.int32))
-        tgts.append(tgt)
-        grips.append(s.gripper_open)
-        tasks.append(s.task)
-        quats.append(q)
-    quat = np.stack(quats) if all(q is not None for q in quats) else None
-    if cfg.rot_bins and quat is None:
-        raise Mov3dError("policy.rot_bins > 0 but the samples carry no orientation (load_samples(rotation=True))")
-    rot = torch.from_numpy(quat_to_bins(quat, cfg.rot_bins)) if cfg.rot_bins else None
-    return Batch(torch.from_numpy(np.stack(rgbs)), torch.from_numpy(np.stack(deps)), torch.tensor(tasks),
-                 torch.tensor(np.stack(tgts), dtype=torch.float32), torch.tensor(grips) > 0.5, cams, quat, rot)
 
 
 def build_encoder(spec: str | None, recipe: dict):
@@ -219,7 +167,7 @@ class FinetuneSummary:
         return out + [f"policy: {run / 'policy.safetensors'} (+ policy.json)"]
 
 
-def param_groups(model: MultiviewPolicy, lr: float, encoder_lr_mult: float) -> list[dict]:
+def param_groups(model, lr: float, encoder_lr_mult: float) -> list[dict]:
     """The policy's trainable parameters at ``lr``; the encoder's (when finetuned) at ``lr * encoder_lr_mult``.
     Each group carries its ``lr_mult``; the schedule sets ``lr = lr_at(step) * lr_mult``."""
     enc = {id(p) for p in model.encoder.parameters()} if model.encoder is not None else set()
@@ -233,24 +181,28 @@ def param_groups(model: MultiviewPolicy, lr: float, encoder_lr_mult: float) -> l
 
 
 def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resume: bool = False, progress=None,
-                 max_steps: int | None = None) -> FinetuneSummary:
+                 max_steps: int | None = None, kind: str | None = None) -> FinetuneSummary:
+    """Train a policy of ``kind`` (``mov3d.policy.kinds``; None: rvt) on ``demos`` into ``out`` (module
+    docstring): the kind's model gives its loss terms (``model(batch)``), the trainer sums them."""
     from mov3d.demos.format import demo_seeds, demos_fingerprint
     from mov3d.policy.io import save_policy
+    from mov3d.policy.kinds import get_kind
 
     fc = recipe["finetune"]
     out = Path(out)
     failures: list[dict] = []
+    probe_cfg = get_kind(kind).config.from_recipe(recipe, ())
     tasks, train, val = load_samples(Path(demos), fc["tasks"] or None, recipe["policy"]["bounds"],
                                      int(fc["val_episodes"]), list(fc["cameras"]), failures,
-                                     rotation=int(recipe["policy"]["rot_bins"]) > 0)
+                                     rotation=probe_cfg.predicts_rotation)
     if not train:
         raise Mov3dError("no training samples: every episode was held out (lower finetune.val_episodes)")
     demos_info = {"path": str(demos), "seeds": demo_seeds(Path(demos), tasks),  # every episode, held-out ones too
                   "sha256": demos_fingerprint(Path(demos), tasks)}  # the bytes trained on: a retrained run checks them
-    cfg = PolicyConfig.from_recipe(recipe, tasks)
     enc, enc_info = build_encoder(encoder, recipe)
     torch.manual_seed(int(fc["seed"]))
-    model = MultiviewPolicy(cfg, enc)
+    model = make_policy(recipe, tasks, enc, kind)
+    cfg = model.cfg
     enc_info["mode"] = cfg.encoder_mode if enc is not None else None
     groups = param_groups(model, float(fc["lr"]), float(fc["encoder_lr_mult"]))
     params = [p for g in groups for p in g["params"]]
@@ -291,18 +243,14 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     while step < stop:
         rng = np.random.default_rng([int(fc["seed"]), step])
         idx = rng.choice(len(train), size=min(batch, len(train)), replace=len(train) < batch)
-        bt = make_batch(train, idx, cfg, rng, aug)
+        bt = model.make_batch(train, idx, rng, aug)
         base_lr = lr_at(step, total, warmup, float(fc["lr"]))
         for g in opt.param_groups:
             g["lr"] = base_lr * g["lr_mult"]
-        o = model(bt.rgb, bt.depth, bt.task, cfg.views)
-        l_t = heatmap_loss(o["heatmap"], heatmap_targets(bt.target, bt.cameras, cfg.heatmap_size))
-        l_g = F.cross_entropy(o["gripper"], bt.gripper_open.long())
-        loss = l_t + l_g
-        l_r = None
-        if cfg.rot_bins:
-            l_r = rotation_loss(o["rotation"], bt.rotation)
-            loss = loss + l_r
+        terms = model(bt)  # the kind's loss terms, summed in their order
+        loss = None
+        for v in terms.values():
+            loss = v if loss is None else loss + v
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(params, 1.0)
@@ -311,10 +259,8 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
         lv = float(loss.detach())
         summary.losses.append((step, lv))
         writer.add_scalar("train/loss", lv, step)
-        writer.add_scalar("train/translation_ce", float(l_t.detach()), step)
-        writer.add_scalar("train/gripper_ce", float(l_g.detach()), step)
-        if l_r is not None:
-            writer.add_scalar("train/rotation_ce", float(l_r.detach()), step)
+        for name, v in terms.items():
+            writer.add_scalar(f"train/{LOSS_TAGS.get(name, name)}", float(v.detach()), step)
         writer.add_scalar("train/lr", base_lr, step)
         if progress is not None:
             progress.update(1)
@@ -324,7 +270,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     summary.steps = step
     train_time = {"wall_s": round(time.perf_counter() - wall0, 1), "cpu_s": round(time.process_time() - cpu0, 1),
                   "steps": step - summary.start_step, "torch_threads": torch.get_num_threads()}
-    summary.offline = offline_metrics(model, val, cfg, tasks) if val else {}
+    summary.offline = offline_metrics(model, val, tasks) if val else {}
     for k, v in summary.offline.items():
         if isinstance(v, (int, float)):
             writer.add_scalar(f"val/{k}", v, step)
@@ -383,14 +329,8 @@ def check_resumed_demos(earlier: list[dict], demos_info: dict, step: int) -> lis
     return []
 
 
-def rotation_loss(logits: torch.Tensor, classes: torch.Tensor) -> torch.Tensor:
-    """Cross-entropy of each Euler axis' classes, mean over the batch and the three axes:
-    logits [B, 3, bins], classes [B, 3] long -> scalar."""
-    return F.cross_entropy(logits.flatten(0, 1), classes.flatten())
-
-
 @torch.no_grad()
-def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyConfig, names: list[str]) -> dict:
+def offline_metrics(model, samples: list[Sample], names: list[str]) -> dict:
     """On held-out samples: mean translation error (m) of the predicted next keyframe, gripper accuracy and, with
     a rotation head, the mean geodesic angle (degrees) between the predicted classes' centre rotation and the
     target orientation (the target itself, not its classes: the discretisation's own error counts); and
@@ -399,11 +339,11 @@ def offline_metrics(model: MultiviewPolicy, samples: list[Sample], cfg: PolicyCo
     model.eval()
     errs, acc, rot = [], [], []
     for i in range(len(samples)):
-        bt = make_batch(samples, [i], cfg, None, None)
-        a = decode(model(bt.rgb, bt.depth, bt.task, cfg.views), bt.cameras, cfg.bounds, cfg.rot_bins)
+        bt = model.make_batch(samples, [i], None, None)
+        a = model.decide(bt)[0]
         errs.append(float(np.linalg.norm(a.position - bt.target[0].numpy())))
         acc.append(float(a.gripper_open == bool(bt.gripper_open[0])))
-        if cfg.rot_bins:
+        if model.cfg.predicts_rotation:
             rot.append(float(geodesic_deg(a.quaternion, bt.quaternion[0])))
     model.train()
     out = {"translation_error_m": float(np.mean(errs)), "gripper_accuracy": float(np.mean(acc)),

@@ -16,6 +16,7 @@ optimiser, the scheduler, the RNG and the data order. Each sitting (a start or a
 ``RUN/mov3d-train.json``'s ``sittings`` — its steps, its CPU seconds (the trainer process's user + system time,
 ``resource.getrusage(RUSAGE_CHILDREN)``), wall seconds, the machine — and ``train_cpu_s`` is their sum: the run's
 cost, steps redone after an interruption included. ``curve`` holds the training loss LeRobot logs every L steps.
+After each sitting the optimiser states of all but the last checkpoint are removed (their weights stay).
 """
 
 from __future__ import annotations
@@ -53,6 +54,21 @@ class LeRobotTrainSummary:
         last = f"; loss {self.curve[-1][1]:.3f} at step {self.curve[-1][0]}" if self.curve else ""
         return [f"lerobot {self.policy}: steps {self.start_step} -> {self.steps}, {self.train_cpu_s:,.0f} CPU-s in all"
                 f"{last}", f"policy: {self.run} (checkpoints/last/pretrained_model; record {self.run / RECORD})"]
+
+
+def prune_training_states(run: Path) -> int:
+    """Remove the optimiser states of every checkpoint but the last (a resume needs the last one only; the weights,
+    ``pretrained_model``, stay for the learning curve): ACT's is 0.4 GB, Diffusion Policy's 2.2 GB. -> removed."""
+    import shutil
+
+    ckpts = Path(run) / "checkpoints"
+    last = (ckpts / "last").resolve() if (ckpts / "last").exists() else None
+    n = 0
+    for d in sorted(ckpts.glob("[0-9]*")) if ckpts.exists() else []:
+        if d.resolve() != last and (d / "training_state").exists():
+            shutil.rmtree(d / "training_state")
+            n += 1
+    return n
 
 
 def last_step(run: Path) -> int:
@@ -136,6 +152,7 @@ def train_lerobot(dataset: Path, run: Path, policy: str, steps: int, seed: int =
                "train_cpu_s": round(sum(s["cpu_s"] for s in sittings), 1), "sittings": sittings, "curve": curve}
         if run.exists():
             atomic_write_bytes(record_path, (json.dumps(doc, indent=1) + "\n").encode())
+            prune_training_states(run)
     if code != 0:
         raise Mov3dError(f"lerobot-train exited with {code}: {' | '.join(tail[-3:])}")
     return LeRobotTrainSummary(run, policy, end, start, doc["train_cpu_s"], curve)
