@@ -154,10 +154,21 @@ def test_outputs_are_deterministic_and_complete(tmp_path):
 
 
 def test_encoder_specs_and_clear_errors(tmp_path):
-    assert P.parse_encoder_specs(["a=x.safetensors", "b=scratch:y.safetensors"]) == {
-        "a": "x.safetensors", "b": "scratch:y.safetensors"}
+    for f in ("x.safetensors", "x.json", "y.json"):
+        (tmp_path / f).write_text("{}")
+    x, y = tmp_path / "x.safetensors", tmp_path / "y.safetensors"
+    assert P.parse_encoder_specs([f"a={x}", f"b=scratch:{y}", f"geolink@250={x}"]) == {
+        "a": str(x), "b": f"scratch:{y}", "geolink@250": str(x)}  # parsed once: checked before anything renders
+    from mov3d.policy.encoder_spec import EncoderArg, EncoderSpec
+
+    assert EncoderArg.parse(f"geolink@250={x}").step == 250 and EncoderArg.parse(f"a={x}").step is None
+    assert (EncoderSpec.parse(f"scratch:{y}").tag, EncoderSpec.parse("scratch").tag, EncoderSpec.parse(str(x)).tag,
+            EncoderSpec.parse("none").tag) == ("scratch", "scratch", "pretrained", "none")
+    assert EncoderArg.parse(f"scratch:{y}").name == f"random({tmp_path.name})"
     with pytest.raises(Mov3dError, match="twice"):
-        P.parse_encoder_specs(["a=x", "a=y"])
+        P.parse_encoder_specs([f"a={x}", f"a={x}"])
+    with pytest.raises(Mov3dError, match="no such file"):
+        P.parse_encoder_specs([f"a={tmp_path / 'nope.safetensors'}"])
     with pytest.raises(Mov3dError, match="no such file"):
         P.load_probe_encoder(str(tmp_path / "missing" / "encoder.safetensors"))
     with pytest.raises(Mov3dError, match="scratch"):

@@ -75,66 +75,20 @@ MIN_STD_M = 1e-3
 
 
 def parse_encoder_specs(items: list[str]) -> dict[str, str]:
-    """``["NAME=SPEC", ...]`` -> ``{NAME: SPEC}`` in the given order (a bare SPEC is named after its folder)."""
-    out: dict[str, str] = {}
-    for item in items:
-        name, sep, spec = item.partition("=")
-        if not sep:
-            spec = item
-            p = Path(item.split(":", 1)[1] if item.startswith("scratch:") else item)
-            name = (p if p.is_dir() else p.parent).name or p.stem
-            name = f"random({name})" if item.startswith("scratch") else name
-        name, spec = name.strip(), spec.strip()
-        if not name or not spec:
-            raise Mov3dError(f"--encoder {item!r}: give NAME=SPEC (SPEC: encoder.safetensors, a policy run folder, "
-                             f"or scratch:RUN/encoder.safetensors)")
-        if name in out:
-            raise Mov3dError(f"--encoder: the name {name!r} is given twice")
-        out[name] = spec
-    if not out:
-        raise Mov3dError("give at least one --encoder NAME=SPEC")
-    return out
+    """``["NAME=SPEC", ...]`` -> ``{NAME: SPEC}`` in the given order (a bare SPEC is named after its folder; the
+    specs parsed once, ``mov3d.policy.encoder_spec``)."""
+    from mov3d.policy.encoder_spec import parse_encoder_args
+
+    return {a.name: a.spec.text for a in parse_encoder_args(items)}
 
 
 def load_probe_encoder(spec: str):
-    """A frozen encoder (eval mode) from ``spec``:
+    """A frozen encoder (eval mode) from ``spec`` (``EncoderSpec``, a policy run folder accepted: the encoder inside
+    it; a scratch spec: drawn as ``mov3d train finetune`` draws it, torch seed
+    ``finetune.seed + 17`` of base.toml: the scratch policy's encoder before training, training seed 0)."""
+    from mov3d.policy.encoder_spec import EncoderSpec
 
-    - ``RUN/encoder.safetensors`` (or a pretraining run folder holding one, or a snapshot
-      ``RUN/encoders/step-NNNNNNN.safetensors``): the pretrained encoder;
-    - a finetune run folder or its ``policy.safetensors``: the encoder inside the policy (as finetuned with it);
-    - ``scratch:RUN/encoder.safetensors``: random initialisation of that encoder's architecture, drawn exactly as
-      ``mov3d train finetune --encoder scratch:...`` draws it (``mov3d.train.finetune.build_encoder``, torch seed
-      ``finetune.seed + 17`` of base.toml: the scratch policy's encoder before training, training seed 0).
-    """
-    from mov3d.policy.io import META, WEIGHTS
-
-    if spec.startswith("scratch"):
-        from mov3d.config import load_recipe
-        from mov3d.train.finetune import build_encoder
-
-        enc, _ = build_encoder(spec, load_recipe("base"))
-        return enc.eval()
-    p = Path(spec)
-    if not p.exists():
-        raise Mov3dError(f"--encoder {spec}: no such file or folder (give RUN/encoder.safetensors, a policy run "
-                         f"folder, or scratch:RUN/encoder.safetensors)")
-    if (p.is_dir() and (p / META).exists()) or p.name == WEIGHTS:
-        from mov3d.policy.io import load_policy
-
-        policy = load_policy(p)
-        if policy.encoder is None:
-            raise Mov3dError(f"--encoder {spec}: this policy has no encoder (RVT alone): nothing to probe")
-        return policy.encoder.eval()
-    if p.is_dir():
-        p = p / "encoder.safetensors"
-        if not p.exists():
-            raise Mov3dError(f"--encoder {spec}: the folder holds neither {WEIGHTS} nor encoder.safetensors")
-    if not p.with_suffix(".json").exists():
-        raise Mov3dError(f"--encoder {spec}: no {p.with_suffix('.json').name} beside it (an encoder is "
-                         f"encoder.safetensors + encoder.json, as `mov3d train pretrain` writes them)")
-    from mov3d.models.io import load_encoder
-
-    return load_encoder(p).eval()
+    return EncoderSpec.parse(spec, policies=True).load_frozen()
 
 
 def encoder_features(encoder, views_u8: np.ndarray, views) -> np.ndarray:

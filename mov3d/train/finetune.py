@@ -105,38 +105,11 @@ def check_targets_in_bounds(by_task: dict[str, list], bounds, tol: float = 1e-3)
 
 
 def build_encoder(spec: str | None, recipe: dict):
-    """``spec``: a path to encoder.safetensors; ``scratch`` (random init, the architecture of the recipe's
-    ``finetune.scratch_encoder_recipe``); ``scratch:RUN/encoder.safetensors`` (random init, that encoder's
-    architecture: "GeoLink from scratch" beside the pretrained one); or ``none`` (RVT alone)."""
-    if spec in (None, "none", ""):
-        return None, {"kind": "none"}
-    if spec.startswith("scratch:"):
-        from mov3d.models.geolink import GeoLinkConfig
-        from mov3d.models.io import Encoder
+    """The encoder a finetune starts from: ``--encoder`` parsed once (``mov3d.policy.encoder_spec.EncoderSpec``)
+    -> (encoder or None, its record)."""
+    from mov3d.policy.encoder_spec import EncoderSpec
 
-        p = Path(spec.split(":", 1)[1])
-        if not p.with_suffix(".json").exists():
-            raise Mov3dError(f"--encoder {spec}: no {p.with_suffix('.json')} (give scratch:RUN/encoder.safetensors)")
-        meta = json.loads(p.with_suffix(".json").read_text())
-        cfg = GeoLinkConfig.from_dict(meta["config"])
-        cfg.views = tuple(meta.get("view_names", cfg.views))
-        torch.manual_seed(int(recipe["finetune"]["seed"]) + 17)
-        return Encoder(cfg), {"kind": "scratch", "architecture_of": str(p)}
-    if spec == "scratch":
-        from mov3d.config import load_recipe
-        from mov3d.models.io import Encoder
-        from mov3d.models.geolink import GeoLinkConfig
-
-        cfg = GeoLinkConfig.from_recipe(load_recipe(recipe["finetune"]["scratch_encoder_recipe"]))
-        torch.manual_seed(int(recipe["finetune"]["seed"]) + 17)
-        return Encoder(cfg), {"kind": "scratch", "recipe": recipe["finetune"]["scratch_encoder_recipe"]}
-    from mov3d.models.io import load_encoder
-
-    p = Path(spec)
-    if not p.exists():
-        raise Mov3dError(f"--encoder {spec}: no such file (give RUN/encoder.safetensors, scratch or none)")
-    enc = load_encoder(p)
-    return enc, {"kind": "pretrained", "path": str(p), "meta": enc.meta.get("config")}
+    return EncoderSpec.parse(spec).build(recipe)
 
 
 @dataclass

@@ -119,8 +119,11 @@ def pretrain_run_dir(work, recipe_name: str) -> Path:
 
 
 def encoder_tag(encoder: str) -> str:
-    """The kind of a finetune's ``--encoder``: ``none``, ``scratch`` (also ``scratch:ENC``) or ``pretrained``."""
-    return encoder.split(":")[0] if encoder in ("none", "scratch") or encoder.startswith("scratch:") else "pretrained"
+    """The kind of a finetune's ``--encoder`` (``EncoderSpec.tag``): ``none``, ``scratch`` (also the scratch of an encoder)
+    or ``pretrained``."""
+    from mov3d.policy.encoder_spec import EncoderSpec
+
+    return EncoderSpec.parse(encoder).tag
 
 
 def finetune_run_dir(work, encoder: str) -> Path:
