@@ -350,8 +350,11 @@ def test_background_texture_changes_none_of_the_policys_pixels_and_table_color_d
 
     from mov3d.analysis.visibility import changed_pixel_fraction, invisible_reason, view_change
 
-    c = json.loads((Path(__file__).parents[1] / "experiments/policy/runs/rvt-s0/policy.json").read_text())["config"]
-    cfg = (c["bounds"], c["views"], c["img_size"])
+    from mov3d.policy.inputs import ViewSettings
+    from mov3d.policy.rvt import PolicyConfig
+
+    doc = json.loads((Path(__file__).parents[1] / "experiments/policy/runs/rvt-s0/policy.json").read_text())
+    cfg = (ViewSettings.of_config(PolicyConfig.from_dict(doc["config"]), doc["recipe"].get("render")),)
     vc = view_change("button-press-v3", "background_texture", [0], 0, *cfg)
     assert vc.renders == 1 and vc.policy_changed == 0 and vc.camera_changed > 0 and vc.cloud_changed == 0
     assert "outside the policy's cropped workspace" in invisible_reason(vc)

@@ -307,3 +307,37 @@ def test_bootstrap_intervals_are_paired_over_held_out_episodes():
     assert b["good"]["diff"][0] > 0.3  # R² ~0.99 against ~0.5: resolved on every resample
     again = P.bootstrap_within_task(Y, preds, task, ep, reference="poor", n_boot=300, seed=1)
     assert again == b  # deterministic
+
+
+def test_one_encoder_preprocessing_the_same_features_through_the_encoder_the_policy_and_the_probe(tiny_encoder):
+    """One resize (encoder.json's ``resize``: area, as pretraining's loader resizes the shards with cv2 INTER_AREA):
+    the same uint8 views give the same patch features through the loaded encoder, through a policy fused with it
+    (before the features go onto the policy's token grid) and through the probe."""
+    import cv2
+    import torch
+    import torch.nn.functional as F
+
+    from mov3d.models.io import RESIZE, load_encoder
+    from mov3d.models.preprocess import normalise
+    from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig
+
+    enc = load_encoder(tiny_encoder)
+    assert enc.meta["preprocessing"]["resize"] == RESIZE and enc.cfg.img_size == 112
+    g = torch.Generator().manual_seed(0)
+    views = ("top", "front")
+    u8 = torch.randint(0, 256, (2, 2, 3, 224, 224), dtype=torch.uint8, generator=g)
+    with torch.no_grad():
+        direct = enc.encode_images(u8, views)["patches"]  # [2, 2, 49, D]
+        small = np.stack([[cv2.resize(np.ascontiguousarray(u8[b, v].permute(1, 2, 0).numpy()), (112, 112),
+                                      interpolation=cv2.INTER_AREA) for v in range(2)] for b in range(2)])
+        by_cv2 = enc.encode(normalise(torch.from_numpy(small).permute(0, 1, 4, 2, 3).contiguous()), views)["patches"]
+        assert torch.allclose(direct, by_cv2, atol=0.02)  # cv2's rounding to uint8 against torch's floats
+        policy = MultiviewPolicy(PolicyConfig(views=views, dim=32, heads=2, tasks=("a",)), enc).eval()
+        fused = policy.encoder_features(u8, views)  # on the policy's 14 x 14 grid
+    want = F.interpolate(direct.reshape(4, 7, 7, -1).permute(0, 3, 1, 2), size=14, mode="bilinear",
+                         align_corners=False).permute(0, 2, 3, 1).reshape(2, 2, 196, -1)
+    assert torch.equal(fused, want)
+    feats = P.encoder_features(enc, u8.permute(0, 1, 3, 4, 2).numpy(), views)  # the probe: pooled patches + cls
+    with torch.no_grad():
+        out = enc.encode_images(u8, views)
+    np.testing.assert_allclose(feats, torch.cat([out["patches"].mean(2), out["cls"]], -1).reshape(2, -1).double().numpy())

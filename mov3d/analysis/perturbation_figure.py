@@ -23,8 +23,8 @@ def write_perturbation_figure(path: Path, tasks: list[str], settings: list[str],
     ``sim``."""
     from PIL import Image, ImageDraw
 
+    from mov3d.policy.inputs import ViewSettings, cloud_views
     from mov3d.policy.rvt import PolicyConfig
-    from mov3d.policy.views import render_policy_views
     from mov3d.sim import make_task
     from mov3d.sim.base import EVAL_SEEDS, policy_cloud
     from mov3d.sim.perturb import CLEAN, Perturbation
@@ -32,11 +32,11 @@ def write_perturbation_figure(path: Path, tasks: list[str], settings: list[str],
     if policy is not None:
         from mov3d.policy.io import load_policy
 
-        cfg = load_policy(Path(policy)).cfg
+        vs = ViewSettings.of_policy(load_policy(Path(policy)))  # the run's views and its recorded [render]
     else:
-        cfg = PolicyConfig()
+        vs = ViewSettings.of_config(PolicyConfig())
     rows = [CLEAN] + [s for s in settings if s != CLEAN]
-    label_w, head_h, nv = 150, 20, len(cfg.views)
+    label_w, head_h, nv = 150, 20, len(vs.views)
     canvas = Image.new("RGB", (label_w + len(tasks) * nv * view_px, head_h + len(rows) * view_px), "white")
     draw = ImageDraw.Draw(canvas)
     for j, task in enumerate(tasks):
@@ -53,8 +53,8 @@ def write_perturbation_figure(path: Path, tasks: list[str], settings: list[str],
                     draw.text((x + nv * view_px // 2 - 8, y + view_px // 2), "n/a", fill="black")
                     continue
                 env.reset(EVAL_SEEDS[0] + episode)  # evaluation episode e: the reset seed 1,000,000 + e
-                xyz, rgb = policy_cloud(env, cfg.bounds)
-                views, _, _ = render_policy_views(xyz, rgb, cfg.bounds, cfg.views, cfg.img_size)  # [V, S, S, 3]
+                xyz, rgb = policy_cloud(env, vs.bounds)
+                views, _, _ = cloud_views(xyz, rgb, vs)  # [V, S, S, 3]
             finally:
                 env.close()
             for v in range(nv):

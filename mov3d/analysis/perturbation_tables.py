@@ -80,17 +80,19 @@ def view_changes_of(records: list[EpisodeOutcomes]) -> dict:
     seeds = {r.seed for r in records}
     if len(seeds) > 1:
         raise Mov3dError(f"--pixels: the inputs ran different sim seeds ({sorted(seeds)})")
-    bounds, views, img_size = policy_view_config(records)
+    view_settings = policy_view_config(records)
     first = min(r.first_episode for r in pert)
     tasks = list(dict.fromkeys(r.task for r in records))
     settings = list(dict.fromkeys(r.perturbation for r in pert))
-    return settings_view_changes(tasks, settings, list(range(first, first + PIXEL_EPISODES)), seeds.pop(), bounds,
-                                 views, img_size)
+    return settings_view_changes(tasks, settings, list(range(first, first + PIXEL_EPISODES)), seeds.pop(),
+                                 view_settings)
 
 
-def policy_view_config(records: list[EpisodeOutcomes]) -> tuple[tuple, tuple, int]:
-    """(bounds, views, img_size) of the learned policies evaluated (``RUN/policy.json``'s ``config``); an error
-    where one is missing or they differ."""
+def policy_view_config(records: list[EpisodeOutcomes]):
+    """The ``ViewSettings`` of the learned policies evaluated (``RUN/policy.json``'s config and recorded [render]);
+    an error where one is missing or they differ."""
+    from mov3d.policy.inputs import ViewSettings
+    from mov3d.policy.rvt import PolicyConfig
     from mov3d.sim.policies import is_control
 
     got = {}
@@ -99,8 +101,8 @@ def policy_view_config(records: list[EpisodeOutcomes]) -> tuple[tuple, tuple, in
         if not meta.is_file():
             raise Mov3dError(f"--pixels: no {meta} (the evaluated policy's config, for its views); run eval-table "
                              "from the folder the evaluation ran in")
-        c = json.loads(meta.read_text())["config"]
-        got[(tuple(c["bounds"]), tuple(c["views"]), int(c["img_size"]))] = spec
+        doc = json.loads(meta.read_text())
+        got[ViewSettings.of_config(PolicyConfig.from_dict(doc["config"]), (doc.get("recipe") or {}).get("render"))] = spec
     if len(got) != 1:
         raise Mov3dError(f"--pixels needs the learned policies' single view configuration; found {len(got)}: "
                          + "; ".join(f"{spec}: {cfg}" for cfg, spec in got.items()))

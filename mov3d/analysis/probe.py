@@ -98,17 +98,11 @@ def encoder_features(encoder, views_u8: np.ndarray, views) -> np.ndarray:
     normalised RGB, bilinearly resized to the encoder's image size if it differs. Per view: mean over the patch
     tokens (D), then the CLS token (D); views in the given order. Tangent-space features for GeoLink."""
     import torch
-    import torch.nn.functional as F
 
-    from mov3d.models.preprocess import normalise
-
-    x = normalise(torch.from_numpy(np.ascontiguousarray(views_u8.transpose(0, 1, 4, 2, 3))))  # [B, V, 3, S, S]
-    b, v = x.shape[:2]
-    size = encoder.cfg.img_size
-    if x.shape[-1] != size:
-        x = F.interpolate(x.flatten(0, 1), size=size, mode="bilinear", align_corners=False).reshape(b, v, 3, size, size)
+    x = torch.from_numpy(np.ascontiguousarray(views_u8.transpose(0, 1, 4, 2, 3)))  # [B, V, 3, S, S] uint8
+    b = x.shape[0]
     with torch.no_grad():
-        out = encoder.encode(x, list(views))
+        out = encoder.encode_images(x, list(views))  # the encoder's own preprocessing (encoder.json)
     pooled = out["patches"].mean(dim=2)  # [B, V, D]
     f = torch.cat([pooled, out["cls"]], dim=-1)  # [B, V, 2D]
     return f.reshape(b, -1).double().numpy()
@@ -127,12 +121,12 @@ def frame_steps(n_steps: int, k: int) -> list[int]:
 
 def policy_views(sim, bounds, views, size: int) -> np.ndarray:
     """The policy's input images of the current state: uint8 [V, S, S, 3] (as an evaluated policy's
-    ``act_on_cloud`` renders them from ``sim.base.policy_cloud``)."""
-    from mov3d.policy.views import render_policy_views
+    ``act_on_cloud`` renders them from ``sim.base.policy_cloud``: ``mov3d.policy.inputs.cloud_views``)."""
+    from mov3d.policy.inputs import ViewSettings, cloud_views
     from mov3d.sim.base import policy_cloud
 
     xyz, rgb = policy_cloud(sim, bounds)
-    views_rgb, _, _ = render_policy_views(xyz, rgb, bounds, views, size)
+    views_rgb, _, _ = cloud_views(xyz, rgb, ViewSettings(tuple(float(v) for v in bounds), tuple(views), int(size)))
     return views_rgb
 
 

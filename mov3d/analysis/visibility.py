@@ -5,7 +5,7 @@ Episode e of task T (sim seed s): ``make_task(sim, T, s)`` and ``make_task(sim, 
 both reset with ``EVAL_SEEDS[0] + e`` (``mov3d eval``'s reset of evaluation episode e), then each observed as a
 learned policy observes its first keyframe (``mov3d.sim.policies.cloud_decision``,
 ``mov3d.analysis.perturbation_figure``): ``sim.base.policy_cloud`` (the cameras' merged cloud, cropped to the
-policy's workspace) -> ``render_policy_views(..., bounds, views, img_size)``. For a set of (task, episode) renders
+policy's workspace) -> the policy's views (``mov3d.policy.inputs.cloud_views`` with its run's ``ViewSettings``). For a set of (task, episode) renders
 
     policy fraction = #{(render, view, u, v): RGB or depth differs} / #(render, view, u, v)
 
@@ -66,16 +66,17 @@ class ViewChange:
             setattr(self, k, getattr(self, k) + getattr(other, k))
 
 
-def policy_input(sim, episode: int, bounds, views, img_size: int) -> PolicyInput:
-    """Reset ``sim`` to evaluation episode ``episode`` and observe it as a learned policy does."""
-    from mov3d.policy.views import render_policy_views
+def policy_input(sim, episode: int, settings) -> PolicyInput:
+    """Reset ``sim`` to evaluation episode ``episode`` and observe it as a learned policy does (``settings``: the
+    policy's ``mov3d.policy.inputs.ViewSettings``)."""
+    from mov3d.policy.inputs import cloud_views
     from mov3d.sim.base import EVAL_SEEDS, camera_dicts, policy_cloud
 
     sim.reset(EVAL_SEEDS[0] + episode)  # evaluation episode e: the reset seed 1,000,000 + e (mov3d eval)
     frames = sim.observe()
     cams = camera_dicts(frames, sim.near, sim.far)
-    xyz, rgb = policy_cloud(sim, bounds, frames)
-    views_rgb, views_depth, _ = render_policy_views(xyz, rgb, bounds, tuple(views), int(img_size))
+    xyz, rgb = policy_cloud(sim, settings.bounds, frames)
+    views_rgb, views_depth, _ = cloud_views(xyz, rgb, settings)
     return PolicyInput(cams, xyz, rgb, views_rgb, views_depth)
 
 
@@ -94,19 +95,19 @@ def compare_inputs(setting: str, task: str, episode: int, clean: PolicyInput, pe
                       int(not same_cloud), 1)
 
 
-def clean_inputs(task: str, episodes: list[int], seed: int, bounds, views, img_size: int,
+def clean_inputs(task: str, episodes: list[int], seed: int, settings,
                  sim_name: str = "metaworld") -> dict[int, PolicyInput]:
     """The clean scene's policy input per episode (the simulator's own model: no perturbation)."""
     from mov3d.sim import make_task
 
     sim = make_task(sim_name, task, seed)
     try:
-        return {e: policy_input(sim, e, bounds, views, img_size) for e in episodes}
+        return {e: policy_input(sim, e, settings) for e in episodes}
     finally:
         sim.close()
 
 
-def view_change(task: str, setting: str, episodes: list[int], seed: int, bounds, views, img_size: int,
+def view_change(task: str, setting: str, episodes: list[int], seed: int, settings,
                 clean: dict[int, PolicyInput] | None = None, sim_name: str = "metaworld") -> ViewChange:
     """Clean vs ``setting`` (a factor or ``all``) on ``episodes`` of ``task``; ``clean``: the clean inputs when
     already rendered (``clean_inputs``). A setting with nothing to change in the task: no renders (n/a)."""
@@ -118,30 +119,30 @@ def view_change(task: str, setting: str, episodes: list[int], seed: int, bounds,
     try:
         if not pert.applicable:
             return ViewChange(setting)
-        clean = clean if clean is not None else clean_inputs(task, episodes, seed, bounds, views, img_size, sim_name)
+        clean = clean if clean is not None else clean_inputs(task, episodes, seed, settings, sim_name)
         out = ViewChange(setting)
         for e in episodes:
-            out.add(compare_inputs(setting, task, e, clean[e], policy_input(sim, e, bounds, views, img_size)))
+            out.add(compare_inputs(setting, task, e, clean[e], policy_input(sim, e, settings)))
         return out
     finally:
         sim.close()
 
 
-def changed_pixel_fraction(task: str, factor: str, episodes: list[int], seed: int, bounds, views,
-                           img_size: int) -> float:
+def changed_pixel_fraction(task: str, factor: str, episodes: list[int], seed: int, settings) -> float:
     """The fraction of the policy's view pixels (RGB or depth) that ``factor`` changes on ``episodes`` of
     ``task`` (NaN where the factor has nothing to change in the task)."""
-    return view_change(task, factor, episodes, seed, bounds, views, img_size).policy_fraction
+    return view_change(task, factor, episodes, seed, settings).policy_fraction
 
 
-def settings_view_changes(tasks: list[str], settings: list[str], episodes: list[int], seed: int, bounds, views,
-                          img_size: int) -> dict[str, ViewChange]:
-    """Per setting, the counts summed over the tasks it applies to (each task's clean inputs rendered once)."""
+def settings_view_changes(tasks: list[str], settings: list[str], episodes: list[int], seed: int,
+                          view_settings) -> dict[str, ViewChange]:
+    """Per setting, the counts summed over the tasks it applies to (each task's clean inputs rendered once), in the
+    views of ``view_settings`` (the evaluated policies' ``ViewSettings``)."""
     out = {s: ViewChange(s, episodes=list(episodes)) for s in settings}
     for task in tasks:
-        clean = clean_inputs(task, episodes, seed, bounds, views, img_size)
+        clean = clean_inputs(task, episodes, seed, view_settings)
         for s in settings:
-            vc = view_change(task, s, episodes, seed, bounds, views, img_size, clean)
+            vc = view_change(task, s, episodes, seed, view_settings, clean)
             out[s].add(vc)
             log.info("%s %s: %d / %d policy pixels changed", task, s, vc.policy_changed, vc.policy_pixels)
     return out

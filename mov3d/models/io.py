@@ -26,8 +26,8 @@ def preprocessing(cfg: GeoLinkConfig) -> dict:
 
     return {
         "image_size": cfg.img_size, "patch_size": cfg.patch_size, "grid": cfg.img_size // cfg.patch_size,
-        "input": "RGB uint8 views [B, V, 3, H, W], resized to image_size (cv2 INTER_AREA), /255, then "
-                 "(x - mean) / std",
+        "input": "RGB uint8 views [B, V, 3, H, W], resized to image_size, /255, then (x - mean) / std",
+        "resize": RESIZE,
         "mean": list(MEAN), "std": list(STD),
         "views": list(cfg.views),
         "view_conventions": "docs/cameras.md: orthographic, one cube per cloud, black background",
@@ -50,18 +50,30 @@ def save_encoder(model, path: str | Path, extra: dict | None = None) -> Path:
     return path
 
 
+#: the encoder's one resize (encoder.json's preprocessing ``resize``), as pretraining's loader resizes the shards'
+#: views (cv2 INTER_AREA, mov3d.train.data): a box average, the same values for integer factors
+RESIZE = "area (torch.nn.functional.interpolate mode='area' on the 0..255 values), before the normalisation"
+
+
+def encoder_input(views_u8: torch.Tensor, size: int) -> torch.Tensor:
+    """The encoder's preprocessing: uint8 views [B, V, 3, H, W] -> normalised float [B, V, 3, size, size]
+    (``RESIZE`` where H, W differ from ``size``; then /255 and (x - mean) / std). The policy, the probe and
+    ``encode_images`` all feed an encoder through it."""
+    from mov3d.models.preprocess import normalise
+
+    x = views_u8
+    if x.shape[-1] != size or x.shape[-2] != size:
+        b, v = x.shape[:2]
+        x = torch.nn.functional.interpolate(x.flatten(0, 1).float(), size=size, mode="area")
+        x = x.reshape(b, v, *x.shape[1:])
+    return normalise(x)
+
+
 class Encoder(GeoLinkEncoder):
     """A loaded GeoLink encoder: ``encode_images`` takes uint8 views and applies the expected preprocessing."""
 
     def encode_images(self, views_u8: torch.Tensor, views) -> dict[str, torch.Tensor]:
-        from mov3d.models.preprocess import normalise
-
-        x = views_u8
-        if x.shape[-1] != self.cfg.img_size:
-            b, v = x.shape[:2]
-            x = torch.nn.functional.interpolate(x.flatten(0, 1).float(), size=self.cfg.img_size, mode="area")
-            x = x.reshape(b, v, *x.shape[1:])
-        return self.encode(normalise(x), views)
+        return self.encode(encoder_input(views_u8, self.cfg.img_size), views)
 
 
 def load_encoder(path: str | Path, map_location: str | torch.device = "cpu") -> Encoder:
