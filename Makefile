@@ -480,6 +480,15 @@ exp-robosuite-keep:
 	  elif [ ! -f $(EXPS)/eval/$$r/results.json ] || [ ! -f $(EXPS)/eval-fixed/$$r/results.json ]; then \
 	    git add -f $$w; git rm -q --cached --ignore-unmatch $$ck; echo "$$r: finished, its weights staged for its evaluations"; \
 	  else git rm -q --cached --ignore-unmatch $$ck $$w; echo "$$r: evaluated, its weights not kept"; fi; done
+# The scripted expert and the keyframe replay under each of robosuite's perturbation factors (mov3d.sim.robosuite_perturb;
+# docs/simulators.md "Perturbations"): they read the state, not the images, so their success is the clean one.
+EXPS_FACTORS = mo_color,mo_texture,ro_color,ro_texture,table_color,table_texture,light_color,background_texture,camera_pose
+EXPS_PERT_EPISODES ?= 10
+.PHONY: exp-perturb-robosuite
+exp-perturb-robosuite: $(EXPS)/eval-perturb/controls/results.json
+$(EXPS)/eval-perturb/controls/results.json: | install-robosuite
+	$(BIN)/mov3d eval --sim robosuite --tasks $(EXPS_TASKS) --episodes $(EXPS_PERT_EPISODES) --seed 0 --no-baselines \
+	    --policy expert,keyframe-expert --perturb none,$(EXPS_FACTORS) --out $(EXPS)/eval-perturb/controls
 exp-robosuite-pilot: $(EXPS)/eval/rvt-s0/results.json $(EXPS)/eval-fixed/rvt-s0/results.json | install-robosuite
 	cat $(EXPS)/eval/rvt-s0/results.md $(EXPS)/eval-fixed/rvt-s0/results.md
 exp-robosuite: $(foreach r,$(EXPS_RUNS),$(EXPS)/eval/$(r)/results.json $(EXPS)/eval-fixed/$(r)/results.json) \
@@ -487,3 +496,43 @@ exp-robosuite: $(foreach r,$(EXPS_RUNS),$(EXPS)/eval/$(r)/results.json $(EXPS)/e
                $(EXPS)/eval/heatmap-224/results.json | install-robosuite
 	$(BIN)/mov3d results $(foreach r,$(EXPS_RUNS),$(EXPS)/eval/$(r) $(EXPS)/eval-fixed/$(r)) \
 	    $(EXPS)/eval/controls $(EXPS)/eval-fixed/controls $(EXPS)/eval/heatmap-224 --out $(EXPS)/results
+
+# ---------------------------------------------------------------------------------------------------------
+# Beside LeRobot's policies (docs/results.md "Beside LeRobot's policies: ACT and Diffusion Policy"): LeRobot's ACT
+# and Diffusion Policy, trained by LeRobot's own trainer (`mov3d train lerobot`: lerobot-train in .venv-lerobot,
+# offline, one thread, no pretrained backbone, the policies' defaults) on the orientation experiment's
+# demonstrations as a LeRobotDataset of every control step (`--as-lerobot`: EXPP_CAMERAS at EXPP_SIZE px, RGB only —
+# ACT and Diffusion Policy take no depth), each for RVT alone's CPU budget: its three runs' mean training CPU-s
+# (EXPP_BUDGET, from experiments/robosuite/runs/rvt-s*/metrics.json), the steps set from a pilot's CPU-s per step
+# (EXPP_ACT_STEPS, EXPP_DP_STEPS; every run records what it cost: RUN/mov3d-train.json); ACT at EXPP_SEEDS, Diffusion
+# Policy at seed 0, and ACT seed 0 at 4x the budget. Every policy evaluated on held-out episodes 25..49 of each task
+# (EXPS_HELDOUT_FIRST), which no choice saw, as RVT alone's retrained runs are (exp-robosuite-heldout). A run resumes
+# from its last checkpoint; `OMP_NUM_THREADS=1 make -j2 exp-peers`.
+EXPP            ?= $(EXPS)/peers
+EXPP_DEMOS      ?= $(EXPS)/demos
+EXPP_DATA        = $(EXPP)/lerobot-rgb96
+EXPP_CAMERAS    ?= agentview,sideview
+EXPP_SIZE       ?= 96
+EXPP_BUDGET     ?= 6714
+EXPP_ACT_STEPS  ?= 2600
+EXPP_DP_STEPS   ?= 560
+EXPP_SEEDS      ?= 0 1 2
+EXPP_RUNS        = $(addprefix act-s,$(EXPP_SEEDS)) diffusion-s0 act4x-s0
+EXPS_HELDOUT_FIRST ?= 25
+exp_peer_policy  = $(if $(findstring diffusion,$(1)),diffusion,act)
+exp_peer_steps   = $(if $(findstring diffusion,$(1)),$(EXPP_DP_STEPS),$(if $(findstring 4x,$(1)),$$(( 4 * $(EXPP_ACT_STEPS) )),$(EXPP_ACT_STEPS)))
+exp_peer_save    = $(if $(findstring 4x,$(1)),1000,$(if $(findstring diffusion,$(1)),140,500))
+.PRECIOUS: $(EXPP)/runs/%/.done $(EXPP)/eval-heldout/%/results.json
+.PHONY: exp-peers
+$(EXPP)/.stamps/data: | install-robosuite lerobot
+	$(BIN)/mov3d demos generate --sim robosuite --tasks $(EXPS_TASKS) --episodes $(EXPS_DEMOS) --seed 0 --out $(EXPP_DEMOS) \
+	    --as-lerobot $(EXPP_DATA) --lerobot-cameras $(EXPP_CAMERAS) --lerobot-size $(EXPP_SIZE) --no-lerobot-depth
+	mkdir -p $(@D) && touch $@
+$(EXPP)/runs/%/.done: | $(EXPP)/.stamps/data
+	$(BIN)/mov3d train lerobot --dataset $(EXPP_DATA) --out $(EXPP)/runs/$* --policy $(call exp_peer_policy,$*) \
+	    --steps $(call exp_peer_steps,$*) --seed $(lastword $(subst -s, ,$*)) --save-freq $(call exp_peer_save,$*) --log-freq 50
+	touch $@
+$(EXPP)/eval-heldout/%/results.json: | install-robosuite $(EXPP)/runs/%/.done
+	$(exp_rs_eval) --first-episode $(EXPS_HELDOUT_FIRST) --policy lerobot:$(EXPP)/runs/$* --out $(EXPP)/eval-heldout/$*
+exp-peers: $(foreach r,$(EXPP_RUNS),$(EXPP)/eval-heldout/$(r)/results.json) | install
+	$(BIN)/mov3d results $(foreach r,$(EXPP_RUNS),$(EXPP)/eval-heldout/$(r)) --out $(EXPP)/results

@@ -156,10 +156,44 @@ def test_unknown_tasks_and_cameras_are_one_clear_line():
         make_task("robosuite", "Stack")
     with pytest.raises(Mov3dError, match="unknown robosuite camera wristcam .*agentview"):
         make_task("robosuite", "LiftBar", cameras=("wristcam",))
-    with pytest.raises(Mov3dError, match="perturbation factors exist for metaworld only"):
-        from mov3d.sim.perturb import Perturbation
 
-        make_task("robosuite", "LiftBar", perturbation=Perturbation("light_color"))
+
+def test_perturbations_change_what_they_name_draw_alike_and_restore_the_clean_scene():
+    """robosuite's factors (mov3d.sim.robosuite_perturb): each changes its role's pixels (the object's under
+    mo_color, the table's under table_texture, every pixel's under light_color), the same draw alone and inside a
+    combination, n/a where the task has no such part (LiftBar has no receiver, no factor resizes), and a clean
+    episode after a perturbed one renders as a clean task does."""
+    from mov3d.sim.perturb import Perturbation
+
+    clean = make_task("robosuite", "PickPlaceBar", cameras=("agentview",), size=64)
+    clean.reset(1_000_003)
+    ref = clean.observe()[0].rgb
+    for setting, changed in (("mo_color", (0.002, 0.2)), ("table_texture", (0.2, 0.95)), ("light_color", (0.9, 1.0))):
+        t = make_task("robosuite", "PickPlaceBar", cameras=("agentview",), size=64, perturbation=Perturbation(setting))
+        try:
+            t.reset(1_000_003)
+            frac = float((np.abs(t.observe()[0].rgb.astype(int) - ref).max(-1) > 8).mean())
+            assert changed[0] < frac < changed[1], (setting, frac)
+            draw = t.perturbation.last_draw[setting]
+            t.perturbation.clear()
+            assert np.array_equal(t.observe()[0].rgb, ref)  # the clean scene back, textures re-uploaded
+        finally:
+            t.close()
+        both = make_task("robosuite", "PickPlaceBar", cameras=("agentview",), size=64,
+                         perturbation=Perturbation(f"{setting}+camera_pose"))
+        try:
+            both.reset(1_000_003)
+            assert repr(both.perturbation.last_draw[setting]) == repr(draw)  # its own seeded stream
+        finally:
+            both.close()
+    clean.close()
+    lift = make_task("robosuite", "LiftBar", cameras=("agentview",), size=32, perturbation=Perturbation("all"))
+    try:
+        p = lift.perturbation
+        assert not p.applies("ro_color") and not p.applies("mo_size") and not p.applies("distractor")
+        assert p.applies("mo_texture") and p.applicable
+    finally:
+        lift.close()
 
 
 @pytest.mark.slow

@@ -18,8 +18,8 @@ def write_perturbation_figure(path: Path, tasks: list[str], settings: list[str],
                               textures: list | None = None, episode: int = 0, view_px: int = 112,
                               sim: str = "metaworld") -> Path:
     """perturbations.png: for episode ``episode`` of each task (columns), the policy's input views (the merged
-    cloud re-rendered into the views of ``policy``'s config — a run folder; None: the default
-    ``PolicyConfig``) in the clean scene (first row) and under each perturbation setting (rows), on simulator
+    cloud re-rendered into the views of ``policy``'s run — a run folder; None: the default
+    ``PolicyConfig``'s views over each simulator's workspace) in the clean scene (first row) and under each perturbation setting (rows), on simulator
     ``sim``."""
     from PIL import Image, ImageDraw
 
@@ -34,9 +34,10 @@ def write_perturbation_figure(path: Path, tasks: list[str], settings: list[str],
 
         vs = ViewSettings.of_policy(load_policy(Path(policy)))  # the run's views and its recorded [render]
     else:
-        vs = ViewSettings.of_config(PolicyConfig())
+        vs = None  # the default policy's views, over each simulator's own workspace
     rows = [CLEAN] + [s for s in settings if s != CLEAN]
-    label_w, head_h, nv = 150, 20, len(vs.views)
+    default = ViewSettings.of_config(PolicyConfig())
+    label_w, head_h, nv = 150, 20, len((vs or default).views)
     canvas = Image.new("RGB", (label_w + len(tasks) * nv * view_px, head_h + len(rows) * view_px), "white")
     draw = ImageDraw.Draw(canvas)
     for j, task in enumerate(tasks):
@@ -48,13 +49,14 @@ def write_perturbation_figure(path: Path, tasks: list[str], settings: list[str],
             pert = None if setting == CLEAN else Perturbation(setting, textures)
             env = make_task(sim, task, seed, perturbation=pert)
             try:
-                if pert is not None and not pert.applicable:
+                if env.perturbation is not None and not env.perturbation.applicable:
                     draw.rectangle([x, y, x + nv * view_px - 1, y + view_px - 1], fill=(200, 200, 200))
                     draw.text((x + nv * view_px // 2 - 8, y + view_px // 2), "n/a", fill="black")
                     continue
                 env.reset(EVAL_SEEDS[0] + episode)  # evaluation episode e: the reset seed 1,000,000 + e
-                xyz, rgb = policy_cloud(env, vs.bounds)
-                views, _, _ = cloud_views(xyz, rgb, vs)  # [V, S, S, 3]
+                task_vs = vs if vs is not None else default.with_bounds(env.default_bounds())
+                xyz, rgb = policy_cloud(env, task_vs.bounds)
+                views, _, _ = cloud_views(xyz, rgb, task_vs)  # [V, S, S, 3]
             finally:
                 env.close()
             for v in range(nv):

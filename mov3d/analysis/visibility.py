@@ -117,7 +117,7 @@ def view_change(task: str, setting: str, episodes: list[int], seed: int, setting
     pert = Perturbation(setting)
     sim = make_task(sim_name, task, seed, perturbation=pert)
     try:
-        if not pert.applicable:
+        if not sim.perturbation.applicable:
             return ViewChange(setting)
         clean = clean if clean is not None else clean_inputs(task, episodes, seed, settings, sim_name)
         out = ViewChange(setting)

@@ -61,7 +61,7 @@ def policy_metadata(run: Path, policy, max_message_bytes: int = MAX_MESSAGE_BYTE
     from mov3d.policy.io import policy_paths
     from mov3d.store.hashing import sha256_file
 
-    info = policy.info()  # tasks, bounds, views and the kind's own (rvt: rot_bins), in the order the hello had them
+    info = policy.info()  # tasks, bounds, views and what the kind adds (its orientation classes), as the hello had them
     return {"protocol": PROTOCOL, "mov3d_version": __version__, "run": str(Path(run).resolve()),
             "weights_sha256": sha256_file(policy_paths(Path(run))[0]), **info,
             "device": str(policy.device), "max_message_bytes": int(max_message_bytes)}

@@ -36,12 +36,13 @@ def simulator_class(name: str):
 
 def make_task(sim: str, task: str, seed: int = 0, cameras=None, size: int = 224, perturbation=None):
     """One task of simulator ``sim`` with seeded episodes: ``cameras`` (None: the simulator's default cameras),
-    ``size`` px square images, ``perturbation`` (a ``mov3d.sim.perturb.Perturbation``; Meta-World only)."""
+    ``size`` px square images, ``perturbation`` (a ``mov3d.sim.perturb.Perturbation``, bound by the simulator)."""
     cls = simulator_class(sim)
-    if perturbation is not None and not getattr(cls, "perturbable", False):
+    if perturbation is not None and not cls.perturbable:
         from mov3d.errors import Mov3dError
 
-        raise Mov3dError(f"--perturb: the perturbation factors exist for {', '.join(n for n in SIMULATORS if getattr(simulator_class(n), 'perturbable', False))} only, not --sim {sim}")
+        able = ", ".join(n for n in SIMULATORS if simulator_class(n).perturbable)
+        raise Mov3dError(f"--perturb: the perturbation factors exist for {able} only, not --sim {sim}")
     kwargs = {"perturbation": perturbation} if perturbation is not None else {}
     return cls(task, seed, cameras=tuple(cameras or cls.default_cameras), size=size, **kwargs)
 

@@ -97,6 +97,16 @@ class Simulator(Protocol):
     grasped: bool
     action_names: tuple  # the action vector's elements (``step``'s input)
     robot_type: str  # the arm: "sawyer", "panda"
+    default_cameras: tuple  # the cameras demonstrations and policies use when none are named
+    descriptions: dict  # task -> its description (the demonstrations' variation description, LeRobot's task)
+    perturbable: bool  # COLOSSEUM's factors apply (``make_task(..., perturbation=...)``; mov3d.sim.perturb)
+    perturbation: object  # the bound perturbation setting applied after every reset (a BoundPerturbation), or None
+
+    @staticmethod
+    def default_tasks(purpose: str = "demonstrations") -> list[str]: ...  # demonstrations | eval
+
+    @staticmethod
+    def all_tasks() -> list[str]: ...
 
     def reset(self, episode_seed: int) -> None: ...
 

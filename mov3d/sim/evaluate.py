@@ -95,8 +95,12 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
     for task in tasks:
         if not spec.control and task not in policy.tasks:
             raise Mov3dError(f"the policy was not trained on {task} (tasks: {', '.join(policy.tasks)})")
-        cameras = (camera,) if deployed else tuple(getattr(policy, "cameras", None) or default_cameras(sim)) \
-            if spec.kind == "lerobot" else default_cameras(sim)
+        if deployed:
+            cameras = (camera,)
+        elif spec.kind == "lerobot":
+            cameras = tuple(policy.cameras)  # a dense policy sees its own cameras (a subset of the simulator's)
+        else:
+            cameras = default_cameras(sim)
         key = (task, perturbation, cameras)
         if envs is not None and key in envs:
             env = envs[key]
@@ -105,7 +109,7 @@ def evaluate(policy_spec: str | PolicySpec, tasks: list[str], episodes: int, see
             env = make_task(sim, task, seed, cameras=cameras, perturbation=pert)
             if envs is not None:
                 envs[key] = env
-        pert = getattr(env, "perturbation", None)
+        pert = env.perturbation  # the simulator's bound setting (None: clean)
         try:
             r = TaskResult(task, name, perturbation=perturbation)
             if pert is not None and not pert.applicable:

@@ -359,7 +359,7 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
 
 def describe(sim, task: str) -> str:
     """The task's description stored with its episodes: the simulator's ``descriptions``, else the task name."""
-    return getattr(sim, "descriptions", {}).get(task, task)
+    return sim.descriptions.get(task, task)
 
 
 def _bag_sim(sim, camera: str):

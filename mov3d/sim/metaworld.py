@@ -87,7 +87,7 @@ class MetaWorldTask:
     rotates = False  # the Sawyer keeps one orientation
     control = Control(reach_tol=0.005, max_moves=60, grip_steps=25, approach_height=0.06)
     gain = 10.0  # move_action: clip(gain * (target - ee), -1, 1) per axis
-    perturbable = True  # COLOSSEUM's factors (mov3d.sim.perturb) apply
+    perturbable = True  # COLOSSEUM's factors (mov3d.sim.perturb) apply: every one (mov3d.sim.metaworld_perturb)
     descriptions = {"reach-v3": "reach the magenta goal", "button-press-v3": "press the button",
                     "drawer-open-v3": "open the drawer", "pick-place-v3": "put the puck on the magenta goal"}
     default_cameras = DEFAULT_CAMERAS
@@ -130,7 +130,7 @@ class MetaWorldTask:
             raise Mov3dError(f"unknown Meta-World task {name!r} ({e})") from None
         env_cls = self._ml1.train_classes[name]
         if perturbation is not None:
-            from mov3d.sim.perturb import env_class
+            from mov3d.sim.metaworld_perturb import env_class
 
             env_cls = env_class(env_cls)  # the same env, its model compiled with the factors' extra assets
         self.env = env_cls()
@@ -147,7 +147,12 @@ class MetaWorldTask:
 
             raise Mov3dError(f"unknown Meta-World {e}") from None
         self._cam_ids = self._cameras.ids
-        self.perturbation = perturbation.bind(self) if perturbation is not None else None
+        if perturbation is not None:
+            from mov3d.sim.metaworld_perturb import MetaWorldPerturbation
+
+            self.perturbation = MetaWorldPerturbation(perturbation, self)
+        else:
+            self.perturbation = None
         self.grasped, self._obj0 = False, None
         self.state = None  # Meta-World's state vector after the last reset or step (what its expert reads)
 

@@ -91,7 +91,7 @@ class RobosuiteTask:
 
     sim_name = SIM_NAME
     rotates = True
-    perturbable = False
+    perturbable = True  # COLOSSEUM's appearance factors and camera_pose (mov3d.sim.robosuite_perturb)
     near, far = CAMERA_NEAR, CAMERA_FAR
     control = Control(reach_tol=POS_TOL, turn_tol=float(np.rad2deg(ROT_TOL)), max_moves=MAX_MOVES,
                       grip_steps=GRIP_STEPS, approach_height=0.06)
@@ -108,7 +108,9 @@ class RobosuiteTask:
     def all_tasks() -> list[str]:
         return list(TASKS)
 
-    def __init__(self, name: str, seed: int = 0, cameras=DEFAULT_CAMERAS, size: int = 224):
+    def __init__(self, name: str, seed: int = 0, cameras=DEFAULT_CAMERAS, size: int = 224, perturbation=None):
+        """``perturbation``: a ``mov3d.sim.perturb.Perturbation`` applied after every reset (None: the clean
+        scene)."""
         suite = require_robosuite()
         from robosuite.controllers import load_composite_controller_config
 
@@ -149,6 +151,11 @@ class RobosuiteTask:
         self.steps, self.grasped, self._obj_z0, self.start_R = 0, False, None, np.eye(3)
         self._hold = None  # (pos [3], quat [4]): the last move_action target, held by hold_action
         self.episode_seed = None
+        self.perturbation = None
+        if perturbation is not None:
+            from mov3d.sim.robosuite_perturb import RobosuitePerturbation
+
+            self.perturbation = RobosuitePerturbation(perturbation, self)
 
     descriptions = DESCRIPTIONS
 
@@ -176,6 +183,8 @@ class RobosuiteTask:
         self._obj_z0 = float(self.object_pose()[1][2])
         self.start_R = self.ee_R.copy()
         self._q7_start = float(self.data.qpos[self._q7_adr])
+        if self.perturbation is not None:
+            self.perturbation.apply(episode_seed)  # after the layout: colours, textures, light, cameras
 
     def layout(self) -> np.ndarray:
         """The episode's layout fingerprint: every free joint's qpos (object positions and quaternions) [7 k]."""
