@@ -17,25 +17,25 @@ system:
 
 # What the demo and the experiments need (mov3d with the robot extra); the tests add pytest and Ray on top
 # (`install-test`), so `make demo` does not wait for Ray's install.
-$(BIN)/.mov3d-installed: pyproject.toml
+$(BIN)/.mov3d-installed: pyproject.toml client/pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	# the CPU build, from the local wheel: a bare `torch` would pull a multi-GB CUDA build. pip byte-compiles on
 	# one core; compileall does the same on every core (a file that does not compile is left to import time, as
 	# pip leaves it)
 	$(BIN)/python -m pip install --quiet --no-compile torch==2.13.0
-	$(BIN)/python -m pip install --quiet --no-compile -e '.[robot,lerobot]'
+	$(BIN)/python -m pip install --quiet --no-compile -e ./client -e '.[robot,lerobot]'
 	$(compile_site)
 	touch $@
 
 # robosuite (`--sim robosuite`): its other needs from the extra, robosuite itself without its dependencies (it pins
 # mink==0.0.5, the GR1 humanoid's IK, which needs numpy < 2: mov3d.sim.robosuite)
 $(BIN)/.mov3d-robosuite-installed: $(BIN)/.mov3d-installed
-	$(BIN)/python -m pip install --quiet --no-compile -e '.[robot,lerobot,robosuite]'
+	$(BIN)/python -m pip install --quiet --no-compile -e ./client -e '.[robot,lerobot,robosuite]'
 	$(BIN)/python -m pip install --quiet --no-compile --no-deps robosuite==1.5.2
 	touch $@
 
 $(BIN)/.mov3d-test-installed: $(BIN)/.mov3d-installed  # robosuite's too, in the same pip run
-	$(BIN)/python -m pip install --quiet --no-compile -e '.[test,ray,robot,lerobot,robosuite]'
+	$(BIN)/python -m pip install --quiet --no-compile -e ./client -e '.[test,ray,robot,lerobot,robosuite]'
 	$(BIN)/python -m pip install --quiet --no-compile --no-deps robosuite==1.5.2
 	$(compile_site)
 	touch $(BIN)/.mov3d-robosuite-installed $@

@@ -21,7 +21,7 @@ from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
 from mov3d.client import Action, PolicyClient, ServerError
-from mov3d.client.wire import MAX_MESSAGE_BYTES, PROTOCOL, WireError, encode_array, pack, unpack
+from mov3d_client.wire import MAX_MESSAGE_BYTES, PROTOCOL, WireError, encode_array, pack, unpack
 from mov3d.errors import Mov3dError
 from mov3d.policy import load
 from mov3d.policy.serve import PolicyServer, check_options, policy_metadata
@@ -359,19 +359,18 @@ def _client_distribution() -> dict:
 
 
 def test_the_client_alone_acts_without_torch_or_the_toolkit(server, policy, tmp_path):
-    """What the mov3d-client distribution installs (client/pyproject.toml: mov3d/client alone, mov3d a namespace)
-    with numpy, websockets and msgpack and nothing else on the path, in a fresh interpreter: import mov3d.client,
-    connect, act: the in-process Action, and no torch, no mov3d.policy/sim/train/config in sys.modules. Then the
-    same import in this environment, where the whole toolkit is installed, imports no more."""
+    """What the mov3d-client distribution installs (client/pyproject.toml: the package mov3d_client, its own import
+    name) with numpy, websockets and msgpack and nothing else on the path, in a fresh interpreter: import
+    mov3d_client, connect, act: the in-process Action, and no torch and no mov3d in sys.modules. Then the same
+    import in this environment, where the whole toolkit is installed, imports no more; mov3d.client re-exports it."""
     import shutil
 
     import websockets
 
     dist = _client_distribution()["tool"]["setuptools"]
-    assert dist["packages"] == ["mov3d.client"]
+    assert dist["packages"] == ["mov3d_client"] and "package-dir" not in dist
     site = tmp_path / "site"
-    shutil.copytree((ROOT / "client" / dist["package-dir"]["mov3d.client"]).resolve(), site / "mov3d" / "client",
-                    ignore=shutil.ignore_patterns("__pycache__"))
+    shutil.copytree(ROOT / "client" / "mov3d_client", site / "mov3d_client", ignore=shutil.ignore_patterns("__pycache__"))
     deps = tmp_path / "deps"
     deps.mkdir()
     for mod in (np, websockets, msgpack):
@@ -384,35 +383,54 @@ def test_the_client_alone_acts_without_torch_or_the_toolkit(server, policy, tmp_
         "import json, sys",
         f"sys.path[:0] = [{str(site)!r}, {str(deps)!r}]",
         "import numpy as np",
-        "from mov3d.client import PolicyClient",
+        "from mov3d_client import PolicyClient",
         f"f = np.load({str(tmp_path / 'frame.npz')!r})",
         f"a = PolicyClient({server.url!r}).act(f['rgb'], f['depth'], f['K'], f['T'], task='b')",
-        "mods = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'mov3d'))",
-        "print(json.dumps({'action': a.as_dict(), 'modules': mods, 'mov3d': getattr(sys.modules['mov3d'], '__file__', None)}))",
+        "mods = sorted(m for m in sys.modules if m.split('.')[0] in ('torch', 'mov3d', 'mov3d_client'))",
+        "print(json.dumps({'action': a.as_dict(), 'modules': mods}))",
     ])
     r = subprocess.run([sys.executable, "-S", "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["action"] == policy.act(rgb, depth, K_, T, task="b").as_dict()
-    assert out["modules"] == ["mov3d", "mov3d.client", "mov3d.client.action", "mov3d.client.wire"]
-    assert out["mov3d"] is None  # a namespace package: only the client's files were on the path
-    code = ("import sys, mov3d.client; print(sorted(m for m in sys.modules if m.split('.')[0] in "
-            "('torch', 'mov3d', 'typer', 'scipy', 'safetensors')))")
+    assert out["modules"] == ["mov3d_client", "mov3d_client.action", "mov3d_client.wire"]
+    code = ("import sys, mov3d_client; print(sorted(m for m in sys.modules if m.split('.')[0] in "
+            "('torch', 'mov3d', 'mov3d_client', 'typer', 'scipy', 'safetensors')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
-    assert r.stdout.strip() == str(["mov3d", "mov3d.client", "mov3d.client.action", "mov3d.client.wire"])
+    assert r.stdout.strip() == str(["mov3d_client", "mov3d_client.action", "mov3d_client.wire"])
+    import mov3d.client
+    import mov3d_client
+
+    assert mov3d.client.PolicyClient is mov3d_client.PolicyClient and mov3d.client.wire is mov3d_client.wire
+
+
+def test_the_two_distributions_share_no_installed_file(tmp_path):
+    """The wheels of . and ./client: no path in both (mov3d's holds mov3d/..., the client's mov3d_client/...)."""
+    import zipfile
+
+    wheels = {}
+    for name, src in (("mov3d", ROOT), ("client", ROOT / "client")):
+        out = tmp_path / name
+        r = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+                            str(out), str(src)], capture_output=True, text=True, timeout=600)
+        assert r.returncode == 0, r.stderr[-2000:]
+        (whl,) = out.glob("*.whl")
+        wheels[name] = {n for n in zipfile.ZipFile(whl).namelist() if ".dist-info/" not in n}
+    assert wheels["client"] == {"mov3d_client/__init__.py", "mov3d_client/action.py", "mov3d_client/wire.py"}
+    assert not wheels["mov3d"] & wheels["client"] and "mov3d/client/__init__.py" in wheels["mov3d"]
 
 
 def test_the_client_distribution_runs_on_python_3_8():
     """client/pyproject.toml: Python >= 3.8 (ROS Noetic's), websockets from 13.0 (whose sync client's threads are
-    daemons: 11 and 12 hang at exit; 13.1 is the last for 3.8); the client's sources parse as Python 3.8 and import only the standard library, numpy, websockets,
-    msgpack and each other."""
+    daemons: 11 and 12 hang at exit; 13.1 is the last for 3.8); the client's sources parse as Python 3.8 and import
+    only the standard library, numpy, websockets, msgpack and each other."""
     project = _client_distribution()["project"]
     assert project["requires-python"] == ">=3.8"
     assert sorted(re.match(r"[a-z]+", d).group() for d in project["dependencies"]) == ["msgpack", "numpy", "websockets"]
     assert "websockets>=13.0" in project["dependencies"]
-    allowed = set(sys.stdlib_module_names) | {"numpy", "websockets", "msgpack"}
-    files = sorted((ROOT / "mov3d" / "client").glob("*.py"))
+    allowed = set(sys.stdlib_module_names) | {"numpy", "websockets", "msgpack", "mov3d_client"}
+    files = sorted((ROOT / "client" / "mov3d_client").glob("*.py"))
     assert [f.name for f in files] == ["__init__.py", "action.py", "wire.py"]
     for f in files:
         tree = ast.parse(f.read_text(), feature_version=(3, 8))
@@ -420,8 +438,7 @@ def test_the_client_distribution_runs_on_python_3_8():
             names = ([a.name for a in node.names] if isinstance(node, ast.Import) else
                      [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 else [])
             for n in names:
-                assert n.split(".")[0] in allowed or n.startswith("mov3d.client"), (f.name, n)
-                assert not n.startswith("mov3d") or n.startswith("mov3d.client"), (f.name, n)
+                assert n.split(".")[0] in allowed, (f.name, n)
 
 
 def test_arrays_travel_as_typed_bytes_never_pickled():

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from mov3d.client.action import Action, check_frames  # what act takes and gives, shared with `mov3d serve`'s client
+from mov3d_client.action import Action, check_frames  # what act takes and gives, shared with `mov3d serve`'s client
 from mov3d.demos.transforms import camera_from_ros
 from mov3d.errors import Mov3dError
 from mov3d.policy.inputs import ViewSettings

@@ -33,7 +33,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from mov3d.client.action import Action
+from mov3d_client.action import Action
 from mov3d.config import DictConfig, recipe_field
 from mov3d.models.layers import Block, init_weights, sincos_pos_embed_2d
 from mov3d.models.preprocess import normalise

@@ -4,7 +4,7 @@
 The policy is loaded once (``mov3d.policy.load(RUN, device)``). A client connects (with the shared token, when
 the server has one: ``Authorization: Bearer TOKEN``, compared in constant time) and gets the hello with the
 policy's metadata; then each binary frame it sends is one act request and gets one answer: the action, or an
-error message. The wire format is ``mov3d.client.wire``'s, the one module the client imports too.
+error message. The wire format is ``mov3d_client.wire``'s (the mov3d-client distribution), the one module both sides use.
 
 Nothing a client sends takes the server down: a frame that is not msgpack, a text frame, a missing field, an
 array of a refused dtype, inputs ``act`` refuses (a wrong shape, integer depth, an unknown task) and anything
@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mov3d.client.wire import (CLOSE_REFUSED, CLOSE_TOO_BIG, DEFAULT_HOST, DEFAULT_PORT, MAX_MESSAGE_BYTES, PROTOCOL,
+from mov3d_client.wire import (CLOSE_REFUSED, CLOSE_TOO_BIG, DEFAULT_HOST, DEFAULT_PORT, MAX_MESSAGE_BYTES, PROTOCOL,
                                WireError, action_answer, error_answer, hello, pack, parse_request, unpack)
 from mov3d.errors import Mov3dError
 

@@ -175,3 +175,14 @@ def action_answer(request_id, action, ms: float) -> dict:
 
 def error_answer(request_id, message: str) -> dict:
     return {"type": "error", "id": _id(request_id), "message": str(message)}
+
+
+def parse_answer(message: dict, url: str = "the server") -> tuple:
+    """(the action's fields (position, quaternion, gripper_open), the server's ms) of an answer to an act request;
+    an error answer, or one of another type, is a ``ServerError`` — the client's side of ``action_answer`` and
+    ``error_answer``."""
+    if message.get("type") == "error":
+        raise ServerError(str(message.get("message")))
+    if message.get("type") != "action":
+        raise ServerError(f"unexpected answer from {url}: type {message.get('type')!r}")
+    return (message["position"], message["quaternion"], message["gripper_open"]), message.get("ms")
