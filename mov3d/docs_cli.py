@@ -5,6 +5,22 @@ from __future__ import annotations
 import re
 
 
+def shown_default(p) -> str:
+    """`` [default: X]`` as ``--help`` prints it for an option whose default click shows (not already in its help):
+    the value, or for a ``--x/--no-x`` flag the side it defaults to; "" otherwise."""
+    help_text = getattr(p, "help", None) or ""
+    if not getattr(p, "show_default", False) or "[default:" in help_text or getattr(p, "default", None) is None:
+        return ""
+    d = p.default
+    if isinstance(d, bool):
+        if not getattr(p, "secondary_opts", None) or getattr(p, "is_flag", False) and not p.secondary_opts:
+            return ""
+        return f" [default: {(p.opts if d else p.secondary_opts)[0].lstrip('-')}]"
+    if isinstance(d, (list, tuple)) and not d:
+        return ""
+    return f" [default: {d}]"
+
+
 def cli_markdown() -> str:
     import typer.main
 
@@ -36,7 +52,7 @@ def cli_markdown() -> str:
                 names = ", ".join(f"`{o}`" for o in p.opts + list(getattr(p, "secondary_opts", [])))
                 if getattr(p, "param_type_name", "") == "argument":
                     names = f"`{p.name.upper()}` (argument)"
-                h = re.sub(r"\s+", " ", (getattr(p, "help", None) or "")).replace("|", "\\|")
+                h = re.sub(r"\s+", " ", (getattr(p, "help", None) or "") + shown_default(p)).replace("|", "\\|")
                 lines.append(f"| {names} | {h} |")
             lines.append("")
     return "\n".join(lines) + "\n"

@@ -27,6 +27,7 @@ import typer
 from rich.console import Console
 
 from mov3d import __version__
+from mov3d.demos import bagfile as _bag  # the import options' defaults: realsense2_camera's topics
 from mov3d.errors import Mov3dError
 from mov3d.sim import SIMULATORS
 
@@ -96,6 +97,25 @@ def bar(desc: str, unit: str = "file", batch: int | None = None, main_rank_only:
     if main_rank_only and os.environ.get("RANK", "0") != "0":
         return contextlib.nullcontext(Progress())
     return StepProgress(desc, unit, batch=batch)
+
+
+def base_help(key: str, what: str | None = None) -> str:
+    """``[default: VALUE]`` of base.toml's ``key`` for an option's help — the one source of the default (read once,
+    when the CLI is built; ``what``: text in place of the value, e.g. a list's meaning)."""
+    from mov3d.config import base_default
+
+    v = base_default(key)
+    shown = what if what is not None else (",".join(map(str, v)) if isinstance(v, list) else v)
+    return f"[default: {shown}]"
+
+
+def sims_help(what: str, purpose: str = "demonstrations") -> str:
+    """Each simulator's own default ``tasks`` (for ``purpose``) or ``cameras``, for an option's help: "metaworld
+    a,b; robosuite c,d" — from the simulators themselves (``mov3d.sim``), never a copy."""
+    from mov3d.sim import default_cameras, default_tasks
+
+    get = (lambda n: default_tasks(n, purpose)) if what == "tasks" else default_cameras
+    return "; ".join(f"{n} {','.join(get(n))}" for n in SIMULATORS)
 
 
 def require_sim_option(name: str) -> str:
@@ -181,16 +201,17 @@ RebuildOpt = Annotated[bool, typer.Option("--rebuild", help="Redo the stage alth
 ResumeOpt = Annotated[bool, typer.Option("--resume", help="Continue a run made before runs recorded their parameters (a recorded run continues by itself).")]
 RunRebuildOpt = Annotated[bool, typer.Option("--rebuild", help="Start the run in --out again from step 0 (needed when its recorded parameters, RUN/params.json, differ).")]
 SimOpt = Annotated[str, typer.Option("--sim", help=f"Simulator: {', '.join(SIMULATORS)} (docs/simulators.md).", callback=lambda v: require_sim_option(v))]
+SimOrPolicyOpt = Annotated[Optional[str], typer.Option("--sim", help=f"Simulator: {', '.join(SIMULATORS)} (docs/simulators.md) [default: the one the first learned policy was trained in, else metaworld].", show_default=False, callback=lambda v: v if v is None else require_sim_option(v))]
 RootOpt = Annotated[Optional[Path], typer.Option("--root", help="Dataset root [default: $MOV3D_<SOURCE>_ROOT, else the recipe's sources.<source>.root].", show_default=False)]
 
 # what `mov3d demos import` and `mov3d predict` read from a recording: None = mov3d.demos.ros.ImportOptions's default
-ColorTopicOpt = Annotated[Optional[str], typer.Option("--color-topic", help="Colour images: sensor_msgs/Image (rgb8, bgr8) or CompressedImage (JPEG/PNG) [default: /camera/camera/color/image_raw].", show_default=False)]
-DepthTopicOpt = Annotated[Optional[str], typer.Option("--depth-topic", help="Depth aligned to colour: 16UC1 (mm) or 32FC1 (m); 0 or NaN = no reading [default: /camera/camera/aligned_depth_to_color/image_raw].", show_default=False)]
-InfoTopicOpt = Annotated[Optional[str], typer.Option("--info-topic", help="sensor_msgs/CameraInfo of the colour camera (K; its frame_id is the optical frame) [default: /camera/camera/color/camera_info].", show_default=False)]
+ColorTopicOpt = Annotated[Optional[str], typer.Option("--color-topic", help=f"Colour images: sensor_msgs/Image (rgb8, bgr8) or CompressedImage (JPEG/PNG) [default: {_bag.COLOR_TOPIC}].", show_default=False)]
+DepthTopicOpt = Annotated[Optional[str], typer.Option("--depth-topic", help=f"Depth aligned to colour: 16UC1 (mm) or 32FC1 (m); 0 or NaN = no reading [default: {_bag.DEPTH_TOPIC}].", show_default=False)]
+InfoTopicOpt = Annotated[Optional[str], typer.Option("--info-topic", help=f"sensor_msgs/CameraInfo of the colour camera (K; its frame_id is the optical frame) [default: {_bag.INFO_TOPIC}].", show_default=False)]
 BaseFrameOpt = Annotated[Optional[str], typer.Option("--base-frame", help="The robot's base frame, the episode's world frame [default: base_link].", show_default=False)]
 CalibrationOpt = Annotated[Optional[Path], typer.Option("--calibration", help="A hand-eye calibration placing the camera, for a recording without a tf chain to it: a 4x4 text matrix (base to optical frame), JSON/YAML translation + rotation x y z w, easy_handeye's YAML or easy_handeye2's .calib (docs/robot.md, 'The calibration file').", show_default=False)]
 DepthScaleOpt = Annotated[Optional[float], typer.Option("--depth-scale", help="Metres per depth unit [default: 0.001 for 16UC1, 1 for 32FC1].", show_default=False)]
-KeyframesOpt = Annotated[Optional[str], typer.Option("--keyframes", help="The keyframe rule: pause (gripper changes, pauses, the last step) or via (also via-points where the path bends, and the gripper acting where the arm rests; docs/robot.md) [default: pause].", show_default=False)]
+KeyframesOpt = Annotated[Optional[str], typer.Option("--keyframes", help=f"The keyframe rule: pause (gripper changes, pauses, the last step) or via (also via-points where the path bends, and the gripper acting where the arm rests; docs/robot.md) {base_help('demonstrations.keyframes')}.", show_default=False)]
 MaxSkewOpt = Annotated[Optional[float], typer.Option("--max-skew", help="Seconds a colour and a depth frame's header stamps may differ to be paired [default: 0.02].", show_default=False)]
 
 
@@ -215,7 +236,7 @@ def _group(name: str, help: str) -> typer.Typer:
 
 ingest_cli = _group("ingest", "Turn real 3D sources into the cloud store and its Parquet manifests.")
 train_cli = _group("train", "Pretrain GeoLink on shards; finetune a policy on demonstrations.")
-demos_cli = _group("demos", "Demonstrations: generate them in Meta-World, or inspect a folder (mov3d's or RLBench's).")
+demos_cli = _group("demos", "Demonstrations: generate them in a simulator, import a robot's recordings or a LeRobotDataset, inspect a folder (mov3d's or RLBench's).")
 fetch_cli = _group("fetch", "Download a source's files (the only commands that use the network; optional).")
 
 def _print_version(given: bool) -> None:

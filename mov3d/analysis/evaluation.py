@@ -83,7 +83,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
                    tasks: list[str] | None = None, episodes: int | None = None, seed: int | None = None,
                    blank: bool = False, baselines: bool | None = None, video: int = 0,
                    settings: list[str] | str | None = None, textures: Path | None = None, first_episode: int = 0,
-                   camera: str | None = None, sim: str = "metaworld", fixed_rotation: bool = False,
+                   camera: str | None = None, sim: str | None = None, fixed_rotation: bool = False,
                    progress=None, server: str | None = None) -> EvaluationSummary:
     """``mov3d eval``: every policy of ``policies`` (run folders or controls; None: the newest finetune run in
     ``WORK/runs``), then the baselines (expert, no-op) unless ``baselines`` is false, each on ``tasks`` under
@@ -95,8 +95,9 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     one camera (``evaluate``); results.json records ``camera`` and ``via: act`` with the policy. ``server`` (with
     ``camera``): through the ``mov3d serve`` at that URL instead, checked to serve the policy's weights
     (``mov3d.policy.serve.served_policy``); results.json records ``via: server`` and the server. ``sim``: the
-    simulator (``mov3d.sim.SIMULATORS``). ``fixed_rotation``: every keyframe's orientation replaced by the
-    episode's start orientation, recorded as ``"fixed_rotation": true`` on each policy entry of results.json.
+    simulator (``mov3d.sim.SIMULATORS``; None: the learned policies' own, ``resolve_sim``). ``fixed_rotation``: every keyframe's orientation replaced by the
+    episode's start orientation, recorded as ``"fixed_rotation": true`` on each policy entry it changes
+    (``PolicySpec.keyframed``; refused when it changes none).
 
     None for ``tasks``, ``episodes``, ``seed``, ``baselines``: the recipe's ``eval.*`` (base.toml); ``tasks``
     without one are the tasks the first learned policy was trained on, else the simulator's default tasks
@@ -104,11 +105,10 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     from mov3d.analysis.perturbation_figure import write_perturbation_figure
     from mov3d.config import base_default
     from mov3d.errors import Mov3dError
-    from mov3d.sim import default_tasks, require_sim
+    from mov3d.sim import default_tasks, resolve_sim
     from mov3d.sim.perturb import load_user_textures
     from mov3d.store import WorkDir
 
-    require_sim(sim)
     if isinstance(settings, str):  # ``--perturb none,mo_color,...`` as typed
         from mov3d.sim.perturb import parse_settings
 
@@ -130,10 +130,15 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
         policies = [str(newest)]
     out = Path(out) if out is not None else wd.root / "eval"
     specs = [parse_policy(p) for p in policies]  # parsed once: every later step reads the PolicySpec
+    sim = resolve_sim(sim, [s.text for s in specs if not s.control])  # the policies' own, unless --sim says
     learned = [s for s in specs if not s.control]
     if tasks is None:
         tasks = (trained_tasks(learned[0].text if learned[0].kind == "lerobot" else learned[0].run) if learned
                  else []) or default_tasks(sim, "eval")
+    if fixed_rotation and not any(s.keyframed for s in specs):
+        raise Mov3dError(f"--fixed-rotation: {', '.join(s.text for s in specs)} act without keyframe targets (the "
+                         f"closed-loop expert, the no-op, a dense policy): nothing to hold at the start orientation; "
+                         f"it changes keyframe-expert, open-loop:DEMOS and learned keyframe policies")
     if baselines:
         specs += [parse_policy(b) for b in BASELINES if b not in [s.text for s in specs]]
     results, timing, figure_policy, idents = {}, {}, None, []
@@ -142,7 +147,8 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     envs: dict = {}  # every (task, setting, cameras) built once, for every policy (evaluate's envs)
     try:
         for spec in specs:
-            ident = policy_identity(spec, blank and not spec.control, fixed_rotation)
+            fixed = fixed_rotation and spec.keyframed  # recorded only where it changes something
+            ident = policy_identity(spec, blank and not spec.control, fixed)
             if camera is not None and not spec.control:
                 ident = {**ident, "camera": camera, "via": "act"}  # the label stays the run's: seeds pool by it
             served = None
@@ -159,8 +165,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
 
                 policy = load_spec(spec)  # once for every setting
                 if spec.kind == "lerobot":
-                    given = [o for o, v in (("--camera", camera), ("--fixed-rotation", fixed_rotation),
-                                            ("--blank", blank), ("--server", server)) if v]
+                    given = [o for o, v in (("--camera", camera), ("--blank", blank), ("--server", server)) if v]
                     if given:
                         raise Mov3dError(f"{', '.join(given)}: a lerobot policy acts every step on its own cameras "
                                          f"({', '.join(policy.cameras)}); these options change keyframe policies only")
@@ -170,7 +175,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
                                            progress=progress, video=video, video_dir=out / "videos", perturbation=setting,
                                            textures=images, first_episode=first_episode,
                                            camera=None if spec.control else camera, sim=sim,
-                                           fixed_rotation=fixed_rotation, policy=policy, served=served,
+                                           fixed_rotation=fixed, policy=policy, served=served,
                                            envs=envs)
             if served is not None:
                 served.close()

@@ -7,6 +7,8 @@
         <camera>_rgb/<i>.png       RGB
         <camera>_depth/<i>.png     depth packed in 24-bit RGB, normalised between the camera's near and far
         meta.json                  mov3d's extras: task, seed, episode, cameras, keyframe steps, success
+    DEMOS/<task>/frame.json                               generated tasks: the frame the poses are in, the robot
+                                                          base's pose in it (read into each episode's meta)
 
 mov3d's own pickles hold plain Python values only; any pickle is read with a restricted unpickler that refuses every
 global it does not know (``rlbench.load_pickle``). Real RLBench episodes may also lie under
@@ -34,6 +36,11 @@ EPISODE_LAYOUT = "<task>/all_variations/episodes/episode<N>"  # for messages; th
 def episodes_dir(out: Path, task: str) -> Path:
     """The folder holding a task's episodes: ``OUT/<task>/all_variations/episodes``."""
     return Path(out) / task / "all_variations" / "episodes"
+
+
+def frame_record_path(out: Path, task: str) -> Path:
+    """``OUT/<task>/frame.json``: the frame a task's generated episodes are in, and the robot base's pose in it."""
+    return Path(out) / task / "frame.json"
 
 
 def episode_dir(out: Path, task: str, n: int) -> Path:
@@ -154,6 +161,13 @@ def read_episode(folder: Path, cameras=None, images: bool = True) -> Episode:
         keys = keyframe_indices(np.array([f.gripper_pose[:3] for f in frames]),
                                 np.array([f.gripper_open for f in frames]))
     task = meta.get("task") or episode_task(folder)
+    rec = folder.parent.parent.parent / "frame.json"  # <task>/all_variations/episodes/episodeN -> <task>/frame.json
+    if rec.is_file():
+        try:
+            for k, v in json.loads(rec.read_text()).items():
+                meta.setdefault("frame" if k == "frame" else k, v)
+        except ValueError:
+            pass
     return Episode(task, frames, keys, desc, meta, folder)
 
 
@@ -231,6 +245,19 @@ def demo_seeds(root: Path, tasks=None) -> dict[str, list]:
         task = meta.get("task", task)
         out.setdefault(task, []).append([meta.get("seed"), meta.get("episode_seed")])
     return out
+
+
+def demos_sim(root: Path, tasks=None) -> str | None:
+    """The simulator the episodes under ``root`` were generated in (their ``meta.json`` ``sim``); None where they
+    record none (RLBench's, imported recordings) or disagree."""
+    sims = set()
+    for folder in episode_folders(root):
+        if tasks and episode_task(folder) not in tasks:
+            continue
+        meta_path = folder / "meta.json"
+        meta = json.loads(meta_path.read_text()) if meta_path.exists() else {}
+        sims.add(meta.get("sim"))
+    return next(iter(sims)) if len(sims) == 1 else None
 
 
 def demos_fingerprint(root: Path, tasks=None) -> str:

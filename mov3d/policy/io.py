@@ -46,6 +46,8 @@ def save_policy(run: Path, model, enc_info: dict, recipe: dict, demos: dict | No
 def policy_paths(path: Path) -> tuple[Path, Path]:
     """(weights, json) of a run folder or its ``policy.safetensors``; the old format is refused."""
     path = Path(path)
+    if not path.exists():
+        raise Mov3dError(f"no policy at {path}: no such folder or file (a finetune run folder, or its {WEIGHTS})")
     run = path if path.is_dir() else path.parent
     if path.suffix == ".pt" or (path.is_dir() and (run / OLD_POLICY).exists() and not (run / WEIGHTS).exists()):
         raise Mov3dError(f"{run} holds a policy in mov3d's old format ({OLD_POLICY}, a pickle; mov3d no longer loads "

@@ -56,3 +56,47 @@ def default_tasks(sim: str, purpose: str = "demonstrations") -> list[str]:
     """The tasks ``demos generate`` (``purpose`` demonstrations) and ``eval`` (eval) take when none are given:
     the recipe's for Meta-World (``demonstrations.tasks``, ``eval.tasks``), the simulator's own list otherwise."""
     return list(simulator_class(sim).default_tasks(purpose))
+
+
+def policy_sim(policy: str) -> str | None:
+    """The simulator a ``--policy`` entry was trained in: a LeRobot policy's dataset (``lerobot:RUN``), a mov3d
+    run's recorded demonstrations (policy.json ``demos.sim``), else the simulator whose tasks its task table names
+    (runs trained before the record); None for controls and for what none of these says."""
+    import json
+    from pathlib import Path
+
+    from mov3d.sim.policies import parse_policy
+
+    text = str(policy)
+    if parse_policy(text).control:
+        return None
+    if text.startswith("lerobot:"):
+        from mov3d.policy.lerobot import LeRobotPolicy
+
+        return LeRobotPolicy(Path(text.split(":", 1)[1])).sim
+    meta = Path(text) / "policy.json" if Path(text).is_dir() else Path(text).with_name("policy.json")
+    if not meta.is_file():
+        return None
+    doc = json.loads(meta.read_text())
+    sim = (doc.get("demos") or {}).get("sim")
+    if sim in SIMULATORS:
+        return sim
+    tasks = set((doc.get("config") or {}).get("tasks") or ())
+    owners = [n for n in SIMULATORS if tasks and tasks <= set(simulator_class(n).all_tasks())]
+    return owners[0] if len(owners) == 1 else None
+
+
+def resolve_sim(sim: str | None, policies) -> str:
+    """``--sim`` as given, else the first learned policy's simulator (``policy_sim``), else metaworld; a learned
+    policy trained in another simulator than ``--sim`` names is refused in one line naming both."""
+    from mov3d.errors import Mov3dError
+
+    known = [(p, policy_sim(p)) for p in policies or ()]
+    known = [(p, s) for p, s in known if s is not None]
+    if sim is None:
+        return known[0][1] if known else "metaworld"
+    require_sim(sim)
+    for p, s in known:
+        if s != sim:
+            raise Mov3dError(f"--sim {sim}: the policy {p} was trained in {s} (pass --sim {s}, or leave --sim out)")
+    return sim

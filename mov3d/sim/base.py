@@ -118,6 +118,11 @@ class Simulator(Protocol):
     @property
     def ee_quat(self) -> np.ndarray: ...  # [4] x y z w
 
+    frame: str  # the frame the episode's poses and cameras are in ("metaworld world", "robosuite world")
+
+    @property
+    def base_pose(self) -> np.ndarray: ...  # [7] the robot base's pose in ``frame``: x y z, qx qy qz qw
+
     @property
     def control_hz(self) -> float: ...  # control steps per second
 

@@ -286,16 +286,18 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
         except Exception:
             env.close()
             raise
+        write_frame_record(out, task, env)
         kept, nkeys = 0, []
         while kept < episodes:
             folder = episode_dir(out, task, kept)
             if (folder / "meta.json").exists():
+                import json
+
+                meta = json.loads((folder / "meta.json").read_text())
+                nkeys.append(len(meta.get("keyframe_steps", ())))  # the summary counts every episode, kept ones too
                 missing_bag = as_bags is not None and not bag_dir(as_bags, task, kept).exists()
                 missing_lerobot = writer is not None and not writer.has(task, kept)
                 if missing_bag or missing_lerobot:
-                    import json
-
-                    meta = json.loads((folder / "meta.json").read_text())
                     episode_seed = meta["episode_seed"]
                     r = rollout_expert(env, episode_seed)  # deterministic: the stored episode
                     if missing_bag:
@@ -355,6 +357,21 @@ def generate_demos(tasks: list[str] | None, episodes: int | None, out: Path, see
     if writer is not None:
         s.lerobot_totals = writer.finalize()
     return s
+
+
+def write_frame_record(out: Path, task: str, sim) -> None:
+    """``OUT/<task>/frame.json``: the frame the task's episodes are in (``sim.frame``) and the robot base's pose in
+    it (``sim.base_pose``, x y z qx qy qz qw), read by ``read_episode`` into each episode's meta (``frame``,
+    ``robot_base_pose``). Beside the episodes, not in them: the episodes' bytes (their fingerprint) stay as they
+    were."""
+    import json
+
+    from mov3d.demos.format import frame_record_path
+    from mov3d.store.atomic import replace_if_changed
+
+    sim.reset(DEMO_SEEDS[0])  # the base's pose after a reset (a fresh model's poses are not computed yet)
+    doc = {"sim": sim.sim_name, "frame": sim.frame, "robot_base_pose": [round(float(v), 6) for v in sim.base_pose]}
+    replace_if_changed(frame_record_path(out, task), (json.dumps(doc, indent=1) + "\n").encode())
 
 
 def describe(sim, task: str) -> str:

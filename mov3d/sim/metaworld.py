@@ -114,6 +114,7 @@ class MetaWorldTask:
 
     action_names = ("dx", "dy", "dz", "gripper")  # Meta-World's action: position delta, gripper (+1 closes)
     robot_type = "sawyer"
+    frame = "metaworld world"  # the Sawyer's base frame: its base body sits at the world origin (base_pose)
 
     def __init__(self, name: str, seed: int = 0, cameras=DEFAULT_CAMERAS, size: int = 224, perturbation=None):
         """``perturbation``: a ``mov3d.sim.perturb.Perturbation`` applied after every reset (None: the clean
@@ -237,6 +238,13 @@ class MetaWorldTask:
     @property
     def ee_pos(self) -> np.ndarray:
         return np.asarray(self.env.unwrapped.tcp_center, np.float64).copy()
+
+    @property
+    def base_pose(self) -> np.ndarray:
+        """The Sawyer's ``base`` body in the world (x y z, qx qy qz qw): the identity."""
+        d = self.env.unwrapped.data
+        q = np.asarray(d.body("base").xquat, np.float64)  # w x y z
+        return np.r_[np.asarray(d.body("base").xpos, np.float64), q[1:], q[0]]
 
     @property
     def control_hz(self) -> float:

@@ -54,6 +54,12 @@ class PolicySpec:
         return self.kind not in ("run", "lerobot")
 
     @property
+    def keyframed(self) -> bool:
+        """It acts through keyframe targets, whose orientation ``--fixed-rotation`` replaces (the keyframe replay,
+        the open-loop plan, a keyframe policy); the closed-loop expert, the no-op and a dense policy are not."""
+        return self.kind in ("keyframe-expert", "open-loop", "run")
+
+    @property
     def name(self) -> str:
         """The control's name in tables (``keyframe-expert:via`` keeps its rule: it is another control); a run's
         text."""

@@ -98,6 +98,9 @@ class RobosuiteTask:
     default_cameras = DEFAULT_CAMERAS
     action_names = ("dx", "dy", "dz", "drx", "dry", "drz", "gripper")  # OSC_POSE deltas (base frame), gripper +1 closes
     robot_type = "panda"
+    #: the episodes' frame: robosuite's world (its origin under the table), not the robot's base, which stands at
+    #: ``base_pose`` in it; re-expressing the episodes in the base frame would change every demonstration and run
+    frame = "robosuite world"
 
     @staticmethod
     def default_tasks(purpose: str = "demonstrations") -> list[str]:
@@ -217,6 +220,13 @@ class RobosuiteTask:
     def ee_pos(self) -> np.ndarray:
         """The grip site's position [3] (world, m)."""
         return np.array(self.data.site_xpos[self._site], np.float64)
+
+    @property
+    def base_pose(self) -> np.ndarray:
+        """The Panda's root body in robosuite's world (x y z, qx qy qz qw): (-0.56, 0, 0.912), unrotated."""
+        b = self.env.robots[0].robot_model.root_body
+        q = np.asarray(self.data.body(b).xquat, np.float64)  # w x y z
+        return np.r_[np.asarray(self.data.body(b).xpos, np.float64), q[1:], q[0]]
 
     @property
     def control_hz(self) -> float:

@@ -100,8 +100,9 @@ def check_targets_in_bounds(by_task: dict[str, list], bounds, tol: float = 1e-3)
             span = ", ".join(f"{a} {lo[i]:.2f}..{hi[i]:.2f}" for i, a in enumerate("xyz"))
             box = ", ".join(f"{a} {b[0, i]:.2f}..{b[1, i]:.2f}" for i, a in enumerate("xyz"))
             raise Mov3dError(f"{task}: {int(out.sum())} of {len(pts)} keyframe targets lie outside the policy's bounds "
-                             f"({box} m; targets span {span} m): the policy could never reach them. For RLBench "
-                             f"demonstrations use --config finetune_rlbench (RVT's scene bounds), or set policy.bounds")
+                             f"({box} m; targets span {span} m): the policy could never reach them. Pass the "
+                             f"recipe of the demonstrations' simulator (--config finetune_robosuite for robosuite's, "
+                             f"finetune_rlbench for RLBench's: RVT's scene bounds), or set policy.bounds")
 
 
 def build_encoder(spec: str | None, recipe: dict):
@@ -157,7 +158,7 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
                  max_steps: int | None = None, kind: str | None = None) -> FinetuneSummary:
     """Train a policy of ``kind`` (``mov3d.policy.kinds``; None: rvt) on ``demos`` into ``out`` (module
     docstring): the kind's model gives its loss terms (``model(batch)``), the trainer sums them."""
-    from mov3d.demos.format import demo_seeds, demos_fingerprint
+    from mov3d.demos.format import demo_seeds, demos_fingerprint, demos_sim
     from mov3d.policy.io import save_policy
     from mov3d.policy.kinds import get_kind
 
@@ -171,7 +172,8 @@ def run_finetune(demos: Path, out: Path, recipe: dict, encoder: str | None, resu
     if not train:
         raise Mov3dError("no training samples: every episode was held out (lower finetune.val_episodes)")
     demos_info = {"path": str(demos), "seeds": demo_seeds(Path(demos), tasks),  # every episode, held-out ones too
-                  "sha256": demos_fingerprint(Path(demos), tasks)}  # the bytes trained on: a retrained run checks them
+                  "sha256": demos_fingerprint(Path(demos), tasks),  # the bytes trained on: a retrained run checks them
+                  "sim": demos_sim(Path(demos), tasks)}  # where they were generated: eval's default --sim
     enc, enc_info = build_encoder(encoder, recipe)
     torch.manual_seed(int(fc["seed"]))
     model = make_policy(recipe, tasks, enc, kind)

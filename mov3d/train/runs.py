@@ -19,6 +19,7 @@ parameters a run was started with (its recipe sections, flattened, and its input
 from __future__ import annotations
 
 import json
+import logging
 import os
 import shutil
 from dataclasses import dataclass
@@ -30,6 +31,8 @@ from mov3d.train.checkpoint import CHECKPOINT, OLD_CHECKPOINT
 
 _NEW_RUN = " (from step 0), or --out for a new run"
 SECTIONS = {"pretrain": ("model", "loss", "pretrain"), "finetune": ("policy", "finetune")}
+
+log = logging.getLogger(__name__)
 
 
 def stage_recipe(work, key: str, default: str) -> str:
@@ -159,18 +162,35 @@ def resolve_finetune(work, config: str | None, demos: Path | None, encoder: str,
     (``prepare_run``) and whether it is already complete at ``min(finetune.steps, max_steps)`` steps."""
     from mov3d.config import load_recipe
 
-    recipe = load_recipe(config or stage_recipe(work, "finetune_recipe", "finetune_metaworld"), list(sets or []))
     if demos is None:
         demos = Path(work.root) / "demos"
         if not demos.is_dir():
             raise Mov3dError(f"no demonstrations at {demos}: run `mov3d demos generate` (it writes there), "
                              f"or pass --demos DIR")
+    recipe = load_recipe(config or stage_recipe(work, "finetune_recipe", default_finetune_recipe(demos)),
+                         list(sets or []))
     tag = encoder_tag(encoder)
     run = Path(out) if out else finetune_run_dir(work, encoder)
     inputs = {"demos": Path(demos).resolve(), "encoder": Path(encoder).resolve() if tag == "pretrained" else encoder}
     resume = prepare_run(run, "finetune", recipe, inputs, resume=resume, rebuild=rebuild)
     total = min(int(recipe["finetune"]["steps"]), int(max_steps or recipe["finetune"]["steps"]))
     return FinetuneRun(recipe, Path(demos), run, resume, total, resume and finetune_complete(run, total))
+
+
+#: the finetuning recipe of each simulator's demonstrations, when neither --config nor the work dir names one
+SIM_FINETUNE_RECIPES = {"robosuite": "finetune_robosuite", "metaworld": "finetune_metaworld"}
+
+
+def default_finetune_recipe(demos: Path) -> str:
+    """The recipe ``train finetune`` takes for ``demos`` without ``--config``: their simulator's
+    (``SIM_FINETUNE_RECIPES``, from the episodes' ``meta.json``), else finetune_metaworld."""
+    from mov3d.demos.format import demos_sim
+
+    sim = demos_sim(Path(demos)) if Path(demos).is_dir() else None
+    name = SIM_FINETUNE_RECIPES.get(sim or "metaworld", "finetune_metaworld")
+    if sim and sim != "metaworld":
+        log.info("demonstrations generated in %s: the recipe %s (--config to choose another)", sim, name)
+    return name
 
 
 def finetune_complete(run: Path, total_steps: int) -> bool:

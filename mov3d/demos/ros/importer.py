@@ -56,6 +56,7 @@ class RecordingFrame:
     camera_to_base: np.ndarray  # [4, 4] T_base_optical: optical-frame points -> base frame
     stamp_ns: int  # the colour image's header stamp
     camera_frame: str = CAMERA_FRAME
+    at_s: float = 0.0  # the frame's time after the recording's first colour frame (the pair nearest what was asked)
 
 
 @dataclass
@@ -207,6 +208,10 @@ def read_frame(recording: Path, at: float = 0.0, options: ImportOptions | None =
             scan = scan_recording(reader, rec, o, need_gripper=False)
             place_camera(rec, scan.tf, o.base_frame, scan.camera_frame, calibration)
             pairs = pair_stamps(scan.color, scan.depth, int(round(o.max_skew * 1e9)))
+            length = (int(scan.color.max()) - int(scan.color.min())) / 1e9 if len(scan.color) else 0.0
+            if not -1e-9 <= at <= length + 1e-9:
+                raise Mov3dError(f"--at {at:g}: the recording's colour frames span 0 to {length:.2f} s (its first "
+                                 f"frame at 0)")
             target = int(scan.color.min()) + int(round(at * 1e9))
             best = None
             for i, j in sorted(pairs, key=lambda p: (abs(int(scan.color[p[0]]) - target), p[0])):
@@ -223,4 +228,5 @@ def read_frame(recording: Path, at: float = 0.0, options: ImportOptions | None =
         raise Mov3dError(str(e) if isinstance(e, Mov3dError) else f"{rec}: {e}") from None
     except Exception as e:  # noqa: BLE001 - one recording asked for: a user error with its reason
         raise Mov3dError(f"cannot read {rec}: {type(e).__name__}: {e}") from None
-    return RecordingFrame(colors[i], depths[j], scan.K.copy(), T, int(scan.color[i]), scan.camera_frame)
+    return RecordingFrame(colors[i], depths[j], scan.K.copy(), T, int(scan.color[i]), scan.camera_frame,
+                          (int(scan.color[i]) - int(scan.color.min())) / 1e9)
