@@ -65,8 +65,8 @@ def main() -> None:
     import torch
 
     from mov3d.client import PolicyClient
-    from mov3d.client.action import check_frames
-    from mov3d.client.wire import act_request, pack, unpack
+    from mov3d_client.action import check_frames
+    from mov3d_client.wire import act_request, pack, unpack
     from mov3d.config import load_recipe
     from mov3d.demos.transforms import look_at
     from mov3d.policy import load
