@@ -36,7 +36,14 @@ def test_robosuite_finetune_without_config_and_eval_without_sim(tmp_path):
     r = runner.invoke(cli, ["eval", "--policy", str(tmp_path / "run"), "--episodes", "1", "--no-baselines",
                             "--first-episode", "30", "--out", str(tmp_path / "eval")])
     assert r.exit_code == 0, r.output
-    assert json.loads((tmp_path / "eval" / "results.json").read_text())["sim"] == "robosuite"
+    res = json.loads((tmp_path / "eval" / "results.json").read_text())
+    assert res["sim"] == "robosuite"
+    prov = res["provenance"]  # what made the evaluation: versions, machine, commit, the decision budget
+    from importlib.metadata import version
+    assert prov["versions"]["robosuite"] == version("robosuite") and prov["versions"]["mujoco"] == version("mujoco")
+    assert prov["budget"]["max_decisions"] > 0 and prov["budget"]["max_steps"]["LiftBar"] > 0 and "cpu" in prov["machine"]
+    pol = next(p for p in res["policies"] if p["label"].startswith("run"))
+    assert pol["demos_sha256"] == doc["demos"]["sha256"]
     line = one_line_error(runner.invoke(cli, ["eval", "--policy", str(tmp_path / "run"), "--sim", "metaworld",
                                               "--episodes", "1", "--no-baselines", "--out", str(tmp_path / "e2")]))
     assert "--sim metaworld" in line and "robosuite" in line

@@ -707,7 +707,7 @@ def test_each_policy_is_paired_with_its_control_twin_by_episode_with_an_exact_mc
     scipy's binomial test; twins of other weights are refused."""
     from scipy import stats
 
-    from mov3d.analysis.eval_tables import write_results
+    from mov3d.analysis.eval_tables import p_text, write_results
     from mov3d.analysis.outcomes import FIXED, write_results_json
     from mov3d.analysis.significance import mcnemar
     from mov3d.sim.evaluate import TaskResult
@@ -740,3 +740,48 @@ def test_each_policy_is_paired_with_its_control_twin_by_episode_with_an_exact_mc
     write(tmp_path / "other", fixed, FIXED, sha="cd" * 32)
     with pytest.raises(Mov3dError, match="other weights"):
         write_results([tmp_path / "given", tmp_path / "other"], tmp_path / "out2")
+    text = md.read_text()
+    for s in range(3):  # each seed's own McNemar, from its own discordant episodes
+        bs, cs = int((given[s] & ~fixed[s]).sum()), int((~given[s] & fixed[s]).sum())
+        assert (f"| rvt | rvt{FIXED} | {s} | 50 | {bs} | {cs} | {100 * (bs - cs) / 50:+.1f} | "
+                f"{p_text(mcnemar(bs, cs), 3)} |") in text
+    assert "| rvt | rvt" + FIXED + " | 3 | " in text and "0.25 |" in text  # over seeds: the sign-flip's floor
+
+
+def test_sign_flip_is_the_exact_permutation_test_with_its_floor():
+    """Against the enumeration by hand: d = (3, -1, 1) has sums +-3 +-1 +-1 in {5, 3, 3, 1, -1, -3, -3, -5}, of
+    which 6 of 8 reach |3| -> p = 0.75; three positive differences reach only the floor 2 / 8."""
+    from mov3d.analysis.significance import sign_flip
+
+    assert sign_flip(np.array([3.0, -1.0, 1.0])) == {"p": 0.75, "floor": 0.25, "n": 3}
+    assert sign_flip(np.array([0.24, 0.12, 0.07]))["p"] == 0.25
+    assert sign_flip(np.array([0.1, 0.2, 0.3, 0.4, 0.5]))["p"] == 2 / 32
+    assert sign_flip(np.zeros(3))["p"] == 1.0
+
+
+def test_the_bootstrap_resamples_episodes_and_seeds_together():
+    """A difference constant over seeds and episodes has a zero-width interval at it; variation over episodes alone
+    (every seed alike) or over seeds alone (every episode alike) each widens it, so both are resampled; the same
+    arguments give the same interval. Against a float64 reference of the draws written out."""
+    from mov3d.analysis.significance import bootstrap_episodes_seeds
+
+    ones, zeros = np.ones((3, 10)), np.zeros((3, 10))
+    r = bootstrap_episodes_seeds(ones, zeros, draws=200)
+    assert (r["mean"], r["ci_low"], r["ci_high"]) == (1.0, 1.0, 1.0)
+    by_episode = np.tile(np.arange(10) % 2, (3, 1)).astype(float)  # seeds alike, episodes differ
+    r = bootstrap_episodes_seeds(by_episode, zeros, draws=2000)
+    assert r["ci_low"] < 0.5 < r["ci_high"] and r["ci_high"] - r["ci_low"] > 0.2
+    by_seed = np.array([[1.0] * 10, [0.0] * 10, [1.0] * 10])  # episodes alike, seeds differ
+    r = bootstrap_episodes_seeds(by_seed, zeros, draws=2000)
+    assert r["ci_low"] < 0.67 < r["ci_high"] and r["ci_high"] - r["ci_low"] > 0.3
+    rng = np.random.default_rng(3)
+    a, b = (rng.random((3, 40)) < 0.5).astype(float), (rng.random((3, 40)) < 0.3).astype(float)
+    got = bootstrap_episodes_seeds(a, b, draws=500, seed=7)
+    assert got == bootstrap_episodes_seeds(a, b, draws=500, seed=7)
+    g = np.random.default_rng([7, 3, 40])
+    ref = []
+    for _ in range(500):
+        rows, cols = g.integers(0, 3, 3), g.integers(0, 40, 40)
+        ref.append(sum((a[i, j] - b[i, j]) for i in rows for j in cols) / 120)
+    assert math.isclose(got["ci_low"], float(np.quantile(ref, 0.025)), abs_tol=1e-12)
+    assert math.isclose(got["ci_high"], float(np.quantile(ref, 0.975)), abs_tol=1e-12)

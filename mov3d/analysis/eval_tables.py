@@ -43,7 +43,7 @@ from mov3d.errors import Mov3dError
 from mov3d.analysis.outcomes import (CONTROL_TAGS, Condition, EpisodeOutcomes, condition_of, note_unknown_weights,
                                      pair_by_episode, read_evals, read_outcomes, results_json, seed_average, task_set,
                                      train_seed_of, untagged)
-from mov3d.analysis.significance import mcnemar, paired, wilson
+from mov3d.analysis.significance import bootstrap_episodes_seeds, mcnemar, paired, sign_flip, wilson
 from mov3d.sim.evaluate import TaskResult
 from mov3d.sim.policies import is_control
 from mov3d.sim.perturb import CLEAN
@@ -81,7 +81,7 @@ def p_text(p: float, digits: int) -> str:
 def _csv(rows: list[dict]) -> bytes:
     buf = io.StringIO()
     if rows:
-        w = csv.DictWriter(buf, fieldnames=list(rows[0]))
+        w = csv.DictWriter(buf, fieldnames=list(dict.fromkeys(k for r in rows for k in r)), restval="")
         w.writeheader()
         w.writerows(rows)
     return buf.getvalue().encode()
@@ -242,16 +242,35 @@ def tables(ref: dict, conds: dict[str, Condition],
             prs.append({"a": na, "b": nb, "task": t, **{k: (round(v, 6) if isinstance(v, float) else v)
                                                         for k, v in r.items()}})
     if prs:
+        for r in (x for x in prs if x["task"] == "average"):
+            a_m, b_m = outcome_matrices(records, r["a"], r["b"], tasks)
+            r.update(sign_flip_p=sign_flip(np.array([seed_average(conds[r["a"]].seeds[s], tasks) -
+                                                     seed_average(conds[r["b"]].seeds[s], tasks)
+                                                     for s in sorted(set(conds[r["a"]].seeds) & set(conds[r["b"]].seeds))]))["p"],
+                     sign_flip_floor=2.0 / 2 ** r["n"])
+            if a_m is not None:
+                bs = bootstrap_episodes_seeds(a_m, b_m)
+                r.update(boot_low=round(bs["ci_low"], 6), boot_high=round(bs["ci_high"], 6))
         lines += ["", "### Paired differences over training seeds (A − B, success averaged over tasks, points)", "",
-                  "| A | B | seeds | mean difference [95 % t-interval] | SD | p (paired t) | "
-                  "detectable at 80 % power | seeds for the observed difference |", "|---|---|---|---|---|---|---|---|"]
+                  "The t-interval and p treat the seeds' averages as independent; the exact sign-flip test makes no "
+                  "distribution assumption but cannot go below its floor (2 / 2^seeds: 0.25 at 3 seeds); the bootstrap "
+                  "resamples the evaluation episodes (the scenes every seed shares) together with the seeds.", "",
+                  "| A | B | seeds | mean difference [95 % t-interval] | SD | p (paired t) | p (sign-flip; floor) | "
+                  "95 % bootstrap (episodes × seeds) | detectable at 80 % power | seeds for the observed difference |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
         for r in (x for x in prs if x["task"] == "average"):
             need = "–" if r["seeds_needed"] is None else str(r["seeds_needed"])
+            boot = f"[{100 * r['boot_low']:+.1f}, {100 * r['boot_high']:+.1f}]" if "boot_low" in r else "–"
             lines.append(f"| {r['a']} | {r['b']} | {r['n']} | {100 * r['mean']:+.1f} [{100 * r['ci_low']:+.1f}, "
-                         f"{100 * r['ci_high']:+.1f}] | {100 * r['sd']:.1f} | {p_text(r['p'], 3)} | ±{100 * r['mdd']:.1f} | {need} |")
-        lines += ["", "Per task (mean difference, p):", "", "| A | B | " + " | ".join(tasks) + " |",
+                         f"{100 * r['ci_high']:+.1f}] | {100 * r['sd']:.1f} | {p_text(r['p'], 3)} | "
+                         f"{p_text(r['sign_flip_p'], 3)}; {r['sign_flip_floor']:.3g} | {boot} | ±{100 * r['mdd']:.1f} | {need} |")
+        pairs = list(dict.fromkeys((x["a"], x["b"]) for x in prs))
+        n_tests = sum(1 for x in prs if x["task"] != "average")
+        lines += ["", f"Per task (mean difference, p of the paired t): {n_tests} tests in this table, so a single "
+                  f"p below 0.05 is expected about {0.05 * n_tests:.1f} times by chance alone (Bonferroni: "
+                  f"p < {0.05 / max(n_tests, 1):.3g}).", "", "| A | B | " + " | ".join(tasks) + " |",
                   "|---|---|" + "---|" * len(tasks)]
-        for (na, nb) in dict.fromkeys((x["a"], x["b"]) for x in prs):
+        for (na, nb) in pairs:
             cells = [next((f"{round(100 * x['mean'], 1) + 0.0:+.1f} (p {p_text(x['p'], 2)})" for x in prs
                            if x["a"] == na and x["b"] == nb and x["task"] == t), "n/a") for t in tasks]
             lines.append(f"| {na} | {nb} | " + " | ".join(cells) + " |")
@@ -263,6 +282,31 @@ def tables(ref: dict, conds: dict[str, Condition],
               f"±{100 * 1.96 * math.sqrt(0.25 / max(ref['episodes'], 1)):.0f} points; the pooled interval covers "
               "episode noise only — the spread between training seeds is in the per-seed table and the paired test."]
     return "\n".join(lines) + "\n", rows, prs, twins
+
+
+def outcome_matrices(records, na: str, nb: str, tasks: list[str]):
+    """The per-episode outcomes of conditions ``na`` and ``nb`` (condition names as the tables give them, a
+    setting's tag included) as [seeds, episodes] arrays on the seeds both have and the (task, episode) pairs every
+    one of their evaluations ran, tasks side by side; (None, None) where the outputs carry no outcomes."""
+    def cells(name):
+        out: dict = {}
+        for r in records:
+            setting = "" if r.perturbation == CLEAN else f" [{r.perturbation}]"
+            tag = next((t for t in CONTROL_TAGS if r.policy.endswith(t)), "")
+            if condition_of(r.policy) + setting == name and condition_of(r.policy) != r.policy:
+                seed = train_seed_of(r.policy.removesuffix(tag))  # a control twin's seed: its policy's
+                out.setdefault(seed, {})[r.task] = dict(zip(r.episodes.tolist(), r.outcomes))
+        return out
+    a, b = cells(na), cells(nb)
+    seeds = sorted(set(a) & set(b), key=str)
+    if len(seeds) < 2:
+        return None, None
+    cols = [(t, e) for t in tasks for e in sorted(set.intersection(*[set(x[s].get(t, {})) for x in (a, b)
+                                                                       for s in seeds]))]
+    if not cols:
+        return None, None
+    return (np.array([[a[s][t][e] for t, e in cols] for s in seeds], np.float64),
+            np.array([[b[s][t][e] for t, e in cols] for s in seeds], np.float64))
 
 
 def control_twins(records: list[EpisodeOutcomes]) -> tuple[list[str], list[dict]]:
@@ -308,7 +352,40 @@ def control_twins(records: list[EpisodeOutcomes]) -> tuple[list[str], list[dict]
         lines.append(f"| {cond} | {twin} | {seeds} | {n} | {sum(x['successes'] for x in mine)} | "
                      f"{sum(x['twin_successes'] for x in mine)} | {b} | {c} | {100 * (b - c) / n:+.1f} | "
                      f"{p_text(mcnemar(b, c), 3)} |")
+    lines += twins_by_seed(rows, records)
     return lines, rows
+
+
+def twins_by_seed(rows: list[dict], records) -> list[str]:
+    """The twin comparison seed by seed (McNemar on each seed's own episodes: a pooled McNemar counts each scene once
+    per seed) and over seeds (the exact sign-flip test of the per-seed differences, with its floor, and the bootstrap
+    over episodes and seeds)."""
+    seeded = [x for x in rows if x["train_seed"] != ""]
+    if not seeded:
+        return []
+    out = ["", "Seed by seed (each seed's episodes once: McNemar per seed) and over seeds (sign-flip, bootstrap):", "",
+           "| policy | twin | seed | paired episodes | only the policy | only the twin | difference (points) | "
+           "p (exact McNemar) |", "|---|---|---|---|---|---|---|---|"]
+    summary = []
+    for cond, twin in dict.fromkeys((x["condition"], x["twin"]) for x in seeded):
+        diffs = []
+        for seed in dict.fromkeys(x["train_seed"] for x in seeded if (x["condition"], x["twin"]) == (cond, twin)):
+            mine = [x for x in seeded if (x["condition"], x["twin"], x["train_seed"]) == (cond, twin, seed)]
+            n, b, c = (sum(x[k] for x in mine) for k in ("episodes", "only_policy", "only_twin"))
+            diffs.append((b - c) / n)
+            out.append(f"| {cond} | {twin} | {seed} | {n} | {b} | {c} | {100 * (b - c) / n:+.1f} | {p_text(mcnemar(b, c), 3)} |")
+        if len(diffs) >= 2:
+            sf = sign_flip(np.array(diffs))
+            tasks = list(dict.fromkeys(x["task"] for x in seeded if x["condition"] == cond))
+            a_m, b_m = outcome_matrices(records, cond, twin, tasks)
+            boot = bootstrap_episodes_seeds(a_m, b_m) if a_m is not None else None
+            summary.append(f"| {cond} | {twin} | {len(diffs)} | {100 * np.mean(diffs):+.1f} | {p_text(sf['p'], 3)}; "
+                           f"{sf['floor']:.3g} | " + (f"[{100 * boot['ci_low']:+.1f}, {100 * boot['ci_high']:+.1f}]"
+                                                     if boot else "–") + " |")
+    if summary:
+        out += ["", "| policy | twin | seeds | mean difference (points) | p (sign-flip over seeds; floor) | "
+                "95 % bootstrap (episodes × seeds) |", "|---|---|---|---|---|---|", *summary]
+    return out
 
 
 def ending_table(records: list[EpisodeOutcomes]) -> list[str]:

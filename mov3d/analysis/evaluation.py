@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from mov3d.analysis.eval_tables import write_tables
-from mov3d.analysis.outcomes import policy_identity, write_results_json
+from mov3d.analysis.outcomes import evaluation_provenance, policy_identity, write_results_json
 from mov3d.sim.evaluate import evaluate
 from mov3d.sim.perturb import CLEAN
 from mov3d.sim.policies import parse_policy
@@ -190,7 +190,9 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
         for env in envs.values():
             env.close()
     csv_path, md_path = write_tables(results, out)
-    json_path = write_results_json(out, idents, list(results.values()), seed, first_episode, episodes, tasks, sim)
+    budget = {"max_decisions": int(base_default("eval.max_decisions")), "max_steps": horizon_steps(sim, tasks)}
+    json_path = write_results_json(out, idents, list(results.values()), seed, first_episode, episodes, tasks, sim,
+                                   evaluation_provenance(sim, budget))
     figure = None
     if any(s != CLEAN for s in settings):
         figure = write_perturbation_figure(out / "perturbations.png", tasks, settings, seed, figure_policy, images,

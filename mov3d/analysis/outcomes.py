@@ -90,16 +90,30 @@ def policy_identity(spec: PolicySpec | str, blank: bool, fixed_rotation: bool = 
     tag = (BLANK if blank else "") + (FIXED if fixed_rotation else "")
     return {"label": name + tag, "condition": condition_of(name) + tag,
             "train_seed": None if seed is None else int(seed), "spec": spec.text, "blank": bool(blank),
-            "encoder": meta.get("encoder", {}),
+            "encoder": meta.get("encoder", {}), "demos_sha256": (meta.get("demos") or {}).get("sha256"),
             "weights_sha256": sha256_file(weights), **fixed}  # which weights were evaluated, checkable against any copy
 
 
+def evaluation_provenance(sim: str, budget: dict | None = None) -> dict:
+    """What made an evaluation (results.json ``provenance``): the commit, the machine, the versions (torch, the
+    simulator's: MuJoCo and robosuite or Meta-World) and the decision budget (``max_decisions`` keyframes a learned
+    policy decides, each task's ``max_steps`` control steps)."""
+    from mov3d.train.provenance import git_commit, machine, sim_versions, versions
+
+    m = machine()
+    m.pop("torch_threads", None)
+    return {"git_commit": git_commit(), "machine": m, "versions": {**versions(), **sim_versions(sim)},
+            "budget": budget or {}}
+
+
 def write_results_json(out: Path, identities: list[dict], results: list[list], seed: int, first_episode: int,
-                       episodes: int, tasks: list[str], sim: str = "metaworld") -> Path:
+                       episodes: int, tasks: list[str], sim: str = "metaworld", provenance: dict | None = None) -> Path:
     """``out/results.json``: the episodes run and every policy's per-episode outcomes (``mov3d results`` reads
-    it). A perturbation setting is a condition of its own: ``rvt [mo_color]``."""
+    it). A perturbation setting is a condition of its own: ``rvt [mo_color]``. ``provenance``:
+    ``evaluation_provenance``'s."""
     doc = {"kind": RESULTS_KIND, "sim": sim, "seed": int(seed), "first_episode": int(first_episode),
-           "episodes": int(episodes), "tasks": list(tasks), "policies": []}
+           "episodes": int(episodes), "tasks": list(tasks),
+           **({"provenance": provenance} if provenance is not None else {}), "policies": []}
     for ident, res in zip(identities, results):
         for setting in dict.fromkeys(getattr(r, "perturbation", CLEAN) for r in res):
             rs = [r for r in res if getattr(r, "perturbation", CLEAN) == setting]

@@ -5,7 +5,10 @@
 - ``mcnemar``: the exact test of two policies' outcomes paired by episode (a policy against its own control on the
   same seeded episodes: discordant episodes only);
 - ``t_power``, ``mdd``, ``seeds_needed``: the power of that paired t-test, the smallest true difference it
-  detects with 80 % power (minimal detectable difference), and the seeds a given difference would need.
+  detects with 80 % power (minimal detectable difference), and the seeds a given difference would need;
+- ``sign_flip``: the exact permutation test of per-seed differences (its floor: 2 / 2^n, 0.25 at 3 seeds);
+- ``bootstrap_episodes_seeds``: an interval that resamples the evaluation episodes (scenes) together with the
+  training seeds — the seeds share their scenes, which the t-interval over seeds ignores.
 
 Every table of ``mov3d.analysis.eval_tables`` and ``perturbation_tables`` computes its intervals and tests here.
 """
@@ -127,3 +130,43 @@ def seeds_needed(delta: float, sd: float, alpha: float = 0.05, power: float = 0.
         mid = (lo + hi) // 2
         lo, hi = (lo, mid) if detects(mid) else (mid, hi)
     return hi
+
+
+def sign_flip(d: np.ndarray) -> dict:
+    """The exact sign-flip (permutation) test of per-seed differences d_s [n], two-sided: under H0 (no difference)
+    each d_s is as likely -d_s, so over the 2^n sign assignments
+
+        p = #{signs: |mean(signs * d)| >= |mean(d)|} / 2^n;
+
+    the floor — the smallest p any data can give — is 2 / 2^n (0.25 at 3 seeds: no 3-seed result reaches 0.05).
+    -> {"p", "floor", "n"}; p = 1 for d all zero."""
+    d = np.asarray(d, np.float64)
+    n = len(d)
+    if n == 0 or not np.any(d):
+        return {"p": 1.0, "floor": 2.0 / 2 ** n if n else 1.0, "n": n}
+    signs = 1 - 2 * ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1)  # [2^n, n] of +-1
+    means = (signs * d).mean(axis=1)
+    p = float(np.mean(np.abs(means) >= abs(d.mean()) - 1e-12))
+    return {"p": p, "floor": 2.0 / 2 ** n, "n": n}
+
+
+def bootstrap_episodes_seeds(a: np.ndarray, b: np.ndarray, draws: int = 10_000, seed: int = 0,
+                             level: float = 0.95) -> dict:
+    """A percentile bootstrap interval of mean(a - b) that resamples the evaluation episodes (the scenes) together
+    with the training seeds: a, b [S, E] outcomes (1 / 0) of S seeds on the same E episodes (tasks' episodes laid
+    side by side; a's seed s paired with b's seed s). Each draw takes S seeds with replacement and E episodes with
+    replacement — the same episodes for every seed and both conditions, as every seed was evaluated on the same
+    scenes — and averages a - b over them. Unlike the t-interval over seeds, it counts that the seeds share their
+    scenes (a scene that is easy for one seed tends to be easy for all). -> {"mean", "ci_low", "ci_high", "draws"}."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
+    diff = a - b  # [S, E]
+    S, E = diff.shape
+    rng = np.random.default_rng([int(seed), S, E])
+    out = np.empty(draws)
+    for i in range(draws):
+        rows = rng.integers(0, S, S)
+        cols = rng.integers(0, E, E)
+        out[i] = diff[np.ix_(rows, cols)].mean()
+    tail = (1 - level) / 2
+    return {"mean": float(diff.mean()), "ci_low": float(np.quantile(out, tail)),
+            "ci_high": float(np.quantile(out, 1 - tail)), "draws": int(draws)}

@@ -37,6 +37,19 @@ def versions() -> dict:
             "webdataset": getattr(webdataset, "__version__", "?"), "python": platform.python_version()}
 
 
+def sim_versions(sim: str) -> dict:
+    """The simulator's packages' versions: MuJoCo and robosuite or Meta-World (None where one is not installed)."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def v(name: str):
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return None
+
+    return {"mujoco": v("mujoco"), **({"robosuite": v("robosuite")} if sim == "robosuite" else {"metaworld": v("metaworld")})}
+
+
 def machine() -> dict:
     """The CPU (its model name from /proc/cpuinfo where there is one), the SIMD capability torch's kernels use
     (``torch.backends.cpu.get_cpu_capability()``: AVX2, AVX512, ...), the threads torch uses."""
