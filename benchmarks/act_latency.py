@@ -29,7 +29,7 @@ import torch
 import torch.nn.functional as F
 
 from mov3d.config import load_recipe
-from mov3d.demos.transforms import look_at
+from mov3d.geometry import look_at
 from mov3d.policy.deploy import Policy
 from mov3d.policy.rvt import MultiviewPolicy, PolicyConfig, heatmap_loss, heatmap_targets
 from mov3d.policy.views import render_policy_views

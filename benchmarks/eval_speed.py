@@ -41,7 +41,7 @@ import numpy as np, torch
 torch.set_num_threads(1)
 sys.path.insert(0, sys.argv[2])
 from act_latency import synthetic_frame
-from mov3d.demos.transforms import look_at
+from mov3d.geometry import look_at
 from mov3d.policy import load
 pol = load(sys.argv[1])
 K = np.array([[615.0, 0.0, 320.0], [0.0, 615.0, 240.0], [0.0, 0.0, 1.0]])

@@ -22,7 +22,7 @@ import numpy as np
 
 from mov3d.demos.bagfile import RecordingWriter
 from mov3d.demos.ros import import_recordings
-from mov3d.demos.transforms import T_LINK_OPTICAL, make_transform
+from mov3d.geometry import T_LINK_OPTICAL, make_transform
 
 K = np.array([[615.0, 0, 319.5], [0, 615.0, 239.5], [0, 0, 1]])
 

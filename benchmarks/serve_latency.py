@@ -68,7 +68,7 @@ def main() -> None:
     from mov3d_client.action import check_frames
     from mov3d_client.wire import act_request, pack, unpack
     from mov3d.config import load_recipe
-    from mov3d.demos.transforms import look_at
+    from mov3d.geometry import look_at
     from mov3d.policy import load
     from mov3d.policy.io import save_policy
 

@@ -15,7 +15,7 @@ from scipy.spatial.transform import Rotation
 from mov3d.demos.bagfile import RecordingWriter
 from mov3d.demos.format import episode_dir, read_episode
 from mov3d.demos.keyframes import keyframe_indices
-from mov3d.demos.transforms import T_LINK_OPTICAL, make_transform
+from mov3d.geometry import T_LINK_OPTICAL, make_transform
 from mov3d.policy.views import frames_to_cloud
 
 W, H = 32, 24

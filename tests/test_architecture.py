@@ -16,7 +16,7 @@ LAYERS = [
     ("models/policy/sim/demos", ("mov3d.models", "mov3d.policy", "mov3d.sim", "mov3d.demos")),
     ("render", ("mov3d.render", "mov3d.stats", "mov3d.shards")),
     ("ingest/store", ("mov3d.ingest", "mov3d.fetch", "mov3d.store")),
-    ("base", ("mov3d.config", "mov3d.errors", "mov3d.progress", "mov3d.executor", "mov3d.client")),
+    ("base", ("mov3d.config", "mov3d.geometry", "mov3d.errors", "mov3d.progress", "mov3d.executor", "mov3d.client")),
 ]
 
 

@@ -20,7 +20,7 @@ from mov3d.cli import app  # noqa: E402
 from mov3d.demos.format import episode_dir  # noqa: E402
 from mov3d.demos.ros import ImportOptions, import_recordings, load_calibration, read_frame  # noqa: E402
 from mov3d.demos.show import show_episode  # noqa: E402
-from mov3d.demos.transforms import T_LINK_OPTICAL, invert  # noqa: E402
+from mov3d.geometry import T_LINK_OPTICAL, invert  # noqa: E402
 from mov3d.errors import Mov3dError  # noqa: E402
 
 runner = CliRunner()

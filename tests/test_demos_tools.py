@@ -9,7 +9,7 @@ from typer.testing import CliRunner
 from mov3d.cli import app
 from mov3d.demos.format import Episode, Frame, episodes_info, write_episode
 from mov3d.demos.show import CLOSED, OPEN, show_episode
-from mov3d.demos.transforms import camera_from_ros, make_transform, project_points
+from mov3d.geometry import camera_from_ros, make_transform, project_points
 from mov3d.policy.views import frames_to_cloud
 
 runner = CliRunner()

@@ -11,7 +11,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from mov3d.demos.transforms import camera_from_ros, look_at
+from mov3d.geometry import camera_from_ros, look_at
 from mov3d.errors import Mov3dError
 from mov3d.policy import Action, load
 from mov3d.policy.deploy import Policy

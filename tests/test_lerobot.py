@@ -22,7 +22,7 @@ from mov3d.demos.lerobot.importer import LeRobotImportOptions, import_lerobot  #
 from mov3d.demos.lerobot.layout import CameraSpec, DepthCoding, state_names  # noqa: E402
 from mov3d.demos.lerobot.reader import open_dataset  # noqa: E402
 from mov3d.demos.lerobot.writer import LeRobotWriter  # noqa: E402
-from mov3d.demos.transforms import camera_from_ros  # noqa: E402
+from mov3d.geometry import camera_from_ros  # noqa: E402
 
 FIX = Path(__file__).parent / "data" / "lerobot"
 runner = CliRunner()
@@ -274,7 +274,7 @@ def test_round_trip_generate_as_lerobot_then_import(tmp_path, sim, task):
 def test_export_of_a_camera_subset_resized_without_depth(tmp_path):
     """--lerobot-cameras / --lerobot-size / --no-lerobot-depth: the peers' dataset. The intrinsics scale with the
     image (a point's pixel in the resized image is its pixel in the full one, scaled), depth features are gone."""
-    from mov3d.demos.transforms import camera_to_ros
+    from mov3d.geometry import camera_to_ros
     from mov3d.sim.generate import LeRobotExport, generate_demos
 
     export = LeRobotExport(("corner2",), 32, False)

@@ -45,7 +45,7 @@ def test_a_known_point_projects_to_its_pixel_in_every_camera(lift):
     """mov3d's projection (transforms.project_points, the inverse of frames_to_cloud) of a point 12 cm above the bar
     lands within half a pixel of where MuJoCo draws a marker there; the depth at a visible table point back-projects
     (frames_to_cloud) to within 1 cm of it."""
-    from mov3d.demos.transforms import project_points
+    from mov3d.geometry import project_points
     from mov3d.policy.views import frames_to_cloud
     from mov3d.sim.base import camera_dicts
 

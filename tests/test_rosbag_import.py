@@ -19,7 +19,7 @@ from mov3d.demos.bagfile import RecordingWriter  # noqa: E402
 from mov3d.demos.format import read_episode  # noqa: E402
 from mov3d.demos.keyframes import keyframe_indices  # noqa: E402
 from mov3d.demos.ros import ImportOptions, TfBuffer, import_recordings, pair_stamps, read_frame  # noqa: E402
-from mov3d.demos.transforms import make_transform  # noqa: E402
+from mov3d.geometry import make_transform  # noqa: E402
 from mov3d.errors import Mov3dError  # noqa: E402
 
 

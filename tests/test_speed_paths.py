@@ -27,7 +27,7 @@ def _reference_cloud(cameras: dict, bounds) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _random_camera(rng, h, w, near=0.0, far=10.0):
-    from mov3d.demos.transforms import look_at
+    from mov3d.geometry import look_at
 
     f = rng.uniform(100, 600)
     K = np.array([[f, 0, w / 2 + rng.uniform(-5, 5)], [0, f * rng.uniform(0.9, 1.1), h / 2], [0, 0, 1]])

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mov3d.demos.transforms import split_transform
+from mov3d.geometry import split_transform
 
 COLOR_TOPIC = "/camera/camera/color/image_raw"
 DEPTH_TOPIC = "/camera/camera/aligned_depth_to_color/image_raw"

@@ -3,7 +3,7 @@ through the stored calibration, so a wrong calibration shows at a glance (target
 axes not at the robot's base).
 
 Each keyframe target (the end-effector position of that keyframe, base frame) is projected with the first
-frame's intrinsics and extrinsics (``mov3d.demos.transforms.project_points``, the inverse of the
+frame's intrinsics and extrinsics (``mov3d.geometry.project_points``, the inverse of the
 back-projection training uses) and drawn as a numbered disc, green where the gripper is open after it, red
 where closed, joined in order; the base frame's x, y, z axes (``axis_length`` m) from its origin in red,
 green, blue. Points behind the camera are not drawn (the summary counts them). Targets that land within
@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.demos.format import read_episode
-from mov3d.demos.transforms import project_points
+from mov3d.geometry import project_points
 from mov3d.errors import Mov3dError
 from mov3d.store.atomic import atomic_write_bytes
 
@@ -147,7 +147,7 @@ def show_episode(episode: Path, out: Path, camera: str | None = None, axis_lengt
     base_pixel = None
     bp = ep.meta.get("robot_base_pose")
     if bp is not None and not np.allclose(bp, [0, 0, 0, 0, 0, 0, 1], atol=1e-6):
-        from mov3d.demos.transforms import make_transform
+        from mov3d.geometry import make_transform
 
         base_pixel = axes_at(make_transform(bp[:3], bp[3:7]))
     targets = np.array([ep.frames[k].gripper_pose[:3] for k in ep.keyframes], np.float64).reshape(-1, 3)

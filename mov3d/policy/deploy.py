@@ -18,7 +18,7 @@ Inputs, as ROS camera drivers give them (docs/deploy.md; frames after ROS REP 10
 ``act`` is the simulator's path too (``mov3d.sim.policies.cloud_decision`` calls ``act_on_cloud``), after one
 conversion:
 
-1. ``transforms.camera_from_ros`` -> mov3d camera dicts; ``views.frames_to_cloud`` -> the coloured cloud in the
+1. ``geometry.camera_from_ros`` -> mov3d camera dicts; ``views.frames_to_cloud`` -> the coloured cloud in the
    base frame, cropped to the policy's workspace ``bounds``;
 2. the policy's orthographic views (``inputs.cloud_views`` with the run's ``ViewSettings``: the [render]
    settings of the recipe the policy was trained with, recorded in policy.json);
@@ -40,7 +40,7 @@ import numpy as np
 import torch
 
 from mov3d_client.action import Action, check_frames  # what act takes and gives, shared with `mov3d serve`'s client
-from mov3d.demos.transforms import camera_from_ros
+from mov3d.geometry import camera_from_ros
 from mov3d.errors import Mov3dError
 from mov3d.policy.inputs import ViewSettings
 from mov3d.policy.views import RENDER_KEYS, frames_to_cloud
@@ -85,7 +85,7 @@ class Policy:
 
     def cameras(self, rgb, depth, intrinsics, camera_to_base) -> dict[str, dict]:
         """ROS-convention camera arrays (one camera, or lists of them) -> mov3d camera dicts ``camera0``, ...
-        (``transforms.camera_from_ros``; depth float64 metres with NaN and inf set to 0: no reading)."""
+        (``geometry.camera_from_ros``; depth float64 metres with NaN and inf set to 0: no reading)."""
         try:
             frames = check_frames(rgb, depth, intrinsics, camera_to_base)  # the checks the client makes, one home
         except ValueError as e:

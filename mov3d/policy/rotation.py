@@ -1,6 +1,6 @@
 """The end effector's orientation as RVT discretises it: xyz Euler angles, ``bins`` classes per axis.
 
-Quaternions are (x, y, z, w), scipy's and ROS's order (``mov3d.demos.transforms`` is their home). Euler angles
+Quaternions are (x, y, z, w), scipy's and ROS's order (``mov3d.geometry`` is their home). Euler angles
 are scipy's ``Rotation.as_euler("xyz", degrees=True)``: lower-case ``xyz`` = extrinsic rotations about the
 fixed x, then y, then z axes, i.e. ``R = Rz(c) Ry(b) Rx(a)``, with a, c in [-180, 180] and b in [-90, 90].
 

@@ -12,10 +12,10 @@ that already has its ``meta.json`` is complete and skipped, so the command is re
 ``--as-bags AS_BAGS`` also writes every episode as a robot would record it: ``AS_BAGS/<task>/episode<N>/``, a ROS 2
 MCAP bag (``mov3d.demos.bagfile``) of the episode replayed from its reset with one camera frame per simulator step at
 30 Hz: frame 0 (stamp t0) is the state after reset, frame k (t0 + k/30 s) the state after step k-1. Topics are
-realsense2_camera's defaults: camera_info (``K`` from ``transforms.camera_to_ros``), colour rgb8, aligned depth 16UC1
+realsense2_camera's defaults: camera_info (``K`` from ``geometry.camera_to_ros``), colour rgb8, aligned depth 16UC1
 millimetres (depth outside the camera's near/far is 0, no reading); ``/tf_static`` ``base_link -> camera_link`` (the
 camera's pose; camera_link x forward, y left, z up) and ``camera_link -> camera_color_optical_frame`` (the driver's
-fixed rotation, ``transforms.T_LINK_OPTICAL``); ``/tf`` ``base_link -> tool0`` at every frame (``sim.ee_pos`` and
+fixed rotation, ``geometry.T_LINK_OPTICAL``); ``/tf`` ``base_link -> tool0`` at every frame (``sim.ee_pos`` and
 ``sim.ee_quat``, as the native episodes store them: Meta-World's identity rotation); ``/joint_states`` one joint ``gripper_finger_joint``, 0.04 m open / 0.0
 closed, from the commanded gripper state the native episodes store. The simulator's world frame is ``base_link``. So
 ``mov3d demos import`` of the bag with default options finds the native episode's keyframes. A bag is written to a
@@ -33,7 +33,7 @@ import numpy as np
 
 from mov3d.demos.format import Episode, Frame, write_episode
 from mov3d.demos.keyframes import rule_options
-from mov3d.demos.transforms import camera_to_ros
+from mov3d.geometry import camera_to_ros
 from mov3d.sim.base import DEMO_SEEDS, camera_dicts, robot_state
 from mov3d.sim.episodes import rollout_expert, rollout_keyframes
 
@@ -66,7 +66,7 @@ def write_bag(sim, episode_seed: int, actions, grip, folder: Path, camera: int =
     import tempfile
 
     from mov3d.demos.bagfile import CAMERA_FRAME, CAMERA_LINK, RecordingWriter
-    from mov3d.demos.transforms import T_LINK_OPTICAL, camera_to_ros, invert, make_transform
+    from mov3d.geometry import T_LINK_OPTICAL, camera_to_ros, invert, make_transform
 
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)

@@ -247,7 +247,7 @@ def deployed_decision(sim, policy, task: str):
     """``decide()`` through the deployment path a robot uses: ``policy.act(rgb, depth, intrinsics, camera_to_base,
     task)`` on the simulator's first camera, given as a camera driver gives it (ROS intrinsics, the optical frame's
     pose in the base frame = the simulator's world, depth in metres with 0 where there is no reading)."""
-    from mov3d.demos.transforms import camera_to_ros
+    from mov3d.geometry import camera_to_ros
 
     def decide() -> Target:
         f = sim.observe()[0]

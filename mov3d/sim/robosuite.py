@@ -251,7 +251,7 @@ class RobosuiteTask:
     @property
     def ee_quat(self) -> np.ndarray:
         """The grip site's orientation [4] (x, y, z, w; w >= 0)."""
-        from mov3d.demos.transforms import matrix_to_quat
+        from mov3d.geometry import matrix_to_quat
 
         return matrix_to_quat(self.ee_R)
 
@@ -278,7 +278,7 @@ class RobosuiteTask:
         return self._toward(*self._hold, gripper_open)
 
     def _toward(self, target_pos, target_quat, gripper_open: bool) -> np.ndarray:
-        from mov3d.demos.transforms import quat_to_matrix
+        from mov3d.geometry import quat_to_matrix
 
         O = np.asarray(self._arm.origin_ori, np.float64)
         a_p = O.T @ (target_pos - self.ee_pos) / OSC_POS_MAX

@@ -31,7 +31,7 @@ from typing import Callable
 
 import numpy as np
 
-from mov3d.demos.transforms import matrix_to_quat
+from mov3d.geometry import matrix_to_quat
 
 POS_TOL = 0.005  # m: a waypoint is reached within this position error ...
 ROT_TOL = np.deg2rad(3.0)  # ... and this rotation error (rad)
@@ -44,7 +44,7 @@ GRIP_STEPS = 10  # steps a gripper change is held still (closing on a 3 cm handl
 WORKSPACE_BOUNDS = (-0.25, -0.35, 0.78, 0.30, 0.35, 1.10)
 
 
-# --- rotation helpers (matrices [3, 3]; quaternions x, y, z, w: mov3d.demos.transforms) -------------------------
+# --- rotation helpers (matrices [3, 3]; quaternions x, y, z, w: mov3d.geometry) -------------------------
 
 def rot_err(R_target: np.ndarray, R: np.ndarray) -> np.ndarray:
     """World-frame rotation vector e [3] with Exp(e) R = R_target (|e| = the angle between them, rad)."""

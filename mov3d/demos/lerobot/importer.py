@@ -23,7 +23,7 @@ Per LeRobot episode (frames t = 0 .. T-1, in ``frame_index`` order):
    sidecar, ``keyframe_frames``: what the demonstration's expert declared) unless ``--keyframes RULE`` is given,
    else the keyframe rule over frames 1 .. T-1 (their indices + 1), as every import finds them;
 5. only frame 0 and the keyframes' images are decoded and stored, with the pose, the gripper state and the camera
-   in mov3d's convention (``transforms.camera_from_ros``). ``meta.json`` records the source (``"lerobot"``), the
+   in mov3d's convention (``geometry.camera_from_ros``). ``meta.json`` records the source (``"lerobot"``), the
    dataset, the LeRobot episode, the frames stored, how the camera was placed and the options.
 
 A dataset without depth, a camera it does not have, a state that cannot give the pose, a missing calibration: one
@@ -259,7 +259,7 @@ def camera_placement(src: LeRobotSource, key: str, o: LeRobotImportOptions, cali
     from mov3d.demos.bagfile import CAMERA_FRAME, CAMERA_LINK
     from mov3d.demos.ros.calibration import place_camera
     from mov3d.demos.ros.tf import TfBuffer
-    from mov3d.demos.transforms import T_LINK_OPTICAL
+    from mov3d.geometry import T_LINK_OPTICAL
 
     def tree(E):
         tf = TfBuffer()
@@ -284,7 +284,7 @@ def import_episode(src: LeRobotSource, ep: dict, folder: Path, task: str, descri
                    plan: dict) -> tuple[int, int]:
     """One LeRobot episode -> the mov3d episode ``folder`` -> (frames, keyframes)."""
     from mov3d.demos.ros.gripper import gripper_states
-    from mov3d.demos.transforms import camera_from_ros, make_transform
+    from mov3d.geometry import camera_from_ros, make_transform
 
     e = int(ep["episode_index"])
     gkey, gi, _, closes_increasing = plan["gripper"]

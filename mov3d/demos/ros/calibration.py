@@ -35,7 +35,7 @@ import numpy as np
 
 from mov3d.demos.ros.messages import frame_id
 from mov3d.demos.ros.tf import TfBuffer
-from mov3d.demos.transforms import make_transform
+from mov3d.geometry import make_transform
 from mov3d.errors import Mov3dError
 
 log = logging.getLogger(__name__)

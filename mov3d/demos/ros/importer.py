@@ -11,7 +11,7 @@ Per recording, two passes over the bag, so memory stays flat:
    over frames 1..end gives the keyframes (their indices + 1), as ``mov3d demos generate`` finds them.
 3. ``decode_frames`` (the second pass) decodes only the stored frames' images: frame 0 and one per keyframe. Each
    stores the gripper pose (position + quaternion x, y, z, w of ``T_base_ee``), gripper open 1/0, and one camera
-   ``"camera"`` (``transforms.camera_from_ros``: mov3d's OpenGL-convention intrinsics and extrinsics; depth stored
+   ``"camera"`` (``geometry.camera_from_ros``: mov3d's OpenGL-convention intrinsics and extrinsics; depth stored
    between near 0 and far max(10 m, the largest depth + 1 m)). ``meta.json`` records the source (``"rosbag"``), the
    recording (as given), its name and size (``mov3d.demos.imports``: what a rerun skips), the keyframe steps, the
    stamps of the stored frames, the counts, how the camera was placed, the gripper's reading and the options.
@@ -36,7 +36,7 @@ from mov3d.demos.ros.gripper import GripperStates, gripper_states
 from mov3d.demos.ros.messages import decode_color, decode_depth, frame_id, message_count, open_reader, require_rosbags
 from mov3d.demos.ros.options import ImportOptions
 from mov3d.demos.ros.scan import Scan, check_size, pair_stamps, scan_recording
-from mov3d.demos.transforms import camera_from_ros, split_transform
+from mov3d.geometry import camera_from_ros, split_transform
 from mov3d.errors import InputError, Mov3dError
 
 log = logging.getLogger(__name__)

@@ -1,9 +1,9 @@
 """The tf tree of a recording: static edges, and the time series of dynamic ones (``/tf_static``, ``/tf``).
 
-Conventions (ROS REP 103/105; ``mov3d.demos.transforms``): an edge ``parent -> child`` holds ``T_parent_child``,
+Conventions (ROS REP 103/105; ``mov3d.geometry``): an edge ``parent -> child`` holds ``T_parent_child``,
 p_parent = T p_child; a chain composes left to right, ``T_base_camera = T_base_a @ T_a_b @ ...``, an edge walked
 child -> parent contributing its inverse. A dynamic edge at stamp t is interpolated between its samples around t
-(translation linearly, rotation by slerp, ``transforms.interpolate``), and undefined outside their time range.
+(translation linearly, rotation by slerp, ``geometry.interpolate``), and undefined outside their time range.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from collections import deque
 import numpy as np
 
 from mov3d.demos.ros.messages import frame_id, stamp_ns
-from mov3d.demos.transforms import interpolate, invert, make_transform
+from mov3d.geometry import interpolate, invert, make_transform
 
 
 class TfBuffer:

@@ -1,4 +1,4 @@
-"""Rigid transforms and camera conventions between ROS and mov3d: the one home of both.
+"""Geometry: rigid transforms, rotations and camera conventions between ROS and mov3d: the one home of all three.
 
 ROS (REP 103/105; ../shared/design/robot.md):
 
