@@ -109,7 +109,9 @@ test-lerobot: install-robosuite $(LEROBOT_BIN)/.lerobot-installed
 	    --first-episode 25 --no-baselines --out $(WORK)/lerobot-check/eval
 	$(BIN)/python -c 'import json, sys; p = json.load(open(sys.argv[1]))["policies"][0]; \
 	    assert p["lerobot_policy"] == "act" and len(p["weights_sha256"]) == 64 and p["train_cpu_s"] > 0 \
-	    and p["horizon_steps"]["LiftBar"] > 0, p; print("lerobot policy kind: trained, evaluated, recorded")' \
+	    and p["horizon_steps"]["LiftBar"] > 0 and p["act_ms_per_call"] > 0 \
+	    and 0 < p["act_calls_per_episode"] <= p["horizon_steps"]["LiftBar"], p; \
+	    print("lerobot policy kind: trained, evaluated, recorded")' \
 	    $(WORK)/lerobot-check/eval/results.json
 
 docs: install

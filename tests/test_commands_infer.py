@@ -44,6 +44,8 @@ def test_robosuite_finetune_without_config_and_eval_without_sim(tmp_path):
     assert prov["budget"]["max_decisions"] > 0 and prov["budget"]["max_steps"]["LiftBar"] > 0 and "cpu" in prov["machine"]
     pol = next(p for p in res["policies"] if p["label"].startswith("run"))
     assert pol["demos_sha256"] == doc["demos"]["sha256"]
+    # the cost of acting: one keyframe decision's wall ms, at most the budget's decisions per episode
+    assert pol["act_ms_per_call"] > 0 and 1 <= pol["act_calls_per_episode"] <= prov["budget"]["max_decisions"]
     line = one_line_error(runner.invoke(cli, ["eval", "--policy", str(tmp_path / "run"), "--sim", "metaworld",
                                               "--episodes", "1", "--no-baselines", "--out", str(tmp_path / "e2")]))
     assert "--sim metaworld" in line and "robosuite" in line

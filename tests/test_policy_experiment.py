@@ -785,3 +785,25 @@ def test_the_bootstrap_resamples_episodes_and_seeds_together():
         ref.append(sum((a[i, j] - b[i, j]) for i in rows for j in cols) / 120)
     assert math.isclose(got["ci_low"], float(np.quantile(ref, 0.025)), abs_tol=1e-12)
     assert math.isclose(got["ci_high"], float(np.quantile(ref, 0.975)), abs_tol=1e-12)
+
+
+def test_the_cost_table_gives_a_peers_training_cpu_and_each_policys_ms_per_decision(tmp_path):
+    """A LeRobot peer's results.json entry carries its training CPU-s (``train_cpu_s``; its spec names no mov3d run)
+    and every timed evaluation its ms per decision and decisions per episode: the cost table shows both, the mean
+    over the evaluations of a condition; evaluations without the timing leave the column out."""
+    import json as _json
+
+    from mov3d.analysis.eval_tables import write_results
+
+    _eval_json(tmp_path / "old", [("rvt", 0, {"t1": 3, "t2": 4}), ("rvt", 1, {"t1": 5, "t2": 4})])
+    md, _ = write_results([tmp_path / "old"], tmp_path / "o1")
+    assert "ms per decision" not in md.read_text()
+    for seed, (ms, calls, cpu) in enumerate(((40.0, 300.0, 7000.0), (60.0, 200.0, 8000.0))):
+        folder = _eval_json(tmp_path / f"act{seed}", [("act", seed, {"t1": 1, "t2": 2})])
+        doc = _json.loads((folder / "results.json").read_text())
+        doc["policies"][0].update(spec=f"lerobot:/nowhere/act-s{seed}", train_cpu_s=cpu, act_ms_per_call=ms,
+                                  act_calls_per_episode=calls)
+        (folder / "results.json").write_text(_json.dumps(doc))
+    md, _ = write_results([tmp_path / "old", tmp_path / "act0", tmp_path / "act1"], tmp_path / "o2")
+    text = md.read_text()
+    assert "| act | 7500 (7000–8000) | 1.50 | 50.0 (250.0) |" in text and "| rvt | – | 1.50 | – |" in text

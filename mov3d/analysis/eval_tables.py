@@ -216,13 +216,16 @@ def tables(ref: dict, conds: dict[str, Condition],
                          + f" | {100 * np.mean(list(avg.values())):.1f}% | {sd} |")
     costs = [(n, c) for n, c in conds.items() if c.finetune_cpu_s or c.eval_s]
     if costs:
-        lines += ["", "### Cost", "", "| condition | CPU-s per finetune, mean (min–max) | wall s per evaluated episode |",
-                  "|---|---|---|"]
+        acting = any(c.act_ms for _, c in costs)  # evaluations that timed the decisions (older ones did not)
+        lines += ["", "### Cost", "", "| condition | CPU-s per finetune, mean (min–max) | wall s per evaluated episode |"
+                  + (" ms per decision (decisions per episode) |" if acting else ""),
+                  "|---|---|---|" + ("---|" if acting else "")]
         for name, c in costs:
             ft = list(c.finetune_cpu_s.values())
             ft_text = f"{np.mean(ft):.0f} ({min(ft):.0f}–{max(ft):.0f})" if ft else "–"
             ev = f"{np.mean(c.eval_s):.2f}" if c.eval_s else "–"
-            lines.append(f"| {name} | {ft_text} | {ev} |")
+            act = (f" {np.mean(c.act_ms):.1f} ({np.mean(c.act_calls):.1f}) |" if c.act_ms else " – |") if acting else ""
+            lines.append(f"| {name} | {ft_text} | {ev} |{act}")
     lines += offline_table(conds)
     lines += keyframe_table(conds)
     prs = []

@@ -32,6 +32,17 @@ def newest_policy(work) -> Path | None:
     return latest_run(Path(work.root) / "runs", "finetune", META)
 
 
+def act_cost(policy, served, episodes: int) -> dict:
+    """What acting cost a learned policy over an evaluation (``mov3d.policy.kinds.ActTiming``): the mean wall ms of
+    one decision (a keyframe policy: per keyframe; a dense one: per control step) and the decisions per episode;
+    nothing for a control, or for decisions made elsewhere (``--server``)."""
+    if policy is None or served is not None or not policy.timing.calls:
+        return {}
+    t = policy.timing
+    return {"act_ms_per_call": round(1000 * t.seconds / t.calls, 2),
+            "act_calls_per_episode": round(t.calls / max(episodes, 1), 2)}
+
+
 def horizon_steps(sim: str, tasks: list[str]) -> dict:
     """Per task, the control steps an episode may take (``max_steps``: the keyframe runner's budget, and the dense
     runner's horizon)."""
@@ -183,7 +194,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
                 policy.close()
             n = sum(r.episodes for r in results[label])
             timing[label] = (time.perf_counter() - t0) / max(n, 1)
-            idents.append({**ident, "wall_s_per_episode": round(timing[label], 3)})
+            idents.append({**ident, "wall_s_per_episode": round(timing[label], 3), **act_cost(policy, served, n)})
             if not spec.control and figure_policy is None:
                 figure_policy = spec.run  # the figure shows the first learned policy's views
     finally:

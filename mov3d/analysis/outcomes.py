@@ -138,6 +138,8 @@ class Condition:
     seeds: dict = field(default_factory=dict)  # train seed (or None) -> {task: (successes, episodes)}
     finetune_cpu_s: dict = field(default_factory=dict)  # train seed -> CPU seconds of its finetune (RUN/metrics.json)
     eval_s: list = field(default_factory=list)  # wall seconds per evaluated episode, one per eval output
+    act_ms: list = field(default_factory=list)  # wall ms per decision (keyframe or control step), one per eval output
+    act_calls: list = field(default_factory=list)  # decisions per episode, one per eval output
     unknown_weights: list = field(default_factory=list)  # labels of learned policies whose results.json has no sha256
     offline: dict = field(default_factory=dict)  # train seed -> its finetune's held-out metrics (RUN/metrics.json)
 
@@ -199,13 +201,16 @@ def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
                 c.unknown_weights.append(p["label"])
             if s is not None and untagged(c.name) == c.name and p.get("spec"):  # a run's own costs, not its controls'
                 m = run_metrics(Path(p["spec"]))  # the run as the evaluation named it
-                cpu = finetune_cpu_seconds(m)
+                cpu = finetune_cpu_seconds(m) if p.get("train_cpu_s") is None else float(p["train_cpu_s"])  # a peer's
                 if cpu is not None:
                     c.finetune_cpu_s[s] = cpu
                 if m.get("offline"):  # its held-out keyframes: translation_error_m, gripper_accuracy, rotation_error_deg
                     c.offline[s] = m["offline"]
             if p.get("wall_s_per_episode") is not None:
                 c.eval_s.append(float(p["wall_s_per_episode"]))
+            if p.get("act_ms_per_call") is not None:
+                c.act_ms.append(float(p["act_ms_per_call"]))
+                c.act_calls.append(float(p["act_calls_per_episode"]))
     if ref is None:
         raise Mov3dError("no eval outputs given")
     # learned conditions first (in the order given), then blank-image controls, then the fixed controls

@@ -43,6 +43,7 @@ from mov3d_client.action import Action, check_frames  # what act takes and gives
 from mov3d.geometry import camera_from_ros
 from mov3d.errors import Mov3dError
 from mov3d.policy.inputs import ViewSettings
+from mov3d.policy.kinds import ActTiming
 from mov3d.policy.views import RENDER_KEYS, frames_to_cloud
 
 log = logging.getLogger(__name__)
@@ -66,6 +67,7 @@ class Policy:
         self.views = tuple(self.cfg.views)
         self.settings = ViewSettings.of_config(self.cfg, render)
         self.meta = getattr(model, "meta", {})
+        self.timing = ActTiming()  # act_on_cloud's calls and seconds (mov3d eval's act_ms_per_call)
 
     def __repr__(self) -> str:
         return f"Policy({self.model.kind}, tasks={self.tasks}, views={self.views}, bounds={self.bounds}, device={self.device})"
@@ -119,7 +121,8 @@ class Policy:
         if len(xyz) == 0 and not blank:
             log.warning("no depth reading lies inside the policy's bounds %s: check camera_to_base "
                         "(T_base_optical) and policy.bounds; acting on empty views", self.bounds)
-        return self.model.act_on_cloud(xyz, rgb, ti, self.settings, blank=blank, views_out=views_out)
+        with self.timing.timed():
+            return self.model.act_on_cloud(xyz, rgb, ti, self.settings, blank=blank, views_out=views_out)
 
     def info(self) -> dict:
         """What a client is told of the policy: its tasks, workspace, views, and its kind's own (``model.info``)."""

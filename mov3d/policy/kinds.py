@@ -22,6 +22,8 @@ kind (tests/test_policy_kinds.py proves the interface with a tiny one: it trains
 
 from __future__ import annotations
 
+import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from mov3d.errors import Mov3dError
@@ -32,6 +34,25 @@ class PolicyKind:
     name: str
     config: type  # from_recipe(recipe, tasks), from_dict(d), to_dict()
     model: type  # model(cfg, encoder) -> nn.Module with the interface above
+
+
+@dataclass
+class ActTiming:
+    """The wall time a loaded policy spends deciding: ``calls`` and ``seconds`` of its ``act_on_cloud`` (a keyframe
+    policy: the views rendered and the network, once per keyframe) or ``act_dense`` (a dense policy: the observation,
+    the worker's ``select_action``, once per control step). ``mov3d eval`` records their mean per call (results.json
+    ``act_ms_per_call``, ``act_calls_per_episode``): the cost of acting, beside the wall seconds of a whole episode."""
+    calls: int = 0
+    seconds: float = 0.0
+
+    @contextmanager
+    def timed(self):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.seconds += time.perf_counter() - t0
+            self.calls += 1
 
 
 KINDS: dict[str, PolicyKind] = {}

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from mov3d.errors import Mov3dError
+from mov3d.policy.kinds import ActTiming
 
 log = logging.getLogger(__name__)
 
@@ -122,6 +123,7 @@ class LeRobotPolicy:
         self.meta = {"kind": KIND, "demos": {"seeds": seeds, "path": str(self.dataset)}, "lerobot_policy": self.type,
                      "train": self.record}
         self._proc = None
+        self.timing = ActTiming()  # act_dense's calls and seconds (mov3d eval's act_ms_per_call)
         self.n_action_steps = None
 
     def __repr__(self) -> str:
@@ -200,8 +202,9 @@ class LeRobotPolicy:
 
     def act_dense(self, frames, state: np.ndarray, task: str) -> np.ndarray:
         """One control step: the observation -> the simulator action [A] (LeRobot's ``select_action``)."""
-        self._start()
-        _, out = self._call({"op": "act", "task": self.task_text(task)}, self.observation(frames, state))
+        self._start()  # the worker's start is not counted: it happens once
+        with self.timing.timed():
+            _, out = self._call({"op": "act", "task": self.task_text(task)}, self.observation(frames, state))
         return np.asarray(out["action"], np.float64)
 
 
