@@ -8,8 +8,7 @@ import logging
 
 import numpy as np
 
-from mov3d.sim.perturb import (CAM_SHIFT, CAM_TILT, FACTORS, HEADLIGHT_SCALE, LIGHT_COLOR_RANGE, TABLE_COLOR_RANGE,
-                               TEX_SIZE, BoundPerturbation, quat_from_euler, tiled)
+from mov3d.sim.perturb import FACTORS, TABLE_COLOR_RANGE, TEX_SIZE, BoundPerturbation, camera_pose, light_color, tiled
 
 log = logging.getLogger(__name__)
 
@@ -321,26 +320,10 @@ class MetaWorldPerturbation(BoundPerturbation):
         return "texture"
 
     def _light_color(self, rng):
-        m = self._m
-        m.light_diffuse[:] = rng.uniform(*LIGHT_COLOR_RANGE, (m.nlight, 3))
-        k = float(rng.uniform(*HEADLIGHT_SCALE))
-        m.vis.headlight.diffuse[:] = self._orig_head[0] * k
-        m.vis.headlight.ambient[:] = self._orig_head[1] * k
-        return round(k, 3)
+        return light_color(self._m, rng, self._orig_head)
 
     def _camera_pose(self, rng):
-        import mujoco
-
-        m = self._m
-        out = []
-        for c in self.cams:
-            dp = rng.uniform(-CAM_SHIFT, CAM_SHIFT, 3)
-            q = np.zeros(4)
-            mujoco.mju_mulQuat(q, self._orig["cam_quat"][c], quat_from_euler(rng.uniform(-CAM_TILT, CAM_TILT, 3)))
-            m.cam_pos[c] = self._orig["cam_pos"][c] + dp
-            m.cam_quat[c] = q
-            out.append([round(float(x), 4) for x in dp])
-        return out
+        return camera_pose(self._m, rng, self.cams, self._orig["cam_pos"][self.cams], self._orig["cam_quat"][self.cams])
 
     def _distractor(self, rng):
         """1-3 static primitives on the table, placed by rejection sampling clear of the expert's path."""

@@ -245,6 +245,34 @@ class BoundPerturbation:
         return name, PALETTE[name]
 
 
+def light_color(m, rng, headlight: tuple) -> float:
+    """``light_color`` on a MuJoCo model ``m``, the same on every simulator: each light's diffuse colour drawn in
+    LIGHT_COLOR_RANGE, the headlight's clean (diffuse, ambient) ``headlight`` scaled by k ~ U(HEADLIGHT_SCALE);
+    -> k (the draw recorded)."""
+    m.light_diffuse[:] = rng.uniform(*LIGHT_COLOR_RANGE, (m.nlight, 3))
+    k = float(rng.uniform(*HEADLIGHT_SCALE))
+    m.vis.headlight.diffuse[:] = headlight[0] * k
+    m.vis.headlight.ambient[:] = headlight[1] * k
+    return round(k, 3)
+
+
+def camera_pose(m, rng, cams, clean_pos, clean_quat) -> list:
+    """``camera_pose`` on a MuJoCo model ``m``: each camera id of ``cams`` moved from its clean pose (``clean_pos``
+    [C, 3], ``clean_quat`` [C, 4], rows in ``cams``' order) by a shift ~ U(±CAM_SHIFT) m per axis and a tilt of
+    Euler angles ~ U(±CAM_TILT) rad composed after its clean rotation; -> the shifts (the draw recorded)."""
+    import mujoco
+
+    out = []
+    for i, c in enumerate(cams):
+        dp = rng.uniform(-CAM_SHIFT, CAM_SHIFT, 3)
+        q = np.zeros(4)
+        mujoco.mju_mulQuat(q, clean_quat[i], quat_from_euler(rng.uniform(-CAM_TILT, CAM_TILT, 3)))
+        m.cam_pos[c] = clean_pos[i] + dp
+        m.cam_quat[c] = q
+        out.append([round(float(x), 4) for x in dp])
+    return out
+
+
 def quat_from_euler(e: np.ndarray) -> np.ndarray:
     import mujoco
 
