@@ -219,7 +219,7 @@ exp-results: $(call exp_evals,$(EXP_RUNS)) exp-controls exp-blank | install  # t
 	$(BIN)/mov3d results $(call exp_evals,$(EXP_RUNS)) $(EXP)/eval/controls $(EXP)/eval/blank --out $(EXP)/results
 exp-all: exp-results
 
-# The task choice (docs/results.md "Tasks"): RVT alone, training seed 0, on groups of four candidate tasks at the
+# The task choice (docs/pilots.md "Meta-World: the task choice"): RVT alone, training seed 0, on groups of four candidate tasks at the
 # experiment's budget, and the keyframe expert (the demonstrated keyframes replayed once: can the controller do the
 # task at all) on the same 25 episodes.
 # `OMP_NUM_THREADS=1 make -j2 exp-pilot`; each group's tables in EXP/pilot/g<N>/{eval,replay}/results.md.

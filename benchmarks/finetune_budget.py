@@ -1,6 +1,6 @@
-"""The policy experiment's budget (docs/results.md): CPU-seconds of a finetuning step for each encoder kind, with RVT
-alone as the baseline in the same process, and of evaluation episodes; then the whole experiment's CPU time at
-``--plan-steps`` finetuning steps.
+"""The policy experiment's budget (docs/pilots.md "Meta-World: why 500 finetuning steps"): CPU-seconds of a
+finetuning step for each encoder kind, with RVT alone as the baseline in the same process, and of evaluation
+episodes; then the whole experiment's CPU time at ``--plan-steps`` finetuning steps.
 
 1. ``--steps`` finetuning steps (``finetune_metaworld_cpu``, batch 8) of: RVT alone (``--encoder none``); a GeoLink
    encoder of the pretrain_tiny width at the policy's resolution (224 px, 14 x 14 tokens) finetuned jointly; the same

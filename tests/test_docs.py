@@ -54,3 +54,30 @@ def test_readme_cli_table_lists_every_command():
     assert "mov3d fetch objaverse" in found and "mov3d render" in found
     missing = [n for n in found if f"`{n}" not in table]
     assert not missing, f"README's CLI table lacks {missing}"
+
+
+def test_results_page_leads_with_its_conclusions():
+    """docs/results.md opens with one table of every experiment's verdict, stays short and narrow, and keeps its
+    history (the pilots) on docs/pilots.md (issue 49)."""
+    text = (ROOT / "docs" / "results.md").read_text()
+    lines = text.splitlines()
+    assert len(lines) <= 800, len(lines)
+    wide = [(i, len(ln)) for i, ln in enumerate(lines, 1) if len(ln) > 120]
+    assert not wide, f"lines over 120 characters (line, length): {wide}"
+    assert "pilot stage" not in text.lower()
+    pilot_headings = [ln for ln in lines if ln.startswith("#") and "pilot" in ln.lower()]
+    assert not pilot_headings, pilot_headings
+    start = next((i for i, ln in enumerate(lines[:60]) if ln.startswith("|")), None)
+    assert start is not None, "no markdown table within the first 60 lines"
+    table = []
+    for ln in lines[start:]:
+        if not ln.startswith("|"):
+            break
+        table.append(ln)
+    assert len(table) >= 3 and set(table[1].replace("|", "").strip()) <= set("-: "), table[:2]
+    rows = " ".join(table[2:]).lower()
+    for words in (("meta-world",), ("perturbation", "colosseum"), ("robot",), ("probe",), ("robosuite",),
+                  ("lerobot",)):
+        assert any(w in rows for w in words), f"the opening table names no {' / '.join(words)} experiment"
+    assert (ROOT / "docs" / "pilots.md").exists()
+    assert "(pilots.md" in text, "results.md does not link docs/pilots.md"
