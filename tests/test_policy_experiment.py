@@ -802,8 +802,11 @@ def test_the_cost_table_gives_a_peers_training_cpu_and_each_policys_ms_per_decis
         folder = _eval_json(tmp_path / f"act{seed}", [("act", seed, {"t1": 1, "t2": 2})])
         doc = _json.loads((folder / "results.json").read_text())
         doc["policies"][0].update(spec=f"lerobot:/nowhere/act-s{seed}", train_cpu_s=cpu, act_ms_per_call=ms,
-                                  act_calls_per_episode=calls)
+                                  act_calls_per_episode=calls,
+                                  train_curve=[[s, 10.0 / s] for s in range(50, 1001, 50)])
         (folder / "results.json").write_text(_json.dumps(doc))
     md, _ = write_results([tmp_path / "old", tmp_path / "act0", tmp_path / "act1"], tmp_path / "o2")
     text = md.read_text()
     assert "| act | 7500 (7000–8000) | 1.50 | 50.0 (250.0) |" in text and "| rvt | – | 1.50 | – |" in text
+    # the learning curve: the logged loss nearest 10, 25, 50, 75, 100 % of the 1,000 steps (100, 250, 500, 750, 1000)
+    assert "| act | 0 | 1000 | 0.100 | 0.040 | 0.020 | 0.013 | 0.010 |" in text and "| act | 1 | 1000 |" in text

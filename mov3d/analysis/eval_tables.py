@@ -227,6 +227,7 @@ def tables(ref: dict, conds: dict[str, Condition],
             act = (f" {np.mean(c.act_ms):.1f} ({np.mean(c.act_calls):.1f}) |" if c.act_ms else " – |") if acting else ""
             lines.append(f"| {name} | {ft_text} | {ev} |{act}")
     lines += offline_table(conds)
+    lines += curve_table(conds)
     lines += keyframe_table(conds)
     prs = []
     for (na, a), (nb, b) in combinations(learned.items(), 2):
@@ -441,6 +442,29 @@ def offline_table(conds: dict[str, Condition]) -> list[str]:
         n = sorted({int(o.get("samples", 0)) for o in c.offline.values()})
         out.append(f"| {name} | {', '.join(map(str, n))} | {cell(c, 'translation_error_m', 100, '.1f')} | "
                    f"{cell(c, 'rotation_error_deg', 1, '.1f')} | {cell(c, 'gripper_accuracy', 100, '.0f')} |")
+    return out
+
+
+CURVE_AT = (0.1, 0.25, 0.5, 0.75, 1.0)  # fractions of a run's steps the learning-curve table reads
+
+
+def curve_table(conds: dict[str, Condition]) -> list[str]:
+    """The learning curves LeRobot's trainer logged for each peer (results.json ``train_curve``: [step, loss] every
+    log interval): per run, the training loss at CURVE_AT of its steps (the logged point nearest each) — offline
+    loss, LeRobot's own objective (ACT: L1 + KL; Diffusion Policy: the noise MSE), comparable along a run, not across
+    policies. No lines when no evaluation records one."""
+    runs = [(n, s, c.curves[s]) for n, c in conds.items() for s in sorted(c.curves, key=str)]
+    if not runs:
+        return []
+    out = ["", "### Learning curves (training loss LeRobot logged, at a fraction of each run's steps)", "",
+           "| condition | seed | steps | " + " | ".join(f"{100 * f:.0f} %" for f in CURVE_AT) + " |",
+           "|---|---|---|" + "---|" * len(CURVE_AT)]
+    for name, seed, curve in runs:
+        steps = np.array([c[0] for c in curve], np.float64)
+        loss = [float(c[1]) for c in curve]
+        end = steps.max()
+        cells = [f"{loss[int(np.argmin(np.abs(steps - f * end)))]:.3f}" for f in CURVE_AT]
+        out.append(f"| {name} | {seed} | {int(end)} | " + " | ".join(cells) + " |")
     return out
 
 

@@ -80,7 +80,8 @@ def policy_identity(spec: PolicySpec | str, blank: bool, fixed_rotation: bool = 
         return {"label": name + tag, "condition": condition_of(name) + tag,
                 "train_seed": rec.get("train_seed"), "spec": spec.text, "blank": False,
                 "lerobot_policy": p.type, "train_cpu_s": rec.get("train_cpu_s"), "train_steps": rec.get("steps"),
-                "cameras": list(p.cameras), "image_size": p.size, "weights_sha256": sha256_file(p.weights), **fixed}
+                "cameras": list(p.cameras), "image_size": p.size, "weights_sha256": sha256_file(p.weights),
+                "train_curve": rec.get("curve") or [], **fixed}  # [step, loss] as LeRobot logged them
     from mov3d.policy.io import policy_paths
 
     weights, meta_path = policy_paths(spec.run)
@@ -138,6 +139,7 @@ class Condition:
     seeds: dict = field(default_factory=dict)  # train seed (or None) -> {task: (successes, episodes)}
     finetune_cpu_s: dict = field(default_factory=dict)  # train seed -> CPU seconds of its finetune (RUN/metrics.json)
     eval_s: list = field(default_factory=list)  # wall seconds per evaluated episode, one per eval output
+    curves: dict = field(default_factory=dict)  # train seed -> [[step, training loss], ...] (a LeRobot peer's)
     act_ms: list = field(default_factory=list)  # wall ms per decision (keyframe or control step), one per eval output
     act_calls: list = field(default_factory=list)  # decisions per episode, one per eval output
     unknown_weights: list = field(default_factory=list)  # labels of learned policies whose results.json has no sha256
@@ -208,6 +210,8 @@ def read_evals(folders: list[Path]) -> tuple[dict, dict[str, Condition]]:
                     c.offline[s] = m["offline"]
             if p.get("wall_s_per_episode") is not None:
                 c.eval_s.append(float(p["wall_s_per_episode"]))
+            if p.get("train_curve") and untagged(c.name) == c.name:
+                c.curves[s] = p["train_curve"]
             if p.get("act_ms_per_call") is not None:
                 c.act_ms.append(float(p["act_ms_per_call"]))
                 c.act_calls.append(float(p["act_calls_per_episode"]))
