@@ -542,6 +542,11 @@ EXPP_SEEDS      ?= 0 1 2
 EXPP_RUNS        = $(addprefix act-s,$(EXPP_SEEDS)) diffusion-s0 act4x-s0
 exp_peer_policy  = $(if $(findstring diffusion,$(1)),diffusion,act)
 exp_peer_steps   = $(if $(findstring diffusion,$(1)),$(EXPP_DP_STEPS),$(if $(findstring 4x,$(1)),$$(( 4 * $(EXPP_ACT_STEPS) )),$(EXPP_ACT_STEPS)))
+# Diffusion Policy samples with DDIM in 10 steps (the Diffusion Policy paper's real-world setting) instead of its
+# default 100 DDPM steps: the same trained weights and noise schedule, ~10x less CPU per decision (benchmarks/
+# peer_act_cost.py measures both); ACT acts as trained. Recorded in results.json (inference_overrides).
+EXPP_DP_SAMPLING ?= num_inference_steps=10+noise_scheduler_type=DDIM
+exp_peer_spec    = lerobot:$(EXPP)/runs/$(1)$(if $(findstring diffusion,$(1)),:$(EXPP_DP_SAMPLING))
 exp_peer_save    = $(if $(findstring 4x,$(1)),1000,$(if $(findstring diffusion,$(1)),140,500))
 .PRECIOUS: $(EXPP)/runs/%/.done $(EXPP)/eval-heldout/%/results.json
 .PHONY: exp-peers
@@ -554,7 +559,7 @@ $(EXPP)/runs/%/.done: | $(EXPP)/.stamps/data
 	    --steps $(call exp_peer_steps,$*) --seed $(lastword $(subst -s, ,$*)) --save-freq $(call exp_peer_save,$*) --log-freq 50
 	touch $@
 $(EXPP)/eval-heldout/%/results.json: | install-robosuite $(EXPP)/runs/%/.done
-	$(exp_rs_eval) --first-episode $(EXPS_HELDOUT_FIRST) --policy lerobot:$(EXPP)/runs/$* --out $(EXPP)/eval-heldout/$*
+	$(exp_rs_eval) --first-episode $(EXPS_HELDOUT_FIRST) --policy $(call exp_peer_spec,$*) --out $(EXPP)/eval-heldout/$*
 exp_peer_rvt     = $(foreach s,$(EXPS_SEEDS),$(EXPS_RETRAIN)/eval-heldout/rvt-s$(s))
 exp-peers: $(foreach r,$(EXPP_RUNS),$(EXPP)/eval-heldout/$(r)/results.json) | install
 	$(MAKE) EXPS=$(EXPS_RETRAIN) $(addsuffix /results.json,$(exp_peer_rvt))

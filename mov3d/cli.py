@@ -423,7 +423,7 @@ def serve_cmd(
 @cli.command("eval")
 @guarded
 def eval_cmd(
-    policy: Annotated[Optional[str], typer.Option("--policy", help="A finetune run folder, expert, keyframe-expert[:RULE] (the expert's keyframes, by the keyframe rule pause (default) or via, replayed once through the policy's controller: is the task feasible for it), keyframe-expert:heatmap=N (the same with every target decoded through N-pixel heatmaps: the ceiling a policy's heatmap resolution sets), noop, or open-loop:DEMOS (each task's average demo, executed blind); comma-separated [default: the newest finetune run in WORK/runs].", show_default=False)] = None,
+    policy: Annotated[Optional[str], typer.Option("--policy", help="A finetune run folder, expert, keyframe-expert[:RULE] (the expert's keyframes, by the keyframe rule pause (default) or via, replayed once through the policy's controller: is the task feasible for it), keyframe-expert:heatmap=N (the same with every target decoded through N-pixel heatmaps: the ceiling a policy's heatmap resolution sets), noop, open-loop:DEMOS (each task's average demo, executed blind), or lerobot:RUN (a policy lerobot-train saved, ACT or Diffusion Policy, acting every control step through LeRobot's venv; lerobot:RUN:FIELD=VALUE+... sets fields of its config before it loads, e.g. num_inference_steps=10); comma-separated [default: the newest finetune run in WORK/runs].", show_default=False)] = None,
     out: Annotated[Optional[Path], typer.Option("--out", help="Folder for results.csv / results.md (and videos) [default: WORK/eval].", show_default=False)] = None,
     work: WorkOpt = None,
     sim: term.SimOrPolicyOpt = None,

@@ -367,3 +367,27 @@ def test_lerobot_policy_reads_what_it_was_trained_on(tmp_path):
     (run / "checkpoints/last/pretrained_model/train_config.json").write_text(json.dumps({"dataset": {"root": "/nowhere"}}))
     with pytest.raises(Mov3dError, match="does not name a dataset"):
         LeRobotPolicy(run)
+
+
+def test_a_lerobot_spec_sets_config_fields_before_the_policy_loads(tmp_path, monkeypatch):
+    """``lerobot:RUN:F=V+F=V``: the fields (JSON values where they parse) reach the worker's load request; a malformed
+    field is one line; a plain ``lerobot:RUN`` (a path with colons too) has none."""
+    import mov3d.policy.lerobot as lr
+    from mov3d.errors import Mov3dError
+    from mov3d.sim.policies import parse_policy
+
+    spec = parse_policy("lerobot:/a/run:num_inference_steps=10+noise_scheduler_type=DDIM+clip_sample=true")
+    assert spec.run == Path("/a/run") and spec.overrides == (
+        ("num_inference_steps", 10), ("noise_scheduler_type", "DDIM"), ("clip_sample", True))
+    plain = parse_policy("lerobot:/a/b:c/run")
+    assert plain.overrides == () and plain.run == Path("/a/b:c/run")
+    with pytest.raises(Mov3dError, match="takes config fields"):
+        parse_policy("lerobot:/a/run:num steps=10")
+    tiny_dataset(tmp_path / "ds")
+    p = lr.LeRobotPolicy(_fake_lerobot_run(tmp_path / "run", tmp_path / "ds"), {"num_inference_steps": 10})
+    sent = []
+    monkeypatch.setattr(lr.subprocess, "Popen", lambda *a, **k: object())  # no worker: the request is recorded
+    monkeypatch.setattr(p, "_call", lambda header, arrays=None: (sent.append(header), ({"ok": True}, {}))[1])
+    p._start()
+    p._proc = None  # nothing to close
+    assert sent[0]["op"] == "load" and sent[0]["overrides"] == {"num_inference_steps": 10}

@@ -73,7 +73,7 @@ def policy_identity(spec: PolicySpec | str, blank: bool, fixed_rotation: bool = 
     if spec.kind == "lerobot":
         from mov3d.policy.lerobot import load
 
-        p = load(spec.run)
+        p = load(spec.run, dict(spec.overrides))
         rec = p.record
         name = p.run.name
         tag = FIXED if fixed_rotation else ""
@@ -81,7 +81,8 @@ def policy_identity(spec: PolicySpec | str, blank: bool, fixed_rotation: bool = 
                 "train_seed": rec.get("train_seed"), "spec": spec.text, "blank": False,
                 "lerobot_policy": p.type, "train_cpu_s": rec.get("train_cpu_s"), "train_steps": rec.get("steps"),
                 "cameras": list(p.cameras), "image_size": p.size, "weights_sha256": sha256_file(p.weights),
-                "train_curve": rec.get("curve") or [], **fixed}  # [step, loss] as LeRobot logged them
+                "train_curve": rec.get("curve") or [],  # [step, loss] as LeRobot logged them
+                **({"inference_overrides": dict(spec.overrides)} if spec.overrides else {}), **fixed}
     from mov3d.policy.io import policy_paths
 
     weights, meta_path = policy_paths(spec.run)

@@ -82,7 +82,8 @@ class LeRobotPolicy:
 
     control = "dense"
 
-    def __init__(self, run: Path):
+    def __init__(self, run: Path, overrides: dict | None = None):
+        self.overrides = dict(overrides or {})  # config fields set before the policy loads (how it samples)
         self.pretrained = pretrained_dir(run)
         self.run = run_of(self.pretrained)
         self.config = json.loads((self.pretrained / "config.json").read_text())
@@ -145,7 +146,7 @@ class LeRobotPolicy:
         env = {**os.environ, "HF_HUB_OFFLINE": "1", "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
         self._proc = subprocess.Popen([py, str(WORKER)], stdin=subprocess.PIPE, stdout=subprocess.PIPE, env=env)
         reply, _ = self._call({"op": "load", "path": str(self.pretrained),
-                               "threads": int(env["OMP_NUM_THREADS"])})
+                               "threads": int(env["OMP_NUM_THREADS"]), "overrides": self.overrides})
         self.n_action_steps = reply.get("n_action_steps")
 
     def _call(self, header: dict, arrays: dict | None = None) -> tuple[dict, dict]:
@@ -221,5 +222,6 @@ def task_texts(dataset: Path, sidecar: dict) -> dict:
             if int(e["episode_index"]) in by_episode}
 
 
-def load(run: Path) -> LeRobotPolicy:
-    return LeRobotPolicy(Path(run))
+def load(run: Path, overrides: dict | None = None) -> LeRobotPolicy:
+    """The LeRobot policy of ``run``; ``overrides``: config fields set before it loads (``lerobot:RUN:F=V``)."""
+    return LeRobotPolicy(Path(run), overrides)

@@ -9,7 +9,7 @@ Messages both ways (``mov3d.policy.lerobot`` writes and reads them; no pickle an
     n bytes     the header, JSON: {"op": ..., "arrays": [[name, nbytes], ...], ...}
     then, per array in the header's order, its bytes in NumPy's .npy format (read with allow_pickle=False)
 
-Requests: ``{"op": "load", "path": PRETRAINED_MODEL_DIR, "threads": 1}`` -> ``{"ok": true, "type", "n_action_steps",
+Requests: ``{"op": "load", "path": PRETRAINED_MODEL_DIR, "threads": 1, "overrides": {field: value}}`` -> ``{"ok": true, "type", "n_action_steps",
 "input_features", "output_features"}``; ``{"op": "reset"}`` (a new episode: the action queue emptied);
 ``{"op": "act", "task": str}`` with one array per input feature (images [H, W, 3] uint8, the state [D] float32)
 -> ``{"ok": true}`` with the array ``action`` [A] float32 (the policy's ``select_action`` through the checkpoint's own
@@ -59,7 +59,7 @@ class Worker:
     def __init__(self):
         self.policy = self.pre = self.post = None
 
-    def load(self, path: str, threads: int = 1) -> dict:
+    def load(self, path: str, threads: int = 1, overrides: dict | None = None) -> dict:
         import torch
 
         torch.set_num_threads(int(threads))
@@ -68,6 +68,10 @@ class Worker:
 
         cfg = PreTrainedConfig.from_pretrained(path)
         cfg.device = "cpu"
+        for k, v in (overrides or {}).items():  # how it samples (num_inference_steps, ...): fields of its config only
+            if k not in type(cfg).__dataclass_fields__:
+                raise ValueError(f"{cfg.type} has no config field {k!r}")
+            setattr(cfg, k, v)
         self.policy = get_policy_class(cfg.type).from_pretrained(path, config=cfg)
         self.policy.eval()
         self.pre, self.post = make_pre_post_processors(self.policy.config, pretrained_path=path,
@@ -107,7 +111,7 @@ def main() -> int:
         try:
             op = header["op"]
             if op == "load":
-                reply, out = w.load(header["path"], header.get("threads", 1)), {}
+                reply, out = w.load(header["path"], header.get("threads", 1), header.get("overrides")), {}
             elif op == "reset":
                 reply, out = w.reset(), {}
             elif op == "act":

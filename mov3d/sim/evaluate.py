@@ -148,7 +148,7 @@ def load_spec(spec: PolicySpec):
     if spec.kind == "lerobot":
         from mov3d.policy.lerobot import load as load_lerobot
 
-        return load_lerobot(spec.run)
+        return load_lerobot(spec.run, dict(spec.overrides))
     from mov3d.policy import load
 
     return load(spec.run)

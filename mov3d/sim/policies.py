@@ -47,6 +47,7 @@ class PolicySpec:
     heatmap: int | None = None  # keyframe-expert's targets decoded through N-pixel heatmaps (None: as recorded)
     demos: Path | None = None  # open-loop's demonstrations
     run: Path | None = None  # a learned policy's run folder (mov3d's, or lerobot-train's for ``lerobot``)
+    overrides: tuple = ()  # ``lerobot``: ((config field, value), ...) set on the policy's config before it loads
 
     @property
     def control(self) -> bool:
@@ -120,16 +121,39 @@ def parse_policy(text: str) -> PolicySpec:
             rule_options(rule)  # an unknown rule: one line naming the rules
         return PolicySpec(text, "keyframe-expert", rule=rule)
     if text.startswith("lerobot:"):
-        run = text.split(":", 1)[1]
+        run, overrides = lerobot_overrides(text.split(":", 1)[1], text)
         if not run:
             raise Mov3dError("--policy lerobot:RUN: name the lerobot-train output folder (or a checkpoint of it)")
-        return PolicySpec(text, "lerobot", run=Path(run))
+        return PolicySpec(text, "lerobot", run=Path(run), overrides=overrides)
     if text.startswith("open-loop:"):
         demos = text.split(":", 1)[1]
         if not demos:
             raise Mov3dError("--policy open-loop:DEMOS: name the demonstrations folder")
         return PolicySpec(text, "open-loop", demos=Path(demos))
     return PolicySpec(text, "run", run=Path(text))
+
+
+def lerobot_overrides(rest: str, text: str) -> tuple[str, tuple]:
+    """``RUN`` or ``RUN:FIELD=VALUE+FIELD=VALUE`` (``lerobot:RUN:num_inference_steps=10+noise_scheduler_type=DDIM``:
+    fields of the LeRobot policy's config changed before it loads, how it samples at inference, recorded in
+    results.json) -> (RUN, ((field, value), ...)); a VALUE is read as JSON where it parses (10, 0.5, true), else as
+    text."""
+    import json
+
+    run, sep, tail = rest.rpartition(":")
+    if not sep or "=" not in tail:
+        return rest, ()
+    out = []
+    for item in tail.split("+"):
+        key, eq, value = item.partition("=")
+        if not eq or not key.strip().isidentifier():
+            raise Mov3dError(f"--policy {text}: lerobot:RUN:FIELD=VALUE[+FIELD=VALUE] takes config fields, not {item!r}")
+        try:
+            parsed = json.loads(value)
+        except ValueError:
+            parsed = value
+        out.append((key.strip(), parsed))
+    return run, tuple(out)
 
 
 def is_control(text: str) -> bool:
