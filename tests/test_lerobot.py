@@ -391,3 +391,25 @@ def test_a_lerobot_spec_sets_config_fields_before_the_policy_loads(tmp_path, mon
     p._start()
     p._proc = None  # nothing to close
     assert sent[0]["op"] == "load" and sent[0]["overrides"] == {"num_inference_steps": 10}
+
+
+def test_the_worker_answers_its_cpu_time_and_an_unknown_op_without_dying():
+    """The worker (run here by mov3d's own interpreter: these ops import no lerobot) answers ``cpu`` with its CPU
+    seconds, an unknown op with one error line, and ends on ``close``."""
+    import subprocess
+    import sys
+
+    from mov3d.policy import lerobot_worker as lw
+
+    proc = subprocess.Popen([sys.executable, lw.__file__], stdin=subprocess.PIPE, stdout=subprocess.PIPE)
+    try:
+        lw.write_message(proc.stdin, {"op": "cpu"})
+        reply, _ = lw.read_message(proc.stdout)
+        assert reply["ok"] and 0 < reply["cpu_s"] < 60
+        lw.write_message(proc.stdin, {"op": "fly"})
+        reply, _ = lw.read_message(proc.stdout)
+        assert not reply["ok"] and "unknown op 'fly'" in reply["error"]
+        lw.write_message(proc.stdin, {"op": "close"})
+        assert proc.wait(timeout=30) == 0
+    finally:
+        proc.kill()

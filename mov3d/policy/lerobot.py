@@ -164,6 +164,11 @@ class LeRobotPolicy:
             raise Mov3dError(f"LeRobot policy {self.pretrained}: {reply.get('error')}")
         return reply, out
 
+    def worker_cpu_s(self) -> float:
+        """The worker's CPU seconds so far (its start, the interpreter and lerobot's import included)."""
+        self._start()
+        return float(self._call({"op": "cpu"})[0]["cpu_s"])
+
     def close(self) -> None:
         if self._proc is not None:
             try:

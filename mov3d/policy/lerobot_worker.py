@@ -13,7 +13,7 @@ Requests: ``{"op": "load", "path": PRETRAINED_MODEL_DIR, "threads": 1, "override
 "input_features", "output_features"}``; ``{"op": "reset"}`` (a new episode: the action queue emptied);
 ``{"op": "act", "task": str}`` with one array per input feature (images [H, W, 3] uint8, the state [D] float32)
 -> ``{"ok": true}`` with the array ``action`` [A] float32 (the policy's ``select_action`` through the checkpoint's own
-pre- and post-processors: normalisation in, unnormalisation out); ``{"op": "close"}``. A failed request answers
+pre- and post-processors: normalisation in, unnormalisation out); ``{"op": "cpu"}`` -> ``{"ok": true, "cpu_s"}`` (the worker's CPU seconds so far); ``{"op": "close"}``. A failed request answers
 ``{"ok": false, "error": "..."}`` and the worker goes on.
 """
 
@@ -116,6 +116,10 @@ def main() -> int:
                 reply, out = w.reset(), {}
             elif op == "act":
                 reply, out = w.act(header.get("task", ""), arrays)
+            elif op == "cpu":  # the worker's own CPU seconds so far (benchmarks/peer_act_cost.py)
+                import time
+
+                reply, out = {"cpu_s": time.process_time()}, {}
             else:
                 raise ValueError(f"unknown op {op!r}")
             write_message(dst, {"ok": True, **reply}, out)
