@@ -6,6 +6,7 @@ tests/lerobot_check.py (`make test-lerobot`, in .venv-lerobot)."""
 import json
 import math
 import shutil
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -386,6 +387,7 @@ def test_a_lerobot_spec_sets_config_fields_before_the_policy_loads(tmp_path, mon
     tiny_dataset(tmp_path / "ds")
     p = lr.LeRobotPolicy(_fake_lerobot_run(tmp_path / "run", tmp_path / "ds"), {"num_inference_steps": 10})
     sent = []
+    monkeypatch.setenv("MOV3D_LEROBOT_PYTHON", sys.executable)  # no .venv-lerobot needed: Popen is faked
     monkeypatch.setattr(lr.subprocess, "Popen", lambda *a, **k: object())  # no worker: the request is recorded
     monkeypatch.setattr(p, "_call", lambda header, arrays=None: (sent.append(header), ({"ok": True}, {}))[1])
     p._start()

@@ -534,7 +534,7 @@ def test_sim_holds_simulators_and_their_drivers_and_the_analysis_is_a_package_of
 
     sim = sorted(m for m in graph if m.startswith("mov3d.sim"))
     assert set(sim) <= {"mov3d.sim", "mov3d.sim.base", "mov3d.sim.metaworld", "mov3d.sim.robosuite", "mov3d.sim.perturb",
-                        "mov3d.sim.mujoco_cameras", "mov3d.sim.robosuite_tasks", "mov3d.sim.robosuite_envs",
+                        "mov3d.sim.metaworld_perturb", "mov3d.sim.robosuite_perturb", "mov3d.sim.mujoco_cameras", "mov3d.sim.robosuite_tasks", "mov3d.sim.robosuite_envs",
                         "mov3d.sim.episodes", "mov3d.sim.policies", "mov3d.sim.evaluate", "mov3d.sim.generate",
                         "mov3d.sim.scenes"}
     analysis = {m for m in graph if m.startswith("mov3d.analysis.")}

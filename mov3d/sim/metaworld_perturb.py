@@ -85,7 +85,7 @@ def env_class(base):
 
 class MetaWorldPerturbation(BoundPerturbation):
     """The factors of one setting on a ``MetaWorldTask`` (built with ``env_class``'s extended model), applied after
-    each reset: ``MetaWorldTask(..., perturbation=Perturbation(s))`` binds it."""
+    each reset: a ``MetaWorldTask`` made with ``perturbation=Perturbation(s)`` binds it."""
 
     # -------------------------------------------------------------------------------- setup
 
