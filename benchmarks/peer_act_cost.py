@@ -26,13 +26,12 @@ from __future__ import annotations
 import argparse
 import time
 
-import numpy as np
-
 from mov3d.config import base_default
 from mov3d.sim import default_cameras, make_task
 from mov3d.sim.base import robot_state
 from mov3d.sim.episodes import EVAL_SEED_OFFSET
 from mov3d.sim.policies import cloud_decision, parse_policy
+from timing import median_ms  # benchmarks/timing.py (a script's folder is on sys.path)
 
 
 def rvt_cost(run: str, task: str, episode: int, decisions: int) -> float:
@@ -44,13 +43,7 @@ def rvt_cost(run: str, task: str, episode: int, decisions: int) -> float:
     try:
         sim.reset(EVAL_SEED_OFFSET + episode)
         decide = cloud_decision(sim, policy, policy.tasks.index(task))
-        decide()  # warm-up
-        ts = []
-        for _ in range(decisions):
-            t0 = time.process_time()
-            decide()
-            ts.append(time.process_time() - t0)
-        return 1000 * float(np.median(ts))
+        return median_ms(decide, decisions, clock=time.process_time)
     finally:
         sim.close()
 

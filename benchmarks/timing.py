@@ -17,14 +17,15 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def median_ms(fn, repeat: int) -> float:
-    """Call ``fn()`` once to warm up, then ``repeat`` times; the median wall time in milliseconds."""
+def median_ms(fn, repeat: int, clock=time.perf_counter) -> float:
+    """Call ``fn()`` once to warm up, then ``repeat`` times; the median time in milliseconds by ``clock`` (wall
+    time, or ``time.process_time`` for this process's CPU time)."""
     fn()
     ts = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = clock()
         fn()
-        ts.append(time.perf_counter() - t0)
+        ts.append(clock() - t0)
     return 1000 * float(np.median(ts))
 
 
