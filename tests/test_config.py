@@ -120,3 +120,38 @@ def test_a_run_resumes_with_another_checkpoint_interval_but_not_with_another_lea
         prepare_run(run, "finetune", load_recipe("finetune_tiny", ["finetune.ckpt_every=20", "finetune.lr=0.1"]), inputs)
     assert "ckpt_every" not in str(refused.value)  # the refusal names only what changes the result
     assert (run / CHECKPOINT).exists()
+
+
+def test_a_run_recorded_in_another_checkout_resumes_here_but_not_with_other_encoder_bytes(tmp_path, monkeypatch):
+    """A run made in another clone records its inputs there (``OTHER/experiments/enc.safetensors``): resumed from
+    this checkout, the same path below it is the same input (the record rewritten), while a file of other bytes at
+    that path, or another path, is still refused."""
+    import json
+
+    from mov3d.store.record import ParamsChanged
+    from mov3d.train.checkpoint import CHECKPOINT
+    from mov3d.train.runs import prepare_run
+
+    here, other = tmp_path / "here", tmp_path / "other"
+    for root in (here, other):
+        (root / "experiments").mkdir(parents=True)
+        (root / "experiments" / "enc.safetensors").write_bytes(b"weights")
+    monkeypatch.chdir(here)
+    run, recipe = here / "run", load_recipe("finetune_tiny")
+    prepare_run(run, "finetune", recipe, {"demos": other / "experiments", "encoder": other / "experiments/enc.safetensors"})
+    (run / CHECKPOINT).parent.mkdir(parents=True)
+    (run / CHECKPOINT).write_bytes(b"x")
+    moved = {"demos": here / "experiments", "encoder": here / "experiments/enc.safetensors"}
+    assert prepare_run(run, "finetune", recipe, moved) is True
+    rec = json.loads((run / "params.json").read_text())["stages"]["finetune"]
+    assert rec["inputs.encoder"] == str(here / "experiments/enc.safetensors")
+    assert rec["inputs.demos"] == str(here / "experiments")
+    (other / "experiments" / "enc2.safetensors").write_bytes(b"weights")
+    with pytest.raises(ParamsChanged, match="inputs.encoder"):  # another file name: another input
+        prepare_run(run, "finetune", recipe, {**moved, "encoder": here / "experiments/enc2.safetensors"})
+    rec = json.loads((run / "params.json").read_text())
+    rec["stages"]["finetune"]["inputs.encoder"] = str(other / "experiments/enc.safetensors")
+    (run / "params.json").write_text(json.dumps(rec))
+    (other / "experiments" / "enc.safetensors").write_bytes(b"other weights")
+    with pytest.raises(ParamsChanged, match="inputs.encoder"):  # the same path, other bytes
+        prepare_run(run, "finetune", recipe, moved)

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from mov3d.errors import Mov3dError
-from mov3d.store.record import RUN_RECORD, check_and_record, flatten, read_record, work_recipe
+from mov3d.store.record import RUN_RECORD, check_and_record, flatten, read_record, work_recipe, write_record
 from mov3d.train.checkpoint import CHECKPOINT, OLD_CHECKPOINT
 
 _NEW_RUN = " (from step 0), or --out for a new run"
@@ -78,6 +78,8 @@ def prepare_run(run: Path, stage: str, recipe: dict, inputs: dict, resume: bool 
     main = os.environ.get("RANK", "0") == "0"
     if had_ckpt and rebuild and main:
         shutil.rmtree(run)
+    if main and had_ckpt:
+        adopt_moved_inputs(rec_path, stage, params)
     if main:
         check_and_record(rec_path, stage, params, has_outputs=had_ckpt, rebuild=rebuild, what=f"the run in {run}",
                          recipe=recipe.get("recipe", {}).get("name"), extra={"stage": stage}, more=_NEW_RUN,
@@ -86,6 +88,43 @@ def prepare_run(run: Path, stage: str, recipe: dict, inputs: dict, resume: bool 
         check_and_record(rec_path, stage, params, has_outputs=had_ckpt, rebuild=rebuild, what=f"the run in {run}",
                          dry=True, more=_NEW_RUN, neutral=RESULT_NEUTRAL)
     return had_ckpt and not rebuild
+
+
+def adopt_moved_inputs(rec_path: Path, stage: str, params: dict) -> None:
+    """A run recorded in another checkout (a clone elsewhere, a worktree) resumes here: an ``inputs.*`` path whose
+    record is ``OTHER/<p>`` where this one is ``HERE/<p>`` — the same path below both checkouts, ``p`` this one's
+    path relative to the working directory — is the same input moved, unless both exist as files with other
+    bytes; it is rewritten to this checkout's path in ``rec_path`` (logged), so the parameter check compares what
+    the run computes, not where its clone lies."""
+    doc = read_record(rec_path)
+    old = doc.get("stages", {}).get(stage)
+    if not old:
+        return
+    moved = {}
+    for key, new in params.items():
+        was = old.get(key)
+        if not key.startswith("inputs.") or not isinstance(was, str) or was == new or not os.path.isabs(was):
+            continue
+        try:
+            rel = Path(new).resolve().relative_to(Path.cwd().resolve())
+        except ValueError:
+            continue
+        if not was.endswith(os.sep + str(rel)):
+            continue
+        if Path(was).is_file() and Path(new).is_file() and not _same_bytes(Path(was), Path(new)):
+            continue
+        moved[key] = new
+        log.info("%s: %s was recorded as %s, the same path in another checkout: continuing with %s",
+                 rec_path.parent, key, was, new)
+    if moved:
+        doc["stages"][stage] = {**old, **moved}
+        write_record(rec_path, doc)
+
+
+def _same_bytes(a: Path, b: Path) -> bool:
+    from mov3d.store.hashing import sha256_file
+
+    return a.stat().st_size == b.stat().st_size and sha256_file(a) == sha256_file(b)
 
 
 @dataclass(frozen=True)
