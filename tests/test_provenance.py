@@ -34,3 +34,26 @@ def test_the_machine_record_names_the_cpu_and_the_kernels_instruction_set():
     m = machine()
     assert m["cpu_capability"] == torch.backends.cpu.get_cpu_capability() and m["cpu_capability"]
     assert m["cpu"] and m["torch_threads"] == torch.get_num_threads()
+
+
+def test_an_evaluation_records_the_commit_it_started_on(tmp_path, monkeypatch):
+    """results.json's ``git_commit`` is the code the evaluation ran: read when it starts, not when it writes (a
+    commit landing while a long evaluation runs does not relabel it)."""
+    import json
+
+    import mov3d.analysis.evaluation as ev
+    import mov3d.train.provenance as prov
+
+    head = {"now": "a" * 40}
+    monkeypatch.setattr(prov, "git_commit", lambda: head["now"])
+
+    def evaluate_then_commit(*a, **k):  # a commit lands while the episodes run
+        out = evaluate(*a, **k)
+        head["now"] = "b" * 40
+        return out
+
+    evaluate = ev.evaluate
+    monkeypatch.setattr(ev, "evaluate", evaluate_then_commit)
+    run_evaluation = ev.run_evaluation
+    run_evaluation(["noop"], tmp_path / "eval", tasks=["reach-v3"], episodes=1, seed=0, baselines=False)
+    assert json.loads((tmp_path / "eval" / "results.json").read_text())["provenance"]["git_commit"] == "a" * 40

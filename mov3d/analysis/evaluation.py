@@ -119,7 +119,9 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     from mov3d.sim import default_tasks, resolve_sim
     from mov3d.sim.perturb import load_user_textures
     from mov3d.store import WorkDir
+    from mov3d.train.provenance import git_commit
 
+    commit = git_commit()  # the code this evaluation runs: HEAD can move while it does
     if isinstance(settings, str):  # ``--perturb none,mo_color,...`` as typed
         from mov3d.sim.perturb import parse_settings
 
@@ -203,7 +205,7 @@ def run_evaluation(policies: list[str] | None = None, out: Path | None = None, w
     csv_path, md_path = write_tables(results, out)
     budget = {"max_decisions": int(base_default("eval.max_decisions")), "max_steps": horizon_steps(sim, tasks)}
     json_path = write_results_json(out, idents, list(results.values()), seed, first_episode, episodes, tasks, sim,
-                                   evaluation_provenance(sim, budget))
+                                   evaluation_provenance(sim, budget, commit))
     figure = None
     if any(s != CLEAN for s in settings):
         figure = write_perturbation_figure(out / "perturbations.png", tasks, settings, seed, figure_policy, images,

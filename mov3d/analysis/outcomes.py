@@ -96,15 +96,16 @@ def policy_identity(spec: PolicySpec | str, blank: bool, fixed_rotation: bool = 
             "weights_sha256": sha256_file(weights), **fixed}  # which weights were evaluated, checkable against any copy
 
 
-def evaluation_provenance(sim: str, budget: dict | None = None) -> dict:
-    """What made an evaluation (results.json ``provenance``): the commit, the machine, the versions (torch, the
-    simulator's: MuJoCo and robosuite or Meta-World) and the decision budget (``max_decisions`` keyframes a learned
-    policy decides, each task's ``max_steps`` control steps)."""
+def evaluation_provenance(sim: str, budget: dict | None = None, commit: str | None = None) -> dict:
+    """What made an evaluation (results.json ``provenance``): the commit (``commit``: the one read when the
+    evaluation started, its code; HEAD can move while it runs), the machine, the versions (torch, the simulator's:
+    MuJoCo and robosuite or Meta-World) and the decision budget (``max_decisions`` keyframes a learned policy
+    decides, each task's ``max_steps`` control steps)."""
     from mov3d.train.provenance import git_commit, machine, sim_versions, versions
 
     m = machine()
     m.pop("torch_threads", None)
-    return {"git_commit": git_commit(), "machine": m, "versions": {**versions(), **sim_versions(sim)},
+    return {"git_commit": commit or git_commit(), "machine": m, "versions": {**versions(), **sim_versions(sim)},
             "budget": budget or {}}
 
 
