@@ -80,7 +80,11 @@ test-all: test test-slow
 # `make test-lerobot` (mov3d's LeRobotDatasets loaded by lerobot: tests/lerobot_check.py), `make lerobot-fixtures`
 # (the datasets of lerobot's own writer the tests read: tests/lerobot_fixtures.py), the peers of docs/results.md.
 LEROBOT_VENV  ?= .venv-lerobot
-LEROBOT_PY    ?= $(shell command -v python3.12 2>/dev/null || ls -d $$(pyenv root 2>/dev/null || echo $$HOME/.pyenv)/versions/3.12*/bin/python3.12 2>/dev/null | tail -1)
+# The first Python >= 3.12 that runs: pyenv's installed versions, then the PATH's (a pyenv shim for a version that is
+# not the active one is on the PATH but does not run, so each candidate is tried).
+LEROBOT_PY    ?= $(shell for p in $$(ls -d $$(pyenv root 2>/dev/null || echo $$HOME/.pyenv)/versions/3.1[2-9]*/bin/python3.1[2-9] \
+                   2>/dev/null) $$(command -v python3.13 python3.12 2>/dev/null); do \
+                   $$p -c 'import sys; assert sys.version_info >= (3, 12)' 2>/dev/null && { echo $$p; break; }; done)
 LEROBOT_BIN   := $(LEROBOT_VENV)/bin
 $(LEROBOT_BIN)/.lerobot-installed:
 	@test -n "$(LEROBOT_PY)" || { echo "error: lerobot 0.6.1 needs Python >= 3.12: install one (pyenv install 3.12) or pass LEROBOT_PY=/path/to/python3.12" >&2; exit 1; }
