@@ -78,7 +78,7 @@ def prepare_run(run: Path, stage: str, recipe: dict, inputs: dict, resume: bool 
     main = os.environ.get("RANK", "0") == "0"
     if had_ckpt and rebuild and main:
         shutil.rmtree(run)
-    if main and had_ckpt:
+    if main and had_ckpt and not rebuild:  # a rebuild removed the run and its record above
         adopt_moved_inputs(rec_path, stage, params)
     if main:
         check_and_record(rec_path, stage, params, has_outputs=had_ckpt, rebuild=rebuild, what=f"the run in {run}",
